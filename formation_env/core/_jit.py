@@ -1,0 +1,16 @@
+"""The one compiler switch of the core.
+
+The core is numpy code over batch-first arrays, but a formation step touches ~3 robots: numpy's
+per-call overhead (~0.5-1 us per ufunc on tiny arrays, ~100 calls per step) would make a single
+env 5x slower than the peers. numba compiles the same loops to machine code (cached on disk
+after the first run). With ``NUMBA_DISABLE_JIT=1`` everything runs as plain Python, bit for bit
+the same algorithm, which is handy for debugging.
+"""
+
+from __future__ import annotations
+
+from numba import njit
+
+jit = njit(cache=True, nogil=True)
+
+__all__ = ["jit"]

@@ -1,0 +1,262 @@
+"""PettingZoo parallel environment: a thin adapter over :class:`formation_env.core.sim.FormationSim`."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from formation_env.config import FormationConfig, make_config
+from formation_env.core.sim import FormationSim, StepOutput, observation_labels
+
+__all__ = ["FormationParallelEnv", "parallel_env"]
+
+ACTION_DIM = 4
+
+
+class FormationParallelEnv(ParallelEnv):
+    """Omnidirectional robots follow one path in a flexible formation (Kanjanawanishkul and Zell).
+
+    Each robot ``i`` has a lateral offset ``q_i`` from the reference path and a *virtual vehicle*
+    at arc length ``s_i`` that it follows; neighbours in the formation graph want
+    ``s_j = s_i + p_ij``. In turns, outer robots must go faster and inner ones slower (eq. (2)).
+
+    ## Action space
+    ``Box(-1, 1, (4,), float32)`` per robot; out-of-range values are clipped.
+
+    | index | meaning | mapping |
+    |---|---|---|
+    | 0-2 | wheel speeds nu_1..nu_3 of eq. (6) | ``nu_k = a_k * wheel_speed_limit`` [m/s] |
+    | 3 | virtual vehicle speed s_dot | ``(a_3 + 1) / 2 * s_dot_max``, ``s_dot_max = 2 u_o`` by default |
+
+    ## Observation space
+    ``Box(float32)`` per robot, of length ``9 + P + 5 D`` (P preview points, D the graph's
+    maximum degree); ``env.observation_labels`` names every entry.
+
+    | index | name | meaning |
+    |---|---|---|
+    | 0-1 | x_e, y_e | position error in the Serret-Frenet frame of the offset path [m], eq. (7) |
+    | 2 | phi_e | direction-of-motion error [rad] |
+    | 3 | theta_e | heading error [rad] |
+    | 4 | eta | speed error u_f - u_r [m/s] |
+    | 5 | u_r | reference speed of eq. (2) [m/s] |
+    | 6 | s_dot | own virtual-vehicle speed over the last step [m/s] |
+    | 7 | progress | s_i / path length, in [0, 1] (wraps on closed paths) |
+    | 8 | kappa | path curvature k_p(s_i) [1/m] |
+    | 9..8+P | kappa_ahead | k_p(s_i + d) for each preview distance d [1/m] |
+    | then, per neighbour slot | mask, formation_error, s_dot, rel_x, rel_y | 1 if the slot is used; s_i - s_j + p_ij [m]; the neighbour's s_dot [m/s]; its position in this robot's body frame [m] (all 0 when unused) |
+
+    ## Reward
+    ``-L_i * dt`` with ``L_i`` the stage cost of eq. (10): ``x_e' Q x_e + u_e' R u_e + W sum_j e_ij^2``,
+    where ``u_e`` are the inputs of eq. (8) realised over the step. The three parts are in
+    ``infos[agent]["reward_terms"]`` as ``state``, ``input`` and ``formation`` (each ``>= 0``).
+
+    ## Metrics
+    ``infos[agent]["metrics"]``, from geometry only (robots projected onto the path), so that any
+    two policies compare fairly: ``formation_error`` (max over edges of ``|s_i - s_j + p_ij|``),
+    ``cross_track_error`` (``|lateral distance - q_i|``), ``heading_error``, ``speed_error``
+    (``|u_f - u_r|``), ``speed`` (``u_f``) [m, m, rad, m/s, m/s], and the arrays ``wheel_speeds``
+    (3, m/s) and ``pose`` (x, y, theta).
+
+    ## Starting state
+    Virtual vehicles in formation from ``start_s`` (the leader at ``start_s``) plus a uniform spread
+    of ``init_s_noise``; robots at their reference poses plus uniform position and heading noise;
+    all at rest. ``reset(options={"poses": (N, 3), "s": (N,)})`` sets them exactly.
+
+    ## Episode end
+    Truncation after ``max_steps`` steps (``max_cycles`` is accepted as an alias); termination of
+    every robot as soon as one is farther than ``max_tracking_error`` from its reference pose.
+
+    ## Arguments
+    Any field of :class:`formation_env.config.FormationConfig` as a keyword (``n_robots``, ``path``,
+    ``offsets``, ``edges``, ``speed``, ``dt``, ``max_steps``, ...), ``scenario`` (a name in
+    ``formation_env.SCENARIOS``, default ``"paper-triangle"``), ``render_mode``
+    (``"rgb_array"`` or ``"human"``), or a ready ``config=``. Unknown keywords raise ``ValueError``.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "name": "omni_formation_v0", "render_fps": 8}
+
+    def __init__(
+        self,
+        scenario: str | None = None,
+        render_mode: str | None = None,
+        config: FormationConfig | None = None,
+        max_cycles: int | None = None,
+        **kwargs: Any,
+    ):
+        if max_cycles is not None:
+            kwargs.setdefault("max_steps", max_cycles)
+        if config is None:
+            config = make_config(scenario, **kwargs)
+        elif kwargs or scenario is not None:
+            raise ValueError("config: pass either config= or scenario/keyword arguments, not both")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode: expected one of {self.metadata['render_modes']} or None, got {render_mode!r}"
+            )
+        self.config = config
+        self.render_mode = render_mode
+        self.sim = FormationSim(config, batch=1)
+        self.possible_agents = [f"robot_{i}" for i in range(config.n_robots)]
+        self.agents: list[str] = []
+        self._agent_set = frozenset(self.possible_agents)
+        self.observation_labels = observation_labels(config)
+        low, high = self._observation_bounds()
+        obs_space = spaces.Box(low, high, dtype=np.float32)
+        act_space = spaces.Box(-1.0, 1.0, (ACTION_DIM,), dtype=np.float32)
+        self.observation_spaces = {a: obs_space for a in self.possible_agents}
+        self.action_spaces = {a: act_space for a in self.possible_agents}
+        self.state_space = spaces.Box(-np.inf, np.inf, (config.n_robots * 11,), dtype=np.float32)
+        self._rng: np.random.Generator | None = None
+        self._steps = 0
+        self._renderer: Any = None
+        self._last: StepOutput | None = None
+
+    # ------------------------------------------------------------------ spaces
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Box:
+        return self.action_spaces[agent]
+
+    def _observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        high = np.full(len(self.observation_labels), np.inf, dtype=np.float32)
+        low = -high
+        for k, name in enumerate(self.observation_labels):
+            field = name.split(".")[-1]
+            if field in ("phi_e", "theta_e"):
+                low[k], high[k] = -np.pi, np.pi
+            elif field in ("progress", "mask"):
+                low[k], high[k] = 0.0, 1.0
+        return low, high
+
+    # ------------------------------------------------------------------ episode
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None or self._rng is None:
+            self._rng = np.random.default_rng(seed)
+        start = self._initial_state(options or {})
+        self.agents = list(self.possible_agents)
+        self._steps = 0
+        self._last = self.sim.reset([start])
+        obs = self._split_obs(self._last.obs[0])
+        infos = self._infos(self._last)
+        if self.render_mode == "human":
+            self.render()
+        return obs, infos
+
+    def _initial_state(self, options: dict[str, Any]) -> dict[str, np.ndarray]:
+        unknown = set(options) - {"poses", "s", "twists"}
+        if unknown:
+            raise ValueError(f"options: unknown key(s) {sorted(unknown)}; expected 'poses', 's' and/or 'twists'")
+        state = self.sim.initial_state(self._rng)
+        n = self.config.n_robots
+        for key, shape in (("poses", (n, 3)), ("s", (n,)), ("twists", (n, 3))):
+            if key in options:
+                value = np.asarray(options[key], dtype=np.float64)
+                if value.shape != shape or not np.all(np.isfinite(value)):
+                    raise ValueError(f"options[{key!r}]: expected finite values shaped {shape}, got {value.shape}")
+                state[key] = value.copy()
+        if "twists" in state:
+            wheels = self.sim.geometry.wheels_from_twist(state["twists"])
+            if np.max(np.abs(wheels)) > self.config.wheel_speed_limit + 1e-9:
+                raise ValueError("options['twists']: the twists need wheel speeds beyond wheel_speed_limit")
+        return state
+
+    def step(self, actions: dict[str, Any]):
+        if not self.agents:
+            raise RuntimeError("step() called on a finished episode: call reset() first")
+        out = self.sim.step(self._stack_actions(actions)[None])
+        self._last = out
+        self._steps += 1
+        obs = self._split_obs(out.obs[0])
+        rewards = dict(zip(self.possible_agents, out.reward[0].tolist()))
+        term = bool(out.terminated[0])
+        trunc = self._steps >= self.config.max_steps
+        terminations = dict.fromkeys(self.possible_agents, term)
+        truncations = dict.fromkeys(self.possible_agents, trunc)
+        infos = self._infos(out)
+        if term or trunc:
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return obs, rewards, terminations, truncations, infos
+
+    def _stack_actions(self, actions: dict[str, Any]) -> np.ndarray:
+        """Validate the action dict (fast path first) and stack it to ``(N, 4)``."""
+        if not isinstance(actions, dict):
+            raise ValueError(f"actions: expected a dict keyed by agent, got {type(actions).__name__}")
+        if actions.keys() != self._agent_set:
+            missing = sorted(self._agent_set - actions.keys())
+            unknown = sorted(set(actions) - self._agent_set)
+            parts = ([f"missing action for {missing}"] if missing else []) + (
+                [f"unknown agent(s) {unknown}; expected {self.possible_agents}"] if unknown else []
+            )
+            raise ValueError("actions: " + "; ".join(parts))
+        try:
+            stacked = np.array([actions[a] for a in self.possible_agents], dtype=np.float64)
+        except (ValueError, TypeError):
+            stacked = None
+        if stacked is None or stacked.shape != (len(self.possible_agents), ACTION_DIM):
+            for a in self.possible_agents:
+                shape = np.shape(actions[a])
+                if shape != (ACTION_DIM,):
+                    raise ValueError(f"actions[{a!r}]: expected shape ({ACTION_DIM},), got {shape}")
+            raise ValueError("actions: expected numeric arrays of shape (4,)")
+        if not np.isfinite(stacked).all():
+            bad = [a for a, row in zip(self.possible_agents, stacked) if not np.isfinite(row).all()]
+            raise ValueError(f"actions[{bad[0]!r}]: expected finite values, got {np.asarray(actions[bad[0]]).tolist()}")
+        return stacked
+
+    def _split_obs(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        o = obs.astype(np.float32)
+        return dict(zip(self.possible_agents, o))
+
+    def _infos(self, out: StepOutput) -> dict[str, dict[str, Any]]:
+        # literal dicts: this runs every step and is the adapter's largest cost (see benchmarks/)
+        return {
+            a: {
+                "reward_terms": {"state": t[0], "input": t[1], "formation": t[2]},
+                "metrics": {
+                    "formation_error": m[0],
+                    "cross_track_error": m[1],
+                    "heading_error": m[2],
+                    "speed_error": m[3],
+                    "speed": m[4],
+                    "wheel_speeds": w,
+                    "pose": p,
+                },
+            }
+            for a, t, m, w, p in zip(
+                self.possible_agents,
+                out.reward_terms[0].tolist(),
+                out.metrics[0].tolist(),
+                self.sim.wheels[0].copy(),
+                self.sim.pose[0].copy(),
+            )
+        }
+
+    def state(self) -> np.ndarray:
+        """Global state, flattened ``(N * 11,)``: per robot pose, body twist, wheel speeds, s, s_dot."""
+        return self.sim.state()[0].reshape(-1).astype(np.float32)
+
+    # ------------------------------------------------------------------ rendering
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            return None
+        if self._renderer is None:
+            from formation_env.render import Renderer
+
+            self._renderer = Renderer(self.config, human=self.render_mode == "human")
+        return self._renderer.draw(self.sim, self._steps)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+def parallel_env(**kwargs: Any) -> FormationParallelEnv:
+    """Make the PettingZoo parallel env; see :class:`FormationParallelEnv` for the arguments."""
+    return FormationParallelEnv(**kwargs)

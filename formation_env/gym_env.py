@@ -1,0 +1,61 @@
+"""Centralised single-agent Gymnasium view of the formation task (for SB3 and friends)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from formation_env.env import ACTION_DIM, FormationParallelEnv
+
+__all__ = ["FormationGymEnv"]
+
+
+class FormationGymEnv(gym.Env):
+    """One agent controls every robot of a :class:`~formation_env.env.FormationParallelEnv`.
+
+    - Observation: the robots' observations concatenated, ``(N * obs_dim,)`` float32.
+    - Action: the robots' actions concatenated, ``Box(-1, 1, (N * 4,), float32)``.
+    - Reward: the sum of the robots' rewards. ``terminated``/``truncated`` are the robots' (they
+      end together).
+    - Info: ``{"robots": per-robot infos of the parallel env}``.
+
+    Takes the same keyword arguments as the parallel env.
+    """
+
+    metadata = FormationParallelEnv.metadata
+
+    def __init__(self, render_mode: str | None = None, **kwargs: Any):
+        self.parallel = FormationParallelEnv(render_mode=render_mode, **kwargs)
+        self.render_mode = render_mode
+        agents = self.parallel.possible_agents
+        self._agents = agents
+        box = self.parallel.observation_space(agents[0])
+        n = len(agents)
+        self.observation_space = spaces.Box(np.tile(box.low, n), np.tile(box.high, n), dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (n * ACTION_DIM,), dtype=np.float32)
+
+    def _join(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        return np.concatenate([obs[a] for a in self._agents])
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        obs, infos = self.parallel.reset(seed=seed, options=options)
+        return self._join(obs), {"robots": infos}
+
+    def step(self, action: np.ndarray):
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != self.action_space.shape:
+            raise ValueError(f"action: expected shape {self.action_space.shape}, got {a.shape}")
+        rows = a.reshape(len(self._agents), ACTION_DIM)
+        obs, rew, term, trunc, infos = self.parallel.step(dict(zip(self._agents, rows)))
+        reward = float(sum(rew.values()))
+        return self._join(obs), reward, any(term.values()), any(trunc.values()), {"robots": infos}
+
+    def render(self):
+        return self.parallel.render()
+
+    def close(self) -> None:
+        self.parallel.close()
