@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -148,8 +149,9 @@ class FormationParallelEnv(ParallelEnv):
 
     def _initial_state(self, options: dict[str, Any]) -> dict[str, np.ndarray]:
         unknown = set(options) - {"poses", "s", "twists"}
-        if unknown:
-            raise ValueError(f"options: unknown key(s) {sorted(unknown)}; expected 'poses', 's' and/or 'twists'")
+        if unknown:  # a warning, not an error: generic tools (pettingzoo's api test) pass options of their own
+            warnings.warn(f"reset options: ignoring unknown key(s) {sorted(unknown)}; this env reads 'poses', 's' "
+                          "and 'twists'", stacklevel=3)  # fmt: skip
         state = self.sim.initial_state(self._rng)
         n = self.config.n_robots
         for key, shape in (("poses", (n, 3)), ("s", (n,)), ("twists", (n, 3))):

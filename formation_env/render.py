@@ -15,7 +15,12 @@ COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:b
 
 
 def draw_scene(
-    ax: Any, config: FormationConfig, pose: np.ndarray, s: np.ndarray | None = None, title: str | None = None
+    ax: Any,
+    config: FormationConfig,
+    pose: np.ndarray,
+    s: np.ndarray | None = None,
+    title: str | None = None,
+    robots: bool = True,
 ) -> None:
     """Draw one frame on a matplotlib axis.
 
@@ -25,6 +30,7 @@ def draw_scene(
         pose: ``(N, 3)`` robot poses.
         s: ``(N,)`` virtual-vehicle arc lengths; their reference poses are marked with ``x``.
         title: axis title.
+        robots: draw the robots and edges (else only the paths; ``pose`` still sets the view).
     """
     path = config.resolved_path
     pts = path.sample(600)
@@ -39,10 +45,10 @@ def draw_scene(
             ax.plot(off[:, 0], off[:, 1], ":", color="0.6", lw=0.8)
     start = path.position(0.0)
     ax.plot(start[0], start[1], "kx", ms=8)
-    for i, j, _ in config.edges:
+    for i, j, _ in config.edges if robots else ():
         ax.plot(pose[[i, j], 0], pose[[i, j], 1], "-", color="0.35", lw=1.0)
     r = config.wheel_base
-    for i, (x, y, th) in enumerate(pose):
+    for i, (x, y, th) in enumerate(pose if robots else ()):
         color = COLORS[i % len(COLORS)]
         ax.add_patch(_circle((x, y), r, color))
         ax.plot([x, x + 1.6 * r * np.cos(th)], [y, y + 1.6 * r * np.sin(th)], "-", color="k", lw=1.2)
@@ -70,10 +76,7 @@ class Renderer:
     """Draws frames of a running sim; ``human=True`` shows them in a window when one is available."""
 
     def __init__(self, config: FormationConfig, human: bool = False):
-        import matplotlib
-
-        if not human:
-            matplotlib.use("Agg", force=False)
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
 
         self.config = config
@@ -85,6 +88,7 @@ class Renderer:
             self.fig = plt.figure(figsize=(6, 5))
         else:
             self.fig = Figure(figsize=(6, 5), dpi=80)
+            FigureCanvasAgg(self.fig)  # off-screen canvas: no display or pyplot state needed
         self.ax = self.fig.add_subplot(111)
 
     def draw(self, sim: Any, step: int) -> np.ndarray | None:

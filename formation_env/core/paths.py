@@ -347,11 +347,28 @@ def lookup(table, delta, h, n, length, closed, s):
 
 
 @jit
-def closest(table, delta, h, n, length, closed, search_idx, search_xy, px, py):
-    """Arc length of the point of the path closest to ``(px, py)`` (scan, then one Newton step)."""
+def closest(table, delta, h, n, length, closed, search_idx, search_xy, px, py, s_prev=0.0, window=-1.0):
+    """Arc length of the point of the path closest to ``(px, py)``: scan, then one Newton step.
+
+    With ``window > 0`` only samples within ``window`` [m] of arc length of ``s_prev`` are scanned
+    (tracking a previous projection, which keeps it continuous where a path crosses itself);
+    otherwise the whole path is.
+    """
+    count = search_idx.shape[0]
+    spacing = search_idx[1] * h if count > 1 else length
+    if window > 0.0:
+        half = int(window / spacing) + 1
+        centre = int(round(s_prev / spacing))
+        first, last = centre - half, centre + half + 1
+    else:
+        first, last = 0, count
     best = np.inf
     k = 0
-    for m in range(search_idx.shape[0]):
+    for m in range(first, last):
+        if closed:
+            m = m % count
+        elif m < 0 or m >= count:
+            continue
         dx = px - search_xy[0, m]
         dy = py - search_xy[1, m]
         d = dx * dx + dy * dy

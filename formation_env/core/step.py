@@ -15,6 +15,7 @@ from formation_env.core.paths import closest, lookup, wrap_ds, wrap_s
 TWO_PI = 2.0 * np.pi
 N_OWN = 9  # x_e, y_e, phi_e, theta_e, eta, u_r, s_dot, progress, kappa
 N_SLOT = 5  # mask, formation_error, s_dot, rel_x, rel_y
+PROJECTION_WINDOW = 1.0  # [m] arc length scanned around the last projection (a step moves < 0.3 m)
 
 
 @jit
@@ -60,10 +61,11 @@ def observe(
     n_nbr = nbr_idx.shape[1]
     for b in range(n_batch):
         terminated[b] = False
-        for i in range(n):
+        for i in range(n):  # geometric projection, tracked from the last step (global at reset)
             s_proj[b, i] = closest(
-                table, delta, h, n_tab, length, closed, search_idx, search_xy, pose[b, i, 0], pose[b, i, 1]
-            )
+                table, delta, h, n_tab, length, closed, search_idx, search_xy,
+                pose[b, i, 0], pose[b, i, 1], s_proj[b, i], -1.0 if first else PROJECTION_WINDOW,
+            )  # fmt: skip
         for i in range(n):
             x, y, th = pose[b, i, 0], pose[b, i, 1], pose[b, i, 2]
             u, v, omega = twist[b, i, 0], twist[b, i, 1], twist[b, i, 2]

@@ -1,0 +1,71 @@
+"""Figures and files of a run: snapshots over the path, errors and speeds over time, CSV/JSON."""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from formation_env.config import FormationConfig
+from formation_env.render import COLORS, draw_scene
+from formation_env.rollout import METRICS, Episode
+
+
+def _figure(*args: Any, **kwargs: Any) -> Any:
+    from matplotlib.figure import Figure  # no pyplot: works without a display
+
+    return Figure(*args, **kwargs)
+
+
+def overview_figure(config: FormationConfig, ep: Episode, times: Sequence[float], path: Path) -> Path:
+    """Snapshots of the formation at ``times`` over the path, and the error and speed histories."""
+    fig = _figure(figsize=(13, 4.2), dpi=110, layout="constrained")
+    ax_map, ax_err, ax_speed = fig.subplots(1, 3, width_ratios=[1.2, 1, 1])
+    t = ep.time
+    draw_scene(ax_map, config, ep.pose.reshape(-1, 3), title="formation snapshots", robots=False)
+    for when in times:
+        k = min(int(round(when / ep.dt)), len(t) - 1)
+        pose = ep.pose[k]
+        for i, j, _ in config.edges:
+            ax_map.plot(pose[[i, j], 0], pose[[i, j], 1], "-", color="0.35", lw=1.0)
+        for i, (x, y, th) in enumerate(pose):
+            ax_map.plot(x, y, "o", color=COLORS[i % len(COLORS)], ms=7, mec="k")
+            ax_map.plot([x, x + 0.25 * np.cos(th)], [y, y + 0.25 * np.sin(th)], "k-", lw=1)
+        ax_map.annotate(f"{t[k]:.1f} s", pose[:, :2].mean(axis=0), fontsize=8, ha="center",
+                        xytext=(0, 12), textcoords="offset points")  # fmt: skip
+    for i in range(ep.pose.shape[1]):
+        color = COLORS[i % len(COLORS)]
+        ax_err.plot(t, ep.metrics["formation_error"][:, i], "-", color=color, label=f"R{i + 1} formation")
+        ax_err.plot(t, ep.metrics["cross_track_error"][:, i], "--", color=color, label=f"R{i + 1} cross-track")
+        ax_speed.plot(t, ep.metrics["speed"][:, i], "-", color=color, label=f"R{i + 1} u_f")
+    ax_err.set_yscale("symlog", linthresh=1e-2)
+    ax_err.axhline(0.05, color="0.5", lw=0.8, ls=":")
+    ax_err.set(xlabel="t [s]", ylabel="error [m]", title="formation and cross-track errors")
+    ax_err.legend(fontsize=6, ncol=2)
+    ax_speed.axhline(config.speed, color="0.5", lw=0.8, ls=":", label="u_o")
+    ax_speed.set(xlabel="t [s]", ylabel="speed [m/s]", title="forward speeds (outer fast, inner slow)")
+    ax_speed.legend(fontsize=7)
+    fig.savefig(path)
+    return path
+
+
+def write_steps_csv(ep: Episode, path: Path) -> Path:
+    """One row per step and robot: time, pose, virtual vehicle, metrics, reward."""
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t", "robot", "x", "y", "theta", "s", *METRICS, "reward"])
+        for k, t in enumerate(ep.time):
+            for i in range(ep.pose.shape[1]):
+                reward = ep.reward[k - 1, i] if k > 0 else 0.0
+                w.writerow([f"{t:.3f}", i, *np.round(ep.pose[k, i], 6), round(float(ep.s[k, i]), 6),
+                            *(round(float(ep.metrics[m][k, i]), 6) for m in METRICS), round(float(reward), 8)])  # fmt: skip
+    return path
+
+
+def write_json(data: dict[str, Any], path: Path) -> Path:
+    path.write_text(json.dumps(data, indent=2, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
+    return path

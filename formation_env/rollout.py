@@ -1,0 +1,108 @@
+"""Run a policy through an episode and summarise it (shared by the CLI, tests and benchmarks)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from formation_env.env import FormationParallelEnv
+
+METRICS = ("formation_error", "cross_track_error", "heading_error", "speed_error", "speed")
+
+
+@dataclass
+class Episode:
+    """Per-step records of one episode, arrays shaped ``(T + 1, N, ...)`` (T steps plus the reset)."""
+
+    dt: float
+    pose: np.ndarray  # (T+1, N, 3)
+    s: np.ndarray  # (T+1, N) virtual vehicles
+    metrics: dict[str, np.ndarray]  # name -> (T+1, N)
+    reward: np.ndarray  # (T, N)
+    wheel_speeds: np.ndarray  # (T+1, N, 3)
+    terminated: bool
+    wheel_speed_limit: float  # [m/s] for the saturation figure
+    act_seconds: list[float] = field(default_factory=list)  # time spent in policy.act per step
+
+    @property
+    def time(self) -> np.ndarray:
+        return np.arange(len(self.pose)) * self.dt
+
+    def formation_time(self, tol: float = 0.05) -> float | None:
+        """First time after which every robot's formation and cross-track errors stay below ``tol``."""
+        ok = (self.metrics["formation_error"] < tol) & (self.metrics["cross_track_error"] < tol)
+        bad = np.flatnonzero(~ok.all(axis=1))
+        if len(bad) == 0:
+            return 0.0
+        if bad[-1] == len(ok) - 1:
+            return None
+        return round(float((bad[-1] + 1) * self.dt), 6)
+
+    def summary(self, settle: float = 10.0) -> dict[str, Any]:
+        """Episode return, RMS and max errors after ``settle`` seconds, saturation, timing."""
+        k = min(int(round(settle / self.dt)), len(self.pose) - 1)
+        out: dict[str, Any] = {
+            "steps": int(len(self.reward)),
+            "terminated": bool(self.terminated),
+            "return": float(self.reward.sum(axis=0).mean()),
+            "formation_time_s": self.formation_time(),
+        }
+        for name in ("formation_error", "cross_track_error", "heading_error", "speed_error"):
+            tail = self.metrics[name][k:]
+            out[f"{name}_rms"] = float(np.sqrt(np.mean(tail**2)))
+            out[f"{name}_max"] = float(tail.max())
+        out["wheel_saturation"] = float(np.mean(np.abs(self.wheel_speeds[1:]) > 0.999 * self.wheel_speed_limit))
+        out["mean_speed_per_robot"] = self.metrics["speed"][k:].mean(axis=0).round(4).tolist()
+        if self.act_seconds:
+            out["act_ms_median"] = 1e3 * float(np.median(self.act_seconds))
+        return out
+
+
+def run_episode(
+    env: FormationParallelEnv, policy: Any, seed: int | None = None, options: dict | None = None, progress: Any = None
+) -> Episode:
+    """Roll ``policy`` (``reset``/``act``) through one episode of ``env``."""
+    obs, infos = env.reset(seed=seed, options=options)
+    policy.reset(seed=seed)
+    agents = list(env.possible_agents)
+
+    def record(infos: dict) -> None:
+        poses.append([infos[a]["metrics"]["pose"] for a in agents])
+        wheels.append([infos[a]["metrics"]["wheel_speeds"] for a in agents])
+        for name in METRICS:
+            metrics[name].append([infos[a]["metrics"][name] for a in agents])
+        s.append(env.sim.s[0].copy())
+
+    poses: list = []
+    wheels: list = []
+    s: list = []
+    metrics: dict[str, list] = {name: [] for name in METRICS}
+    rewards: list = []
+    act_seconds: list[float] = []
+    record(infos)
+    terminated = False
+    while env.agents:
+        start = time.perf_counter()
+        actions = policy.act(obs)
+        act_seconds.append(time.perf_counter() - start)
+        obs, rew, term, _trunc, infos = env.step(actions)
+        rewards.append([rew[a] for a in agents])
+        terminated = terminated or any(term.values())
+        record(infos)
+        if progress is not None:
+            progress.update(1)
+    ep = Episode(
+        dt=env.config.dt,
+        pose=np.asarray(poses),
+        s=np.asarray(s),
+        metrics={k: np.asarray(v) for k, v in metrics.items()},
+        reward=np.asarray(rewards).reshape(-1, len(agents)),
+        wheel_speeds=np.asarray(wheels),
+        terminated=terminated,
+        wheel_speed_limit=env.config.wheel_speed_limit,
+        act_seconds=act_seconds,
+    )
+    return ep

@@ -1,0 +1,32 @@
+"""Command-line smoke runs with tiny budgets, and the CI script running the README's test command."""
+
+import json
+import re
+from pathlib import Path
+
+from formation_env.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_demo_writes_figure_csv_and_json(tmp_path, capsys):
+    assert main(["demo", "--steps", "30", "--out", str(tmp_path)]) == 0
+    printed = capsys.readouterr().out
+    assert "formation_error" in printed and "wrote" in printed
+    data = json.loads((tmp_path / "metrics.json").read_text())
+    assert data["summary"]["steps"] == 30
+    assert (tmp_path / "overview.png").stat().st_size > 10_000
+    rows = (tmp_path / "steps.csv").read_text().splitlines()
+    assert len(rows) == 1 + 31 * 3  # header, then (reset + 30 steps) x 3 robots
+
+
+def test_bad_cli_input_is_one_readable_line(tmp_path, capsys):
+    assert main(["demo", "--steps", "0", "--out", str(tmp_path)]) == 2
+    assert "max_steps: expected a positive integer" in capsys.readouterr().err
+
+
+def test_ci_runs_the_readme_test_command_verbatim():
+    readme = (ROOT / "README.md").read_text()
+    commands = re.findall(r"```bash\n(.*?)\n```", readme, flags=re.S)
+    test_cmd = next(c for c in commands if "pytest" in c)
+    assert test_cmd in (ROOT / ".ci" / "run").read_text()

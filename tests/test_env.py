@@ -1,0 +1,224 @@
+"""The PettingZoo env and the Gymnasium view: ecosystem checkers, determinism, validation, episode ends."""
+
+import gymnasium
+import numpy as np
+import pettingzoo
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pettingzoo.test import parallel_api_test, parallel_seed_test
+
+import formation_env
+from formation_env import ENV_ID, FormationParallelEnv, parallel_env
+
+
+def random_actions(env, rng):
+    return {a: rng.uniform(-1, 1, 4).astype(np.float32) for a in env.agents}
+
+
+def test_pettingzoo_api_and_seed_tests():
+    parallel_api_test(parallel_env(), num_cycles=300)
+    parallel_api_test(parallel_env(scenario="circle-square", max_steps=50), num_cycles=100)
+    parallel_seed_test(lambda: parallel_env(), num_cycles=100)
+
+
+def test_registries_give_both_views():
+    par = pettingzoo.make("parallel", ENV_ID)
+    assert isinstance(par, FormationParallelEnv)
+    assert par.possible_agents == ["robot_0", "robot_1", "robot_2"]
+    small = pettingzoo.make("parallel", ENV_ID, n_robots=2, max_cycles=7)
+    assert small.config.max_steps == 7 and small.config.n_robots == 2
+    env = gymnasium.make(ENV_ID)
+    assert env.observation_space.shape == (3 * len(par.observation_labels),)
+    assert env.action_space.shape == (12,)
+    env.close()
+
+
+def test_gymnasium_and_sb3_checkers():
+    gym_check_env(gymnasium.make(ENV_ID).unwrapped, skip_render_check=True)
+    gym_check_env(formation_env.FormationGymEnv(scenario="line-triangle"), skip_render_check=True)
+    sb3 = pytest.importorskip("stable_baselines3.common.env_checker")
+    sb3.check_env(formation_env.FormationGymEnv(), warn=True)
+
+
+def rollout(seed, steps=200, **kwargs):
+    env = parallel_env(max_steps=steps, **kwargs)
+    rng = np.random.default_rng(123)
+    obs, _ = env.reset(seed=seed)
+    frames = [np.concatenate([obs[a] for a in env.possible_agents])]
+    states = [env.state()]
+    while env.agents:
+        obs, rew, *_ = env.step({a: 0.3 * rng.uniform(-1, 1, 4) + [0, 0, 0, 0] for a in env.agents})
+        frames.append(np.concatenate([obs[a] for a in env.possible_agents] + [list(rew.values())]))
+        states.append(env.state())
+    return np.concatenate([np.concatenate(frames), np.concatenate(states)])
+
+
+def test_same_seed_same_episode_bit_for_bit():
+    a, b = rollout(seed=7), rollout(seed=7)
+    assert a.shape == b.shape and a.shape[0] > 1000
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a[:200], rollout(seed=8)[:200])
+
+
+def test_observation_matches_labels_bounds_and_reward_terms():
+    env = parallel_env()
+    obs, infos = env.reset(seed=0)
+    space = env.observation_space("robot_0")
+    assert space.shape == (len(env.observation_labels),) == obs["robot_0"].shape
+    rng = np.random.default_rng(0)
+    for _ in range(150):
+        if not env.agents:
+            obs, infos = env.reset()
+        obs, rew, term, trunc, infos = env.step(random_actions(env, rng))
+        for a in obs:
+            assert space.contains(obs[a]), a
+            terms = infos[a]["reward_terms"]
+            assert set(terms) == {"state", "input", "formation"}
+            assert min(terms.values()) >= 0
+            assert rew[a] == pytest.approx(-sum(terms.values()))
+            m = infos[a]["metrics"]
+            assert set(m) == {"formation_error", "cross_track_error", "heading_error", "speed_error", "speed",
+                              "wheel_speeds", "pose"}  # fmt: skip
+            assert np.all(np.abs(m["wheel_speeds"]) <= 1.9 + 1e-12)
+
+
+def test_reward_is_the_stage_cost_of_eq_10():
+    env = parallel_env(edges=((0, 1, -0.4), (1, 2, -0.4)))
+    s = np.array([1.0, 0.5, 0.3])  # e_01 = 0.1, e_12 = -0.2
+    ref = formation_env.config.FormationConfig().resolved_path.evaluate(s)
+    q = np.array([-0.4, 0.4, -0.4])
+    poses = np.stack([ref[:, 0] - q * np.sin(ref[:, 2]), ref[:, 1] + q * np.cos(ref[:, 2]), ref[:, 2]], axis=1)
+    env.reset(options={"poses": poses, "s": s})
+    obs, _, _, _, infos = env.step({a: np.array([0, 0, 0, -1.0]) for a in env.agents})  # stand still
+    # robot 1 has both edges: W (0.1^2 + 0.2^2) dt
+    assert infos["robot_1"]["reward_terms"]["formation"] == pytest.approx(0.05 * (0.01 + 0.04) * 0.12, rel=1e-6)
+    assert infos["robot_0"]["reward_terms"]["formation"] == pytest.approx(0.05 * 0.01 * 0.12, rel=1e-6)
+    # at rest on the reference: only eta = -u_r is non-zero in the state part
+    u_r = obs["robot_0"][5]
+    assert infos["robot_0"]["reward_terms"]["state"] == pytest.approx(0.05 * u_r**2 * 0.12, rel=1e-5)
+
+
+def test_progress_stays_bounded_over_many_laps():
+    env = parallel_env(max_steps=2000, speed=1.0, max_tracking_error=1e6)
+    env.reset(seed=0)
+    stay = {a: np.array([0, 0, 0, 1.0]) for a in env.agents}  # virtual vehicles at 2 m/s, robots idle
+    for _ in range(2000):
+        obs, *_ = env.step(stay)
+        assert 0.0 <= obs["robot_0"][7] < 1.0
+    assert env.sim.s.max() < env.sim.path.length
+
+
+def test_termination_when_a_robot_strays_and_truncation_at_max_steps():
+    env = parallel_env(max_tracking_error=0.5, max_steps=5)
+    start = env.sim.initial_state(np.random.default_rng(0))
+    start["poses"][1, :2] += 0.6
+    env.reset(options=start)
+    obs, rew, term, trunc, _ = env.step({a: np.zeros(4) for a in env.agents})
+    assert all(term.values()) and not any(trunc.values()) and env.agents == []
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step({})
+    env.reset(seed=0)
+    for _ in range(5):
+        _, _, term, trunc, _ = env.step({a: np.zeros(4) for a in env.agents})
+    assert all(trunc.values()) and not any(term.values()) and env.agents == []
+
+
+def test_reset_options_set_the_state_exactly():
+    env = parallel_env()
+    poses = np.array([[0.0, 0.0, 0.1], [0.5, 0.2, -0.3], [1.0, -0.5, 2.0]])
+    env.reset(options={"poses": poses, "s": [0.0, 0.1, 0.2]})
+    np.testing.assert_allclose(env.state().reshape(3, 11)[:, :3], poses, atol=1e-6)
+    np.testing.assert_allclose(env.sim.s[0], [0.0, 0.1, 0.2])
+
+
+@settings(max_examples=25, deadline=None)
+@given(scale=st.floats(0.0, 100.0), seed=st.integers(0, 10_000))
+def test_wheel_limits_hold_for_any_action(scale, seed):
+    env = parallel_env()
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    _, _, _, _, infos = env.step({a: scale * rng.normal(size=4) for a in env.agents})
+    for a in env.possible_agents:
+        assert np.max(np.abs(infos[a]["metrics"]["wheel_speeds"])) <= 1.9
+
+
+@pytest.mark.parametrize(
+    "actions, match",
+    [
+        ({"robot_0": np.zeros(4), "robot_1": np.zeros(4)}, r"missing action for \['robot_2'\]"),
+        ({"robot_0": np.zeros(4), "robot_1": np.zeros(4), "robot_2": np.zeros(4), "robot_9": np.zeros(4)}, "unknown"),
+        (
+            {"robot_0": np.zeros(4), "robot_1": np.zeros(3), "robot_2": np.zeros(4)},
+            r"actions\['robot_1'\]: expected shape",
+        ),
+        (
+            {"robot_0": np.zeros(4), "robot_1": np.zeros(4), "robot_2": [0, np.nan, 0, 0]},
+            r"actions\['robot_2'\]: expected finite",
+        ),
+        ({"robot_0": np.full(4, np.inf), "robot_1": np.zeros(4), "robot_2": np.zeros(4)}, r"actions\['robot_0'\]"),
+        ([np.zeros(4)] * 3, "expected a dict"),
+    ],
+)
+def test_bad_actions_raise_and_leave_the_state_alone(actions, match):
+    env = parallel_env()
+    env.reset(seed=0)
+    before = env.state().copy()
+    with pytest.raises(ValueError, match=match):
+        env.step(actions)
+    assert np.array_equal(env.state(), before)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"dt": 0.0}, "dt: expected a positive"),
+        ({"dt": -0.1}, "dt"),
+        ({"offsets": (0.1, 0.2)}, "offsets: expected 3 values"),
+        ({"edges": ((0, 1, -0.4),)}, "not connected"),
+        ({"edges": ((0, 1, -0.4), (1, 5, 0.1))}, "outside"),
+        ({"edges": ((0, 1, -0.4), (1, 2, -0.4), (0, 2, 0.0))}, "inconsistent"),
+        ({"offsets": (-0.4, 0.9, -0.4)}, "centre of curvature"),
+        ({"n_robots": 0}, "n_robots"),
+        ({"speed": float("nan")}, "speed"),
+        ({"max_steps": 0}, "max_steps"),
+        ({"path": "spiral"}, "path: expected one of"),
+        ({"scenario": "nope"}, "scenario: expected one of"),
+        ({"wheels": 3}, r"unknown keyword argument\(s\) \['wheels'\]"),
+        ({"render_mode": "ascii"}, "render_mode"),
+        ({"state_weights": (1, 2)}, "state_weights: expected 5 values"),
+    ],
+)
+def test_bad_configurations_fail_at_construction(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        parallel_env(**kwargs)
+
+
+def test_bad_reset_options():
+    env = parallel_env()
+    with pytest.raises(ValueError, match=r"options\['poses'\]"):
+        env.reset(options={"poses": np.zeros((2, 3))})
+    with pytest.warns(UserWarning, match="ignoring unknown key"):
+        env.reset(options={"pose": np.zeros((3, 3))})
+
+
+def test_custom_paths_and_sizes():
+    from formation_env.paths import Waypoints
+
+    square = Waypoints([[0, 0], [4, 0], [4, 4], [0, 4]], closed=True)
+    env = parallel_env(path=square, n_robots=5)
+    assert len(env.possible_agents) == 5 and env.config.offsets == (-0.4, 0.4, -0.4, 0.4, -0.4)
+    obs, _ = env.reset(seed=0)
+    env.step({a: np.zeros(4) for a in env.agents})
+
+
+def test_rgb_render_without_a_display():
+    env = parallel_env(render_mode="rgb_array")
+    env.reset(seed=0)
+    env.step({a: np.zeros(4) for a in env.agents})
+    frame = env.render()
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+    assert frame.std() > 10  # something was drawn
+    env.close()
+    assert parallel_env().render() is None

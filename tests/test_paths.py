@@ -1,0 +1,92 @@
+"""Analytic checks of the arc-length paths: length, curvature, heading, projection."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from formation_env.paths import Circle, Ellipse, FigureEight, Line, Waypoints, make_path
+
+
+def test_circle_is_exact():
+    c = Circle(2.0, center=(1.0, -1.0))
+    assert c.length == pytest.approx(4 * np.pi, rel=1e-9)
+    s = np.linspace(0, c.length, 37)[:-1]
+    row = c.evaluate(s)
+    np.testing.assert_allclose(row[:, 3], 0.5, atol=1e-9)  # kappa = 1 / R
+    ang = s / 2.0
+    np.testing.assert_allclose(row[:, 0], 1.0 + 2.0 * np.cos(ang), atol=1e-6)
+    np.testing.assert_allclose(row[:, 1], -1.0 + 2.0 * np.sin(ang), atol=1e-6)
+    np.testing.assert_allclose(np.mod(row[:, 2] - ang - np.pi / 2 + np.pi, 2 * np.pi) - np.pi, 0.0, atol=1e-6)
+
+
+def test_paper_ellipse_length_and_curvature_extremes():
+    e = make_path("ellipse")
+    a, b = 1.5, 1.0
+    h = ((a - b) / (a + b)) ** 2
+    ramanujan = np.pi * (a + b) * (1 + 3 * h / (10 + np.sqrt(4 - 3 * h)))  # error ~1e-11 for this ratio
+    assert e.length == pytest.approx(ramanujan, rel=1e-8)
+    assert e.max_curvature == pytest.approx(a / b**2, rel=1e-6)  # at the ends of the major axis
+    assert e.min_curvature == pytest.approx(b / a**2, rel=1e-5)
+    start = e.evaluate(0.0)
+    rot = np.pi / 6
+    np.testing.assert_allclose(start[:2], [1.5 * np.cos(rot), 1.5 * np.sin(rot)], atol=1e-9)
+    assert start[2] == pytest.approx(rot + np.pi / 2)  # counter-clockwise
+
+
+def test_line_clamps_and_closed_paths_wrap():
+    line = Line(10.0, start=(1.0, 2.0), heading=np.pi / 2)
+    np.testing.assert_allclose(line.evaluate(np.array([-1.0, 4.0, 12.0]))[:, :2], [[1, 2], [1, 6], [1, 12]], atol=1e-9)
+    assert not line.closed
+    e = Ellipse(1.5, 1.0)
+    np.testing.assert_allclose(e.evaluate(e.length + 0.3)[:2], e.evaluate(0.3)[:2], atol=1e-9)
+    assert e.wrap_difference(e.length - 0.1) == pytest.approx(-0.1)
+
+
+def test_waypoints_pass_through_points_and_close_smoothly():
+    pts = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 3.0], [0.0, 3.0]])
+    w = Waypoints(pts, closed=True)
+    for p in pts:
+        s = w.project(p)
+        np.testing.assert_allclose(w.position(s), p, atol=1e-4)
+    # periodic spline: position and tangent continuous across s = 0
+    np.testing.assert_allclose(w.evaluate(1e-6)[:2], w.evaluate(w.length - 1e-6)[:2], atol=1e-5)
+    turn = w.evaluate(w.length - 1e-6)[2] - w.evaluate(1e-6)[2]
+    assert np.mod(turn + np.pi, 2 * np.pi) - np.pi == pytest.approx(0, abs=1e-3)
+    assert turn == pytest.approx(2 * np.pi, abs=1e-3)  # one full counter-clockwise turn
+    open_path = Waypoints(pts, closed=False)
+    assert not open_path.closed and open_path.length < w.length
+
+
+def test_figure_eight_curvature_changes_sign():
+    f = FigureEight()
+    assert f.min_curvature < 0 < f.max_curvature
+
+
+@settings(max_examples=60, deadline=None)
+@given(s=st.floats(0.0, 7.9), d=st.floats(-0.3, 0.3))
+def test_projection_recovers_arc_length(s, d):
+    e = make_path("ellipse")
+    row = e.evaluate(s)
+    p = row[:2] + d * np.array([-np.sin(row[2]), np.cos(row[2])])  # d along the left normal
+    s_hat = e.project(p)
+    assert abs(e.wrap_difference(s_hat - s)) < 1e-4
+    along, lateral = e.frenet(s_hat, p)
+    assert abs(along) < 1e-4 and lateral == pytest.approx(d, abs=1e-4)
+
+
+@pytest.mark.parametrize(
+    "make, match",
+    [
+        (lambda: Ellipse(-1.0, 1.0), "semi-axes"),
+        (lambda: Circle(0.0), "radius"),
+        (lambda: Line(-2.0), "length"),
+        (lambda: Waypoints([[0, 0]]), "at least 2"),
+        (lambda: Waypoints([[0, 0], [0, 0], [1, 1]]), "distinct"),
+        (lambda: Waypoints(np.zeros((3, 3))), r"shaped \(k, 2\)"),
+        (lambda: make_path("spiral"), "expected one of"),
+    ],
+)
+def test_bad_paths_are_refused(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
