@@ -2,5 +2,6 @@
 
 from controllers.base import Policy
 from controllers.feedback import FeedbackGains, FeedbackPolicy
+from controllers.nmpc import DistributedNMPC, Network, Weights
 
-__all__ = ["Policy", "FeedbackGains", "FeedbackPolicy"]
+__all__ = ["Policy", "FeedbackGains", "FeedbackPolicy", "DistributedNMPC", "Network", "Weights"]

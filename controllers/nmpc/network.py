@@ -1,0 +1,90 @@
+"""The communication network of Algorithm 1, step 1c: robots exchange assumed trajectories.
+
+A separate, seeded component so that communication effects live here and not in the solver. By
+default delivery is perfect and immediate, as in the paper; ``delay`` (whole control periods)
+and ``loss`` (probability per message) model the paper's future work. A receiver always gets
+the newest message that has arrived, stamped with the step it starts at, so a stale trajectory
+can be shifted onto the current time grid (:func:`align`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Message:
+    """An assumed trajectory ``s_hat`` sampled every ``dt`` from control step ``start`` on."""
+
+    sender: int
+    start: int
+    s_hat: np.ndarray  # (H + 1,) arc lengths [m]
+
+
+class Network:
+    """Neighbour-to-neighbour delivery over the formation graph.
+
+    Args:
+        neighbours: ``neighbours[i]`` lists robot ``i``'s neighbours.
+        delay: control periods between sending and delivery.
+        loss: probability that a message is dropped.
+        seed: seed of the loss process.
+    """
+
+    def __init__(self, neighbours: list[list[int]] | tuple, delay: int = 0, loss: float = 0.0, seed: int | None = None):
+        if not (isinstance(delay, int) and delay >= 0):
+            raise ValueError(f"delay: expected a non-negative integer number of control periods, got {delay!r}")
+        if not 0.0 <= loss < 1.0:
+            raise ValueError(f"loss: expected a probability in [0, 1), got {loss!r}")
+        self.neighbours = [list(n) for n in neighbours]
+        self.delay, self.loss = delay, loss
+        self.reset(seed)
+
+    def reset(self, seed: int | None = None) -> None:
+        self._rng = np.random.default_rng(seed)
+        self._in_flight: list[tuple[int, int, Message]] = []  # (deliver_at, receiver, message)
+        self._inbox: list[dict[int, Message]] = [{} for _ in self.neighbours]
+        self.sent = 0
+        self.dropped = 0
+
+    def send(self, message: Message, now: int) -> None:
+        """Broadcast ``message`` from its sender to each of its neighbours."""
+        for j in self.neighbours[message.sender]:
+            self.sent += 1
+            if self.loss and self._rng.random() < self.loss:
+                self.dropped += 1
+                continue
+            self._in_flight.append((now + self.delay, j, message))
+
+    def deliver(self, now: int) -> None:
+        """Move every message due by ``now`` into its receiver's inbox (newest wins)."""
+        keep = []
+        for due, j, msg in self._in_flight:
+            if due <= now:
+                old = self._inbox[j].get(msg.sender)
+                if old is None or msg.start >= old.start:
+                    self._inbox[j][msg.sender] = msg
+            else:
+                keep.append((due, j, msg))
+        self._in_flight = keep
+
+    def inbox(self, receiver: int) -> dict[int, Message]:
+        """The newest message received from each neighbour so far."""
+        return self._inbox[receiver]
+
+
+def align(message: Message, now: int, horizon: int, step: float) -> np.ndarray:
+    """The part of ``message`` from step ``now`` on, ``horizon + 1`` samples.
+
+    A stale message is extended at its last rate (or ``step`` [m per period] if it has one sample).
+    """
+    shift = now - message.start
+    s = message.s_hat
+    out = s[shift : shift + horizon + 1] if shift < len(s) else s[-1:]
+    if len(out) < horizon + 1:
+        rate = (s[-1] - s[-2]) if len(s) > 1 else step
+        extra = out[-1] + rate * np.arange(1, horizon + 2 - len(out))
+        out = np.concatenate([out, extra])
+    return out

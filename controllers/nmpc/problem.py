@@ -1,0 +1,200 @@
+"""One robot's optimal control problem (11), built once as a parametric NLP and re-solved.
+
+Decision variables (multiple shooting): states ``Z = (x_e, y_e, phi_e, theta_e, eta, s)`` at the
+``H + 1`` nodes and inputs ``U = (u_1..u_4)`` on the ``H`` intervals of length ``dt``. Parameters:
+the robot's offset and speed, the linearised curvature at each node, its own assumed trajectory
+``s_hat_i`` and, per neighbour slot, a mask, ``p_ij`` and the assumed trajectory ``s_hat_j``.
+
+- cost: eq. (10) integrated by the rectangle rule (inputs on intervals 0..H-1, states and the
+  coupling term at nodes 1..H), the terminal penalty (12), and the terminal region (15) as a soft
+  constraint ``rho_T max(0, g_15)^2`` (the paper enforces its terminal constraints softly);
+- constraints: the RK4 dynamics, wheel limits through eq. (6) at every interval, the virtual
+  vehicle's speed within ``[0, s_dot_max]``, and the compatibility constraint
+  ``|s_k - s_hat_i,k| <= dt^2 kappa`` (its bounds are opened on the first update).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from controllers.nmpc.model import NU, NX, Discretisation, body_motion
+
+SOLVERS = ("ipopt", "sqp")
+
+
+@dataclass(frozen=True)
+class Weights:
+    """The paper's Sec. IV parameters (weights of eq. (10), (12), gains K of Sec. III-A)."""
+
+    Q: tuple[float, ...] = (0.05, 0.05, 1e-4, 1e-4, 0.05)
+    R: tuple[float, ...] = (1e-5, 1e-5, 1e-5, 5e-6)
+    P: tuple[float, ...] = (0.12, 0.12, 0.02, 0.02, 0.12)
+    K: tuple[float, ...] = (0.5, 0.5, 0.5, 0.5)
+    W: float = 0.05
+    kappa: float = 10.0  # compatibility constant: |s - s_hat| <= dt^2 kappa
+    terminal_region_weight: float = 100.0  # rho_T of the soft terminal region (15)
+
+
+@dataclass
+class Solution:
+    """What one solve returns (or the fallback that replaced it)."""
+
+    z: np.ndarray  # (NX, H + 1)
+    u: np.ndarray  # (NU, H)
+    success: bool
+    iterations: int
+    seconds: float
+    status: str = ""
+    lam: tuple = field(default=(), repr=False)  # multipliers for the next warm start
+
+
+class LocalProblem:
+    """Problem (11) for robots with ``n_slots`` neighbour slots.
+
+    Robots whose problems share a structure (same horizon, weights and number of neighbour slots)
+    can share one instance: it holds no per-robot state, the caller passes warm starts.
+
+    The objective is multiplied by ``COST_SCALE``: the paper's weights make it ~1e-4 with Hessian
+    entries down to ~1e-6, which the SQP's convexification and tolerances treat as noise.
+
+    Args:
+        horizon: number of intervals H (Tp = Tc = H dt; the paper's is 3).
+        n_slots: neighbour slots (the robot's degree).
+        dt: control period [s].
+        weights: cost weights and constants.
+        wheel_matrix: the 3x3 matrix of eq. (6).
+        wheel_limit: [m/s].
+        s_dot_max: top virtual-vehicle speed [m/s].
+        w_T: lambda_max of the weighted Laplacian, for (15).
+        solver: ``"ipopt"`` (the default, robust) or ``"sqp"`` (CasADi sqpmethod with qpOASES: faster,
+            but it fails to converge more often).
+        max_iter: iteration cap of the solver.
+        rk4_steps: RK4 sub-steps per interval.
+    """
+
+    COST_SCALE = 1e3
+
+    def __init__(self, horizon: int, n_slots: int, dt: float, weights: Weights, wheel_matrix: np.ndarray,
+                 wheel_limit: float, s_dot_max: float, w_T: float, solver: str = "sqp", max_iter: int = 50,
+                 rk4_steps: int = 1):  # fmt: skip
+        if solver not in SOLVERS:
+            raise ValueError(f"solver: expected one of {SOLVERS}, got {solver!r}")
+        if not (isinstance(horizon, int) and horizon >= 1):
+            raise ValueError(f"horizon: expected a positive integer number of intervals, got {horizon!r}")
+        self.horizon, self.n_slots, self.dt, self.weights = horizon, n_slots, dt, weights
+        self.wheel_limit, self.s_dot_max = wheel_limit, s_dot_max
+        self.solver_name = solver
+        H, D = horizon, n_slots
+        F = Discretisation(dt, rk4_steps).function()
+        Z, U = ca.SX.sym("Z", NX, H + 1), ca.SX.sym("U", NU, H)
+        q, u_o = ca.SX.sym("q"), ca.SX.sym("u_o")
+        KL = ca.SX.sym("kappa_lin", 3, H + 1)
+        s_own = ca.SX.sym("s_hat_i", H + 1)
+        mask, p_ij, S_nb = ca.SX.sym("mask", D), ca.SX.sym("p", D), ca.SX.sym("s_hat_j", H + 1, D)
+        Qm, Rm, Pm = (ca.diag(ca.DM(w)) for w in (weights.Q, weights.R, weights.P))
+        M = ca.DM(wheel_matrix)
+
+        # stage-wise ordering (z_0, u_0, z_1, ..., z_H; each stage's constraints together), the
+        # layout structure-exploiting solvers (FATROP) detect
+        cost = 0
+        g, lbg, ubg, compat_rows = [], [], [], []
+        for k in range(H + 1):
+            zk = Z[:, k]
+            if k > 0:  # states and the coupling term of eq. (10) over the assumed s_hat_j, nodes 1..H
+                cost += dt * ca.bilin(Qm, zk[:5], zk[:5])
+                cost += dt * weights.W * ca.sumsqr(mask * (zk[5] - S_nb[k, :].T + p_ij))
+            if k == H:
+                break
+            uk = U[:, k]
+            cost += dt * ca.bilin(Rm, uk, uk)
+            tu, tv, tw = body_motion(zk, uk, KL[:, k], q, u_o)
+            kap = KL[0, k] + KL[1, k] * (zk[5] - KL[2, k])
+            s_dot = ((zk[4] + u_o * (1 - q * kap)) * ca.cos(zk[2]) - uk[0]) / (1 - q * kap)
+            g += [Z[:, k + 1] - F(zk, uk, KL[:, k], q, u_o), M @ ca.vertcat(tu, tv, tw), s_dot]  # dynamics, eq. (6)
+            lbg += [np.zeros(NX), np.full(3, -wheel_limit), [0.0]]
+            ubg += [np.zeros(NX), np.full(3, wheel_limit), [s_dot_max]]
+            if k > 0:
+                compat_rows.append(sum(len(b) for b in lbg))
+                g.append(zk[5] - s_own[k])
+                lbg.append([-np.inf])
+                ubg.append([np.inf])
+        zN = Z[:, H]
+        compat_rows.append(sum(len(b) for b in lbg))
+        g.append(zN[5] - s_own[H])
+        lbg.append([-np.inf])
+        ubg.append([np.inf])
+        cost += 0.5 * ca.bilin(Pm, zN[:5], zN[:5])  # eq. (12)
+        kapN = KL[0, H] + KL[1, H] * (zN[5] - KL[2, H])
+        n_nb = ca.fmax(ca.sum1(mask), 1.0)
+        s_c = ca.sum1(mask * (S_nb[H, :].T - p_ij)) / n_nb  # where the neighbours' plans put robot i
+        g15 = (w_T * (zN[5] - s_c) ** 2 * (ca.sum1(mask) > 0)
+               + weights.P[1] * zN[1] * (zN[4] + u_o * (1 - q * kapN)) * ca.sin(zN[2]) + weights.Q[1] * zN[1] ** 2)  # fmt: skip
+        cost += weights.terminal_region_weight * ca.fmax(g15, 0.0) ** 2  # (15), soft
+        cost = cost * self.COST_SCALE
+
+        w = ca.vertcat(*[ca.vertcat(Z[:, k], U[:, k]) for k in range(H)], Z[:, H])
+        p = ca.vertcat(q, u_o, ca.vec(KL), s_own, mask, p_ij, ca.vec(S_nb))
+        g = ca.vertcat(*g)
+        self.n_w, self.n_p, self.n_g = w.numel(), p.numel(), g.numel()
+        self._lbg, self._ubg = np.concatenate(lbg), np.concatenate(ubg)
+        self._compat = np.array(compat_rows)
+        nlp = {"x": w, "p": p, "f": cost, "g": g}
+        self.solver = ca.nlpsol("local_ocp", self._plugin(solver), nlp, self._options(solver, max_iter))
+        self.rollout = F
+        stride = NX + NU
+        self._z_index = np.array([[k * stride + i for k in range(H + 1)] for i in range(NX)])  # (NX, H+1)
+        self._u_index = np.array([[k * stride + NX + i for k in range(H)] for i in range(NU)])  # (NU, H)
+
+    @staticmethod
+    def _plugin(solver: str) -> str:
+        return {"sqp": "sqpmethod", "ipopt": "ipopt"}[solver]
+
+    @staticmethod
+    def _options(solver: str, max_iter: int) -> dict:
+        common = {"expand": True, "print_time": False, "record_time": True, "error_on_fail": False}
+        if solver == "sqp":
+            # qpOASES in sparse mode: qrqp stalls on this problem's nearly flat (R ~ 1e-5) directions.
+            # Faster than IPOPT but it fails more often (the policy then falls back): see the README.
+            return {**common, "qpsol": "qpoases", "max_iter": max_iter, "print_header": False,
+                    "print_iteration": False, "print_status": False, "convexify_strategy": "eigen-clip",
+                    "tol_du": 1e-10, "tol_pr": 1e-10, "qpsol_options": {"printLevel": "none", "sparse": True, "error_on_fail": False}}  # fmt: skip
+        # warm-started interior point: small initial barrier and bound pushes, so that a good guess
+        # converges in 2-4 iterations
+        return {**common, "ipopt": {"print_level": 0, "sb": "yes", "max_iter": max_iter, "tol": 1e-6,
+                                    "mu_strategy": "adaptive", "mu_init": 1e-5, "warm_start_init_point": "yes",
+                                    "warm_start_bound_push": 1e-9, "warm_start_mult_bound_push": 1e-9,
+                                    "warm_start_slack_bound_push": 1e-9}}  # fmt: skip
+
+    def parameters(self, q: float, u_o: float, kappa_lin: np.ndarray, s_own: np.ndarray, mask: np.ndarray,
+                   p_ij: np.ndarray, s_nb: np.ndarray) -> np.ndarray:  # fmt: skip
+        """Pack the parameter vector (``kappa_lin`` (3, H+1), ``s_nb`` (H+1, D))."""
+        return np.concatenate([[q, u_o], kappa_lin.T.ravel(), s_own, mask, p_ij, s_nb.T.ravel()])
+
+    def solve(self, z0: np.ndarray, params: np.ndarray, guess_z: np.ndarray, guess_u: np.ndarray,
+              compatibility: float, lam: tuple = ()) -> Solution:  # fmt: skip
+        """Solve from the measured state ``z0`` with a warm start; ``compatibility = inf`` opens it."""
+        lbx = np.full(self.n_w, -np.inf)
+        ubx = np.full(self.n_w, np.inf)
+        lbx[:NX] = ubx[:NX] = z0  # x_e(t_k) is measured: node 0 is fixed
+        lbg, ubg = self._lbg.copy(), self._ubg.copy()
+        lbg[self._compat], ubg[self._compat] = -compatibility, compatibility
+        w0 = np.empty(self.n_w)
+        w0[self._z_index], w0[self._u_index] = guess_z, guess_u
+        w0[:NX] = z0
+        lam_x, lam_g = lam if lam else (np.zeros(self.n_w), np.zeros(self.n_g))
+        start = time.perf_counter()
+        out = self.solver(x0=w0, p=params, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, lam_x0=lam_x, lam_g0=lam_g)
+        seconds = time.perf_counter() - start
+        stats = self.solver.stats()
+        w = np.asarray(out["x"]).ravel()
+        z, u = w[self._z_index], w[self._u_index]
+        status = str(stats.get("return_status", ""))
+        # sqpmethod can report success=False beside "Solve_Succeeded" (its KKT test passed): trust the test
+        converged = bool(stats.get("success", False)) or status == "Solve_Succeeded"
+        lam = (np.asarray(out["lam_x"]).ravel(), np.asarray(out["lam_g"]).ravel())
+        ok = converged and bool(np.all(np.isfinite(w)) and np.all(np.isfinite(lam[0])) and np.all(np.isfinite(lam[1])))
+        return Solution(z, u, ok, int(stats.get("iter_count", -1)), seconds, status, lam)
