@@ -2,6 +2,14 @@
 
 from controllers.base import Policy
 from controllers.feedback import FeedbackGains, FeedbackPolicy
-from controllers.nmpc import DistributedNMPC, Network, Weights
+from controllers.nmpc import DistributedNMPC, Network, Weights, check_stability_conditions
 
-__all__ = ["Policy", "FeedbackGains", "FeedbackPolicy", "DistributedNMPC", "Network", "Weights"]
+__all__ = [
+    "Policy",
+    "FeedbackGains",
+    "FeedbackPolicy",
+    "DistributedNMPC",
+    "Network",
+    "Weights",
+    "check_stability_conditions",
+]

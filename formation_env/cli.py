@@ -1,4 +1,4 @@
-"""Command line: ``formation-env demo`` (and, as they land, the experiment, training and benchmark)."""
+"""Command line: ``formation-env experiment`` (the paper's), ``demo`` (feedback policy), ``stability``."""
 
 from __future__ import annotations
 
@@ -44,6 +44,21 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _experiment(args: argparse.Namespace) -> int:
+    from controllers.experiment import run_experiment
+
+    run_experiment(scenario=args.scenario, horizon=args.horizon, duration=args.duration, solver=args.solver,
+                   seed=args.seed, out=args.out, gif=not args.no_animation, settle=args.settle)  # fmt: skip
+    return 0
+
+
+def _stability(args: argparse.Namespace) -> int:
+    from controllers.nmpc import check_stability_conditions
+
+    print(check_stability_conditions(r=args.r, rho_max=args.rho_max, lipschitz=args.lipschitz, u_max=args.u_max))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="formation-env", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -54,6 +69,24 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--settle", type=float, default=10.0, help="[s] errors are summarised after this time")
     demo.add_argument("--out", default="runs/demo", help="output folder")
     demo.set_defaults(func=_demo)
+
+    exp = sub.add_parser("experiment", help="the paper's experiment with the distributed NMPC: metrics, Fig. 5-8, GIF")
+    exp.add_argument("--scenario", default="paper-triangle", choices=sorted(SCENARIOS))
+    exp.add_argument("--horizon", type=int, default=3, help="prediction horizon in control periods (paper: 3)")
+    exp.add_argument("--duration", type=float, default=30.0, help="[s] simulated time")
+    exp.add_argument("--solver", default="ipopt", choices=["ipopt"])
+    exp.add_argument("--seed", type=int, default=0)
+    exp.add_argument("--settle", type=float, default=10.0, help="[s] errors are summarised after this time")
+    exp.add_argument("--out", default="runs/experiment", help="output folder")
+    exp.add_argument("--no-animation", action="store_true", help="skip the GIF (faster)")
+    exp.set_defaults(func=_experiment)
+
+    stab = sub.add_parser("stability", help="evaluate the paper's stability conditions (14), Assumption 4, eq. (20)")
+    stab.add_argument("--r", type=float, default=0.5)
+    stab.add_argument("--rho-max", type=float, default=1.0)
+    stab.add_argument("--lipschitz", type=float, default=1.0)
+    stab.add_argument("--u-max", type=float, default=3.8)
+    stab.set_defaults(func=_stability)
     return parser
 
 

@@ -21,22 +21,31 @@ def _figure(*args: Any, **kwargs: Any) -> Any:
     return Figure(*args, **kwargs)
 
 
+def _draw_snapshots(ax: Any, config: FormationConfig, ep: Episode, times: Sequence[float]) -> None:
+    """The path, and the formation (robots, headings, edges) at each of ``times``."""
+    t = ep.time
+    draw_scene(ax, config, ep.pose.reshape(-1, 3), title="formation snapshots", robots=False)
+    for when in times:
+        k = min(int(round(when / ep.dt)), len(t) - 1)
+        pose = ep.pose[k]
+        for i, j, _ in config.edges:
+            ax.plot(pose[[i, j], 0], pose[[i, j], 1], "-", color="0.35", lw=1.0)
+        for i, (x, y, th) in enumerate(pose):
+            ax.plot(
+                x, y, "o", color=COLORS[i % len(COLORS)], ms=7, mec="k", label=f"R{i + 1}" if when == times[0] else None
+            )
+            ax.plot([x, x + 0.25 * np.cos(th)], [y, y + 0.25 * np.sin(th)], "k-", lw=1)
+        ax.annotate(f"{t[k]:.1f} s", pose[:, :2].mean(axis=0), fontsize=8, ha="center",
+                    xytext=(0, 12), textcoords="offset points")  # fmt: skip
+    ax.legend(fontsize=7, loc="upper left")
+
+
 def overview_figure(config: FormationConfig, ep: Episode, times: Sequence[float], path: Path) -> Path:
     """Snapshots of the formation at ``times`` over the path, and the error and speed histories."""
     fig = _figure(figsize=(13, 4.2), dpi=110, layout="constrained")
     ax_map, ax_err, ax_speed = fig.subplots(1, 3, width_ratios=[1.2, 1, 1])
     t = ep.time
-    draw_scene(ax_map, config, ep.pose.reshape(-1, 3), title="formation snapshots", robots=False)
-    for when in times:
-        k = min(int(round(when / ep.dt)), len(t) - 1)
-        pose = ep.pose[k]
-        for i, j, _ in config.edges:
-            ax_map.plot(pose[[i, j], 0], pose[[i, j], 1], "-", color="0.35", lw=1.0)
-        for i, (x, y, th) in enumerate(pose):
-            ax_map.plot(x, y, "o", color=COLORS[i % len(COLORS)], ms=7, mec="k")
-            ax_map.plot([x, x + 0.25 * np.cos(th)], [y, y + 0.25 * np.sin(th)], "k-", lw=1)
-        ax_map.annotate(f"{t[k]:.1f} s", pose[:, :2].mean(axis=0), fontsize=8, ha="center",
-                        xytext=(0, 12), textcoords="offset points")  # fmt: skip
+    _draw_snapshots(ax_map, config, ep, times)
     for i in range(ep.pose.shape[1]):
         color = COLORS[i % len(COLORS)]
         ax_err.plot(t, ep.metrics["formation_error"][:, i], "-", color=color, label=f"R{i + 1} formation")
@@ -50,6 +59,72 @@ def overview_figure(config: FormationConfig, ep: Episode, times: Sequence[float]
     ax_speed.set(xlabel="t [s]", ylabel="speed [m/s]", title="forward speeds (outer fast, inner slow)")
     ax_speed.legend(fontsize=7)
     fig.savefig(path)
+    return path
+
+
+def paper_figures(config: FormationConfig, ep: Episode, out: Path, times: Sequence[float] = (0.0, 8.4, 18.3),
+                  robots: Sequence[int] = (0, 1)) -> list[Path]:  # fmt: skip
+    """Counterparts of the paper's Fig. 5-8: snapshots, pose errors, formation errors, velocities."""
+    t = ep.time
+    files = []
+    fig = _figure(figsize=(6, 5), dpi=110, layout="constrained")
+    _draw_snapshots(fig.subplots(), config, ep, times)
+    files.append(out / "fig5_snapshots.png")
+    fig.savefig(files[-1])
+
+    fig = _figure(figsize=(10, 3.6), dpi=110, layout="constrained")
+    for ax, i in zip(np.atleast_1d(fig.subplots(1, len(robots), sharey=True)), robots):
+        o = ep.observations[:, i]
+        ax.plot(t, o[:, 0], label="x_e [m]")
+        ax.plot(t, o[:, 1], label="y_e [m]")
+        ax.plot(t, o[:, 3], label="theta_e [rad]")
+        ax.axhline(0.0, color="0.5", lw=0.6)
+        ax.set(xlabel="t [s]", title=f"pose errors of R{i + 1}")
+        ax.legend(fontsize=7)
+    files.append(out / "fig6_pose_errors.png")
+    fig.savefig(files[-1])
+
+    fig = _figure(figsize=(6, 3.6), dpi=110, layout="constrained")
+    ax = fig.subplots()
+    path = config.resolved_path
+    for m, (i, j, p) in enumerate(config.edges):
+        color = COLORS[m % len(COLORS)]
+        ax.plot(t, path.wrap_difference(ep.s[:, i] - ep.s[:, j] + p), "-", color=color,
+                label=f"e_{i + 1}{j + 1} = s_{i + 1} - s_{j + 1} + p_{i + 1}{j + 1}")  # fmt: skip
+    ax.plot(t, ep.metrics["formation_error"].max(axis=1), ":", color="k", lw=1, label="largest geometric |e| (metric)")
+    ax.axhline(0.0, color="0.5", lw=0.6)
+    ax.set(xlabel="t [s]", ylabel="[m]", title="formation errors")
+    ax.legend(fontsize=7)
+    files.append(out / "fig7_formation_errors.png")
+    fig.savefig(files[-1])
+
+    fig = _figure(figsize=(10, 3.6), dpi=110, layout="constrained")
+    for ax, i in zip(np.atleast_1d(fig.subplots(1, len(robots), sharey=True)), robots):
+        ax.plot(t, ep.metrics["speed"][:, i], label="u_f (robot)")
+        ax.plot(t, ep.observations[:, i, 5], "--", label="u_r (eq. (2))")
+        ax.axhline(config.speed, color="0.5", lw=0.6, ls=":", label="u_o")
+        ax.set(xlabel="t [s]", ylabel="[m/s]", title=f"velocity of R{i + 1} (q = {config.offsets[i]:+.2f} m)")
+        ax.legend(fontsize=7)
+    files.append(out / "fig8_velocities.png")
+    fig.savefig(files[-1])
+    return files
+
+
+def animation(config: FormationConfig, ep: Episode, path: Path, every: int = 2, fps: int = 12) -> Path:
+    """A GIF of the run (every ``every``-th step), drawn off-screen."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    fig = _figure(figsize=(5, 4.2), dpi=72)
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+
+    def frame(k: int) -> None:
+        ax.clear()
+        draw_scene(ax, config, ep.pose[k], ep.s[k], title=f"t = {ep.time[k]:.1f} s")
+
+    FuncAnimation(fig, frame, frames=range(0, len(ep.pose), every)).save(path, writer=PillowWriter(fps=fps))
     return path
 
 

@@ -23,6 +23,7 @@ class Episode:
     metrics: dict[str, np.ndarray]  # name -> (T+1, N)
     reward: np.ndarray  # (T, N)
     wheel_speeds: np.ndarray  # (T+1, N, 3)
+    observations: np.ndarray  # (T+1, N, obs_dim): what the robots saw (error states, u_r, ...)
     terminated: bool
     wheel_speed_limit: float  # [m/s] for the saturation figure
     act_seconds: list[float] = field(default_factory=list)  # time spent in policy.act per step
@@ -69,7 +70,8 @@ def run_episode(
     policy.reset(seed=seed)
     agents = list(env.possible_agents)
 
-    def record(infos: dict) -> None:
+    def record(obs: dict, infos: dict) -> None:
+        observations.append([obs[a] for a in agents])
         poses.append([infos[a]["metrics"]["pose"] for a in agents])
         wheels.append([infos[a]["metrics"]["wheel_speeds"] for a in agents])
         for name in METRICS:
@@ -77,12 +79,13 @@ def run_episode(
         s.append(env.sim.s[0].copy())
 
     poses: list = []
+    observations: list = []
     wheels: list = []
     s: list = []
     metrics: dict[str, list] = {name: [] for name in METRICS}
     rewards: list = []
     act_seconds: list[float] = []
-    record(infos)
+    record(obs, infos)
     terminated = False
     while env.agents:
         start = time.perf_counter()
@@ -91,7 +94,7 @@ def run_episode(
         obs, rew, term, _trunc, infos = env.step(actions)
         rewards.append([rew[a] for a in agents])
         terminated = terminated or any(term.values())
-        record(infos)
+        record(obs, infos)
         if progress is not None:
             progress.update(1)
     ep = Episode(
@@ -101,6 +104,7 @@ def run_episode(
         metrics={k: np.asarray(v) for k, v in metrics.items()},
         reward=np.asarray(rewards).reshape(-1, len(agents)),
         wheel_speeds=np.asarray(wheels),
+        observations=np.asarray(observations, dtype=np.float64),
         terminated=terminated,
         wheel_speed_limit=env.config.wheel_speed_limit,
         act_seconds=act_seconds,

@@ -30,3 +30,25 @@ def test_ci_runs_the_readme_test_command_verbatim():
     commands = re.findall(r"```bash\n(.*?)\n```", readme, flags=re.S)
     test_cmd = next(c for c in commands if "pytest" in c)
     assert test_cmd in (ROOT / ".ci" / "run").read_text()
+
+
+def test_experiment_writes_the_paper_figures_and_metrics(tmp_path, capsys):
+    assert main(["experiment", "--duration", "3", "--out", str(tmp_path)]) == 0
+    printed = capsys.readouterr().out
+    assert "update time per robot" in printed and "~8.4 s" in printed
+    for name in ("fig5_snapshots.png", "fig6_pose_errors.png", "fig7_formation_errors.png", "fig8_velocities.png",
+                 "animation.gif", "steps.csv"):  # fmt: skip
+        assert (tmp_path / name).stat().st_size > 1000, name
+    data = json.loads((tmp_path / "metrics.json").read_text())
+    assert data["summary"]["steps"] == 25 and data["summary"]["solve_ms_median"] > 0
+    assert set(data["per_robot"]) == {"robot_0", "robot_1", "robot_2"}
+
+
+def test_experiment_rejects_bad_options(tmp_path, capsys):
+    assert main(["experiment", "--duration", "-1", "--out", str(tmp_path)]) == 2
+    assert "duration" in capsys.readouterr().err
+
+
+def test_stability_subcommand(capsys):
+    assert main(["stability"]) == 0
+    assert "Assumption 4" in capsys.readouterr().out

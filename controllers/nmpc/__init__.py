@@ -3,5 +3,14 @@
 from controllers.nmpc.network import Message, Network
 from controllers.nmpc.policy import DistributedNMPC
 from controllers.nmpc.problem import LocalProblem, Weights
+from controllers.nmpc.stability import StabilityReport, check_stability_conditions
 
-__all__ = ["DistributedNMPC", "LocalProblem", "Message", "Network", "Weights"]
+__all__ = [
+    "DistributedNMPC",
+    "LocalProblem",
+    "Message",
+    "Network",
+    "StabilityReport",
+    "Weights",
+    "check_stability_conditions",
+]

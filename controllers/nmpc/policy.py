@@ -33,6 +33,7 @@ class RobotState:
     plan: Solution | None = None
     plan_step: int = -1  # control step at which ``plan`` starts
     own: Message | None = None  # the assumed trajectory it last sent
+    tail: tuple[np.ndarray, np.ndarray] | None = None  # terminal-controller step beyond ``plan``
     solve_ms: list[float] = field(default_factory=list)
     iterations: list[int] = field(default_factory=list)
     failures: int = 0
@@ -45,8 +46,7 @@ class DistributedNMPC:
     Args:
         env: the formation env (parallel env, Gymnasium view or wrapper) it will drive.
         horizon: intervals H of the prediction horizon; Tp = Tc = H dt (the paper: 3).
-        solver: ``"ipopt"`` (default; warm-started, no failures in our runs) or ``"sqp"`` (sqpmethod +
-            qpOASES; about 2x faster per solve but with occasional non-converged solves).
+        solver: ``"ipopt"`` (warm-started interior point; see :class:`LocalProblem`).
         weights: :class:`~controllers.nmpc.problem.Weights` (default: the paper's Sec. IV values).
         network: the communication :class:`Network` (default: perfect, immediate delivery).
         max_iter: solver iteration cap per update.
@@ -82,7 +82,7 @@ class DistributedNMPC:
         """Forget plans and messages (statistics are kept; see :meth:`clear_stats`)."""
         self.network.reset(seed)
         for r in self.robots:
-            r.plan, r.plan_step, r.own = None, -1, None
+            r.plan, r.plan_step, r.own, r.tail = None, -1, None, None
         self._step = 0
 
     def clear_stats(self) -> None:
@@ -103,12 +103,12 @@ class DistributedNMPC:
         self.network.deliver(now=k)
         actions, outgoing = {}, []
         for r in live:
-            plan = self._update(r, z0[r.index], observations[self.agents[r.index]], k)
+            plan = self._update(r, z0[r.index], k)
             actions[self.agents[r.index]] = self._action(r, plan)
-            # Algorithm 1, 1b: the remaining plan, extended by the terminal controller
-            z_end = r.problem.rollout(plan.z[:, -1], terminal_control(plan.z[:, -1], self.weights.K),
-                                      self._kappa_lin(np.array([plan.z[5, -1]]))[:, 0], r.q, self.config.speed)  # fmt: skip
-            r.own = Message(r.index, k + 1, np.concatenate([plan.z[5, 1:], [float(z_end[5])]]))
+            # Algorithm 1, 1b: the remaining plan, extended by the terminal controller (kept: it is
+            # also the tail of the next warm start)
+            r.tail = self._terminal_rollout(plan.z[:, -1], r.q, steps=1)
+            r.own = Message(r.index, k + 1, np.concatenate([plan.z[5, 1:], r.tail[0][5, 1:]]))
             outgoing.append(r.own)
         for msg in outgoing:  # 1c: transmit after every robot has solved (all use the same round)
             self.network.send(msg, now=k)
@@ -121,7 +121,7 @@ class DistributedNMPC:
         o = np.asarray(obs, dtype=np.float64)
         return np.array([o[0], o[1], o[2], o[3], o[4], o[7] * self.path.length])
 
-    def _update(self, r: RobotState, z0: np.ndarray, obs: np.ndarray, k: int) -> Solution:
+    def _update(self, r: RobotState, z0: np.ndarray, k: int) -> Solution:
         H, prob = self.horizon, r.problem
         guess_z, guess_u = self._warm_start(r, z0, k)
         # neighbours' assumed trajectories, on this step's grid and unwrapped next to s_i
@@ -154,12 +154,15 @@ class DistributedNMPC:
         H = self.horizon
         if r.plan is not None and 0 < k - r.plan_step < H:
             shift = k - r.plan_step
-            z = r.plan.z[:, shift:].copy()
-            u = r.plan.u[:, shift:].copy()
+            if shift == 1 and r.tail is not None:
+                tail_z, tail_u = r.tail
+            else:
+                tail_z, tail_u = self._terminal_rollout(r.plan.z[:, -1], r.q, steps=shift)
+            z = np.hstack([r.plan.z[:, shift:], tail_z[:, 1:]])
+            u = np.hstack([r.plan.u[:, shift:], tail_u])
             z[5] += z0[5] - z[5, 0] if not self.path.closed else self.path.wrap_difference(z0[5] - z[5, 0])
             z[:, 0] = z0
-            tail_z, tail_u = self._terminal_rollout(z[:, -1], r.q, steps=H + 1 - z.shape[1])
-            return np.hstack([z, tail_z[:, 1:]]), np.hstack([u, tail_u])
+            return z, u
         return self._terminal_rollout(z0, r.q)
 
     def _terminal_rollout(self, z0: np.ndarray, q: float, steps: int | None = None) -> tuple[np.ndarray, np.ndarray]:

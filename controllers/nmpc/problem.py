@@ -9,7 +9,7 @@ the robot's offset and speed, the linearised curvature at each node, its own ass
   coupling term at nodes 1..H), the terminal penalty (12), and the terminal region (15) as a soft
   constraint ``rho_T max(0, g_15)^2`` (the paper enforces its terminal constraints softly);
 - constraints: the RK4 dynamics, wheel limits through eq. (6) at every interval, the virtual
-  vehicle's speed within ``[0, s_dot_max]``, and the compatibility constraint
+  vehicle's advance per interval within ``[0, s_dot_max dt]``, and the compatibility constraint
   ``|s_k - s_hat_i,k| <= dt^2 kappa`` (its bounds are opened on the first update).
 """
 
@@ -23,7 +23,7 @@ import numpy as np
 
 from controllers.nmpc.model import NU, NX, Discretisation, body_motion
 
-SOLVERS = ("ipopt", "sqp")
+SOLVERS = ("ipopt",)
 
 
 @dataclass(frozen=True)
@@ -59,7 +59,7 @@ class LocalProblem:
     can share one instance: it holds no per-robot state, the caller passes warm starts.
 
     The objective is multiplied by ``COST_SCALE``: the paper's weights make it ~1e-4 with Hessian
-    entries down to ~1e-6, which the SQP's convexification and tolerances treat as noise.
+    entries down to ~1e-6, small against the solver's default tolerances.
 
     Args:
         horizon: number of intervals H (Tp = Tc = H dt; the paper's is 3).
@@ -70,8 +70,8 @@ class LocalProblem:
         wheel_limit: [m/s].
         s_dot_max: top virtual-vehicle speed [m/s].
         w_T: lambda_max of the weighted Laplacian, for (15).
-        solver: ``"ipopt"`` (the default, robust) or ``"sqp"`` (CasADi sqpmethod with qpOASES: faster,
-            but it fails to converge more often).
+        solver: ``"ipopt"``, warm-started (the only one offered: CasADi's sqpmethod, with qrqp or
+            qpOASES, and FATROP were tried on this problem and fail or stall; see the README).
         max_iter: iteration cap of the solver.
         rk4_steps: RK4 sub-steps per interval.
     """
@@ -79,7 +79,7 @@ class LocalProblem:
     COST_SCALE = 1e3
 
     def __init__(self, horizon: int, n_slots: int, dt: float, weights: Weights, wheel_matrix: np.ndarray,
-                 wheel_limit: float, s_dot_max: float, w_T: float, solver: str = "sqp", max_iter: int = 50,
+                 wheel_limit: float, s_dot_max: float, w_T: float, solver: str = "ipopt", max_iter: int = 50,
                  rk4_steps: int = 1):  # fmt: skip
         if solver not in SOLVERS:
             raise ValueError(f"solver: expected one of {SOLVERS}, got {solver!r}")
@@ -112,11 +112,11 @@ class LocalProblem:
             uk = U[:, k]
             cost += dt * ca.bilin(Rm, uk, uk)
             tu, tv, tw = body_motion(zk, uk, KL[:, k], q, u_o)
-            kap = KL[0, k] + KL[1, k] * (zk[5] - KL[2, k])
-            s_dot = ((zk[4] + u_o * (1 - q * kap)) * ca.cos(zk[2]) - uk[0]) / (1 - q * kap)
-            g += [Z[:, k + 1] - F(zk, uk, KL[:, k], q, u_o), M @ ca.vertcat(tu, tv, tw), s_dot]  # dynamics, eq. (6)
+            # dynamics; wheel limits through eq. (6); the virtual vehicle's advance over the period
+            # (what the env applies: s_dot in [0, s_dot_max] held for dt)
+            g += [Z[:, k + 1] - F(zk, uk, KL[:, k], q, u_o), M @ ca.vertcat(tu, tv, tw), Z[5, k + 1] - zk[5]]
             lbg += [np.zeros(NX), np.full(3, -wheel_limit), [0.0]]
-            ubg += [np.zeros(NX), np.full(3, wheel_limit), [s_dot_max]]
+            ubg += [np.zeros(NX), np.full(3, wheel_limit), [s_dot_max * dt]]
             if k > 0:
                 compat_rows.append(sum(len(b) for b in lbg))
                 g.append(zk[5] - s_own[k])
@@ -151,17 +151,11 @@ class LocalProblem:
 
     @staticmethod
     def _plugin(solver: str) -> str:
-        return {"sqp": "sqpmethod", "ipopt": "ipopt"}[solver]
+        return {"ipopt": "ipopt"}[solver]
 
     @staticmethod
     def _options(solver: str, max_iter: int) -> dict:
         common = {"expand": True, "print_time": False, "record_time": True, "error_on_fail": False}
-        if solver == "sqp":
-            # qpOASES in sparse mode: qrqp stalls on this problem's nearly flat (R ~ 1e-5) directions.
-            # Faster than IPOPT but it fails more often (the policy then falls back): see the README.
-            return {**common, "qpsol": "qpoases", "max_iter": max_iter, "print_header": False,
-                    "print_iteration": False, "print_status": False, "convexify_strategy": "eigen-clip",
-                    "tol_du": 1e-10, "tol_pr": 1e-10, "qpsol_options": {"printLevel": "none", "sparse": True, "error_on_fail": False}}  # fmt: skip
         # warm-started interior point: small initial barrier and bound pushes, so that a good guess
         # converges in 2-4 iterations
         return {**common, "ipopt": {"print_level": 0, "sb": "yes", "max_iter": max_iter, "tol": 1e-6,
@@ -193,7 +187,6 @@ class LocalProblem:
         w = np.asarray(out["x"]).ravel()
         z, u = w[self._z_index], w[self._u_index]
         status = str(stats.get("return_status", ""))
-        # sqpmethod can report success=False beside "Solve_Succeeded" (its KKT test passed): trust the test
         converged = bool(stats.get("success", False)) or status == "Solve_Succeeded"
         lam = (np.asarray(out["lam_x"]).ravel(), np.asarray(out["lam_g"]).ravel())
         ok = converged and bool(np.all(np.isfinite(w)) and np.all(np.isfinite(lam[0])) and np.all(np.isfinite(lam[1])))

@@ -1,0 +1,187 @@
+"""The distributed NMPC: model agreement with the env, closed loops that must succeed, error paths."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from controllers import DistributedNMPC, check_stability_conditions
+from controllers.nmpc.model import Discretisation, rates
+from controllers.nmpc.network import Message, Network, align
+from formation_env import make_config, parallel_env
+from formation_env.core.kinematics import error_dynamics
+from formation_env.core.sim import FormationSim
+from formation_env.rollout import run_episode
+
+
+def casadi_rates():
+    z, u, kl, q, u_o = ca.SX.sym("z", 6), ca.SX.sym("u", 4), ca.SX.sym("kl", 3), ca.SX.sym("q"), ca.SX.sym("u_o")
+    return ca.Function("f", [z, u, kl, q, u_o], [rates(z, u, kl, q, u_o)])
+
+
+def test_casadi_model_equals_the_numpy_model_on_random_states():
+    f = casadi_rates()
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        z, u = rng.normal(size=6) * [0.3, 0.3, 1, 1, 0.3, 3], rng.normal(size=4)
+        kappa, q = rng.uniform(-1, 1.5), rng.uniform(-0.4, 0.4)
+        expected, s_dot = error_dynamics(tuple(z[:5]), tuple(u), kappa, q, 0.4)
+        got = np.asarray(f(z, u, [kappa, 0.3, z[5]], q, 0.4)).ravel()
+        np.testing.assert_allclose(got, [*expected, s_dot], rtol=1e-12, atol=1e-12)
+
+
+def test_nmpc_model_agrees_with_the_env_kinematics_on_random_states():
+    """Finite differences of the simulated robot's error state against the CasADi model's rates."""
+    f = casadi_rates()
+    q, u_o, dt = -0.4, 0.4, 1e-5
+    sim = FormationSim(make_config(n_robots=1, offsets=(q,), edges=(), speed=u_o, dt=dt))
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        s0 = rng.uniform(0, sim.path.length)
+        ref = sim.path.evaluate(s0)
+        err = rng.uniform(-0.2, 0.2, 3)
+        pose = np.array([ref[0] - q * np.sin(ref[2]) + err[0], ref[1] + q * np.cos(ref[2]) + err[1], ref[2] + err[2]])
+        twist = rng.uniform([0.1, -0.2, -0.5], [0.6, 0.2, 0.5])
+        s_dot = rng.uniform(0.2, 0.7)
+        action = np.concatenate([sim.geometry.wheels_from_twist(twist) / 1.9, [2 * s_dot / 0.8 - 1]])
+        o0 = sim.reset([{"poses": pose, "s": s0, "twists": twist}]).obs[0, 0].copy()
+        o1 = sim.step(action[None, None]).obs[0, 0]
+        kappa = o0[8]
+        l_dot = s_dot * (1 - q * kappa)
+        u_f = np.hypot(*twist[:2])
+        u = [u_f * np.cos(o0[2]) - l_dot, twist[2] - kappa / (1 - q * kappa) * l_dot, twist[2] - kappa * s_dot, 0.0]
+        z0 = [*o0[:5], s0]
+        model = np.asarray(f(z0, u, [kappa, 0.0, s0], q, u_o)).ravel()
+        np.testing.assert_allclose((o1[:4] - o0[:4]) / dt, model[:4], atol=2e-3)
+        assert model[5] == pytest.approx(s_dot, rel=1e-9)
+
+
+def test_applied_action_lands_the_robot_on_its_plan():
+    """The wheel speeds sent to the env carry each robot exactly onto node 1 of its plan."""
+    env = parallel_env()
+    policy = DistributedNMPC(env)
+    obs, _ = env.reset(seed=0)
+    policy.reset(seed=0)
+    for _ in range(5):
+        actions = policy.act(obs)
+        obs, *_ = env.step(actions)
+        for r in policy.robots:
+            o = obs[f"robot_{r.index}"]
+            z1 = r.plan.z[:, 1]
+            np.testing.assert_allclose(o[[0, 1, 3]], z1[[0, 1, 3]], atol=1e-5)
+            assert env.config.resolved_path.wrap_difference(
+                o[7] * env.config.resolved_path.length - z1[5]
+            ) == pytest.approx(0, abs=1e-5)
+
+
+def test_rk4_discretisation_converges_to_the_continuous_model():
+    f = casadi_rates()
+    z, u = np.array([0.1, -0.1, 0.2, 0.1, -0.05, 1.0]), np.array([0.05, -0.1, 0.2, 0.01])
+    kl = [0.8, 0.1, 1.0]
+    coarse = np.asarray(Discretisation(0.12, 1).function()(z, u, kl, 0.4, 0.4)).ravel()
+    fine = np.asarray(Discretisation(0.12, 50).function()(z, u, kl, 0.4, 0.4)).ravel()
+    np.testing.assert_allclose(coarse, fine, atol=1e-6)
+    euler = z + 1e-4 * np.asarray(f(z, u, kl, 0.4, 0.4)).ravel()
+    np.testing.assert_allclose(
+        np.asarray(Discretisation(1e-4, 1).function()(z, u, kl, 0.4, 0.4)).ravel(), euler, atol=1e-8
+    )
+
+
+def closed_loop(scenario, seed=0, **kwargs):
+    env = parallel_env(scenario=scenario)
+    policy = DistributedNMPC(env, **kwargs)
+    ep = run_episode(env, policy, seed=seed)
+    k = int(round(10.0 / env.config.dt))
+    return env, policy, ep, k
+
+
+def test_paper_experiment_keeps_the_flexible_formation():
+    env, policy, ep, k = closed_loop("paper-triangle")
+    assert not ep.terminated and len(ep.reward) == env.config.max_steps
+    assert ep.metrics["formation_error"][k:].max() < 0.05
+    assert ep.metrics["cross_track_error"][k:].max() < 0.05
+    speed = ep.metrics["speed"][k:].mean(axis=0)
+    assert speed[1] < min(speed[0], speed[2])  # R2, on the inner side of the turn, is the slowest
+    stats = policy.stats
+    assert set(stats) == set(env.possible_agents)
+    assert all(s["solves"] == env.config.max_steps for s in stats.values())
+    assert sum(s["failures"] for s in stats.values()) <= 3
+    assert set(stats["robot_0"]["solve_ms"]) == {"median", "p95", "max"}
+
+
+@pytest.mark.parametrize("scenario", ["circle-square", "ellipse-chain-6"])
+def test_other_scenarios_keep_the_formation(scenario):
+    env, policy, ep, k = closed_loop(scenario, seed=1)
+    assert not ep.terminated
+    assert ep.metrics["formation_error"][k:].max() < 0.05, scenario
+    assert ep.metrics["cross_track_error"][k:].max() < 0.05, scenario
+    q = np.asarray(env.config.offsets)
+    speed = ep.metrics["speed"][k:].mean(axis=0)
+    assert speed[q == q.max()].max() < speed[q < q.max()].min()  # inner robots slower than outer ones
+
+
+def test_policy_reads_observations_not_env_state():
+    """Built from one env, it drives another with the same configuration: only observations flow."""
+    policy = DistributedNMPC(parallel_env(scenario="line-triangle"))
+    env = parallel_env(scenario="line-triangle", max_steps=60)
+    ep = run_episode(env, policy, seed=2)
+    assert ep.metrics["cross_track_error"][-10:].max() < 0.05
+
+
+def test_solver_failures_fall_back_and_never_raise(monkeypatch):
+    env = parallel_env(max_steps=20)
+    policy = DistributedNMPC(env)
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("solver exploded")
+
+    for r in policy.robots:
+        monkeypatch.setattr(r.problem, "solver", broken)
+    obs, _ = env.reset(seed=0)
+    policy.reset(seed=0)
+    while env.agents:
+        actions = policy.act(obs)
+        assert all(np.all(np.isfinite(a)) and a.shape == (4,) for a in actions.values())
+        obs, *_ = env.step(actions)
+    assert all(s["failures"] == 20 for s in policy.stats.values())
+
+
+def test_bad_options_are_refused():
+    env = parallel_env()
+    with pytest.raises(ValueError, match="solver"):
+        DistributedNMPC(env, solver="snopt")
+    with pytest.raises(ValueError, match="horizon"):
+        DistributedNMPC(env, horizon=0)
+    with pytest.raises(ValueError, match="loss"):
+        Network([[1], [0]], loss=1.5)
+
+
+def test_network_delay_loss_and_alignment():
+    net = Network([[1], [0]], delay=1, loss=0.0, seed=0)
+    net.send(Message(0, 5, np.array([1.0, 1.1, 1.2, 1.3])), now=5)
+    net.deliver(now=5)
+    assert net.inbox(1) == {}
+    net.deliver(now=6)
+    msg = net.inbox(1)[0]
+    np.testing.assert_allclose(align(msg, now=6, horizon=3, step=0.05), [1.1, 1.2, 1.3, 1.4])
+    lossy = Network([[1], [0]], loss=0.5, seed=3)
+    for k in range(200):
+        lossy.send(Message(0, k, np.zeros(2)), now=k)
+    again = Network([[1], [0]], loss=0.5, seed=3)
+    for k in range(200):
+        again.send(Message(0, k, np.zeros(2)), now=k)
+    assert 60 < lossy.dropped < 140 and lossy.dropped == again.dropped
+
+
+def test_stability_conditions_of_the_paper():
+    report = check_stability_conditions()
+    holds = report.holds
+    assert all(v for k, v in holds.items() if k.startswith("(14)"))
+    assert holds["Assumption 4: lambda_min(Q_S) <= lambda_2(W_S)"]
+    assert holds["Assumption 4: lambda_max(Q_S) <= lambda_max(W_S)"]
+    assert report.lambda_2_W == pytest.approx(0.05) and report.lambda_max_W == pytest.approx(0.15)
+    assert report.w_T == report.lambda_max_W
+    assert report.xi == pytest.approx(0.05 * 10 * 4 * 1.0 * 2 * 2 * 0.36)
+    assert 0 < report.delta_max < 0.12 and not holds["update period: delta <= delta_max (eq. (20))"]
+    assert "delta_max" in str(report)
+    with pytest.raises(ValueError, match="r: expected"):
+        check_stability_conditions(r=2.0, rho_max=1.0)
