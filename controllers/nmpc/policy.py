@@ -64,17 +64,12 @@ class DistributedNMPC:
         self.geometry = WheelGeometry(cfg.wheel_alpha, cfg.wheel_base, cfg.wheel_speed_limit)
         self.agents = [f"robot_{i}" for i in range(cfg.n_robots)]
         w_T = float(np.linalg.eigvalsh(graph.laplacian(self.weights.W))[-1]) if graph.edges else 0.0
-        problems: dict[int, LocalProblem] = {}  # robots with equal degree share one compiled NLP
         p = {(i, j): pij for i, j, pij in graph.edges} | {(j, i): -pij for i, j, pij in graph.edges}
         self.robots = []
-        for i, nbrs in enumerate(graph.neighbours):
-            d = max(len(nbrs), 1)
-            if d not in problems:
-                problems[d] = LocalProblem(horizon, d, cfg.dt, self.weights, self.geometry.matrix,
-                                           cfg.wheel_speed_limit, cfg.virtual_speed_limit, w_T, solver, max_iter,
-                                           rk4_steps)  # fmt: skip
-            self.robots.append(RobotState(i, list(nbrs), [p[(i, j)] for j in nbrs], cfg.offsets[i], problems[d]))
-        self._n_own = 9 + len(cfg.preview)
+        for i, nbrs in enumerate(graph.neighbours):  # one solver per robot, built once
+            problem = LocalProblem(horizon, max(len(nbrs), 1), cfg.dt, self.weights, self.geometry.matrix,
+                                   cfg.wheel_speed_limit, cfg.virtual_speed_limit, w_T, solver, max_iter, rk4_steps)  # fmt: skip
+            self.robots.append(RobotState(i, list(nbrs), [p[(i, j)] for j in nbrs], cfg.offsets[i], problem))
         self._step = 0
 
     # ------------------------------------------------------------------ policy interface

@@ -55,8 +55,7 @@ class Solution:
 class LocalProblem:
     """Problem (11) for robots with ``n_slots`` neighbour slots.
 
-    Robots whose problems share a structure (same horizon, weights and number of neighbour slots)
-    can share one instance: it holds no per-robot state, the caller passes warm starts.
+    It holds no per-robot state besides the compiled solver: the caller passes warm starts.
 
     The objective is multiplied by ``COST_SCALE``: the paper's weights make it ~1e-4 with Hessian
     entries down to ~1e-6, small against the solver's default tolerances.
