@@ -100,6 +100,8 @@ class FormationParallelEnv(ParallelEnv):
         self.config = config
         self.render_mode = render_mode
         self.sim = FormationSim(config, batch=1)
+        # the sim writes each step into these; everything handed to the user is copied out of them
+        self._buffers = self.sim.new_output()
         self.possible_agents = [f"robot_{i}" for i in range(config.n_robots)]
         self.agents: list[str] = []
         self._agent_set = frozenset(self.possible_agents)
@@ -113,7 +115,6 @@ class FormationParallelEnv(ParallelEnv):
         self._rng: np.random.Generator | None = None
         self._steps = 0
         self._renderer: Any = None
-        self._last: StepOutput | None = None
 
     # ------------------------------------------------------------------ spaces
     def observation_space(self, agent: str) -> spaces.Box:
@@ -140,9 +141,9 @@ class FormationParallelEnv(ParallelEnv):
         start = self._initial_state(options or {})
         self.agents = list(self.possible_agents)
         self._steps = 0
-        self._last = self.sim.reset([start])
-        obs = self._split_obs(self._last.obs[0])
-        infos = self._infos(self._last)
+        out = self.sim.reset([start], out=self._buffers)
+        obs = self._split_obs(out.obs[0])
+        infos = self._infos(out)
         if self.render_mode == "human":
             self.render()
         return obs, infos
@@ -169,8 +170,7 @@ class FormationParallelEnv(ParallelEnv):
     def step(self, actions: dict[str, Any]):
         if not self.agents:
             raise RuntimeError("step() called on a finished episode: call reset() first")
-        out = self.sim.step(self._stack_actions(actions)[None])
-        self._last = out
+        out = self.sim.step(self._stack_actions(actions)[None], out=self._buffers)
         self._steps += 1
         obs = self._split_obs(out.obs[0])
         rewards = dict(zip(self.possible_agents, out.reward[0].tolist()))

@@ -222,3 +222,14 @@ def test_rgb_render_without_a_display():
     assert frame.std() > 10  # something was drawn
     env.close()
     assert parallel_env().render() is None
+
+
+def test_returned_arrays_are_not_overwritten_by_later_steps():
+    env = parallel_env()
+    obs, infos = env.reset(seed=0)
+    keep_obs = {a: o.copy() for a, o in obs.items()}
+    keep_pose = infos["robot_0"]["metrics"]["pose"].copy()
+    for _ in range(3):
+        env.step({a: np.full(4, 0.5) for a in env.agents})
+    assert all(np.array_equal(obs[a], keep_obs[a]) for a in obs)
+    assert np.array_equal(infos["robot_0"]["metrics"]["pose"], keep_pose)

@@ -185,3 +185,17 @@ def test_stability_conditions_of_the_paper():
     assert "delta_max" in str(report)
     with pytest.raises(ValueError, match="r: expected"):
         check_stability_conditions(r=2.0, rho_max=1.0)
+
+
+def test_worker_processes_give_the_same_closed_loop():
+    def run(workers):
+        env = parallel_env(max_steps=15)
+        policy = DistributedNMPC(env, workers=workers)
+        try:
+            return run_episode(env, policy, seed=4).pose
+        finally:
+            policy.close()
+
+    assert np.array_equal(run(0), run(2))
+    with pytest.raises(ValueError, match="workers"):
+        DistributedNMPC(parallel_env(), workers=-1)

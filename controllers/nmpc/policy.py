@@ -18,6 +18,7 @@ from controllers.base import env_config
 from controllers.nmpc.model import NU, NX, terminal_control
 from controllers.nmpc.network import Message, Network, align
 from controllers.nmpc.problem import LocalProblem, Solution, Weights
+from controllers.nmpc.workers import SolverPool
 from formation_env.core.kinematics import WheelGeometry, wrap_angle
 
 
@@ -51,10 +52,12 @@ class DistributedNMPC:
         network: the communication :class:`Network` (default: perfect, immediate delivery).
         max_iter: solver iteration cap per update.
         rk4_steps: RK4 sub-steps per interval of the prediction model.
+        workers: solve the robots' problems in this many processes, in parallel as on separate
+            robots (0: one after another in this process). Call :meth:`close` when done.
     """
 
     def __init__(self, env: Any, horizon: int = 3, solver: str = "ipopt", weights: Weights | None = None,
-                 network: Network | None = None, max_iter: int = 50, rk4_steps: int = 1):  # fmt: skip
+                 network: Network | None = None, max_iter: int = 50, rk4_steps: int = 1, workers: int = 0):  # fmt: skip
         cfg = env_config(env)
         self.config, self.path = cfg, cfg.resolved_path
         self.weights = weights or Weights()
@@ -66,10 +69,15 @@ class DistributedNMPC:
         w_T = float(np.linalg.eigvalsh(graph.laplacian(self.weights.W))[-1]) if graph.edges else 0.0
         p = {(i, j): pij for i, j, pij in graph.edges} | {(j, i): -pij for i, j, pij in graph.edges}
         self.robots = []
+        specs = {}
         for i, nbrs in enumerate(graph.neighbours):  # one solver per robot, built once
-            problem = LocalProblem(horizon, max(len(nbrs), 1), cfg.dt, self.weights, self.geometry.matrix,
-                                   cfg.wheel_speed_limit, cfg.virtual_speed_limit, w_T, solver, max_iter, rk4_steps)  # fmt: skip
+            specs[i] = dict(horizon=horizon, n_slots=max(len(nbrs), 1), dt=cfg.dt, weights=self.weights,
+                            wheel_matrix=self.geometry.matrix, wheel_limit=cfg.wheel_speed_limit,
+                            s_dot_max=cfg.virtual_speed_limit, w_T=w_T, solver=solver, max_iter=max_iter,
+                            rk4_steps=rk4_steps)  # fmt: skip
+            problem = LocalProblem(**specs[i])
             self.robots.append(RobotState(i, list(nbrs), [p[(i, j)] for j in nbrs], cfg.offsets[i], problem))
+        self._pool = SolverPool(specs, workers) if workers != 0 else None
         self._step = 0
 
     # ------------------------------------------------------------------ policy interface
@@ -96,13 +104,15 @@ class DistributedNMPC:
                 r.own = Message(r.index, 0, guess_z[5].copy())
                 self.network.send(r.own, now=0)
         self.network.deliver(now=k)
+        requests = {r.index: self._request(r, z0[r.index], k) for r in live}  # 2a: measure, prepare
+        solutions = self._solve({i: req[0] for i, req in requests.items()})  # 2b: solve (11)
         actions, outgoing = {}, []
         for r in live:
-            plan = self._update(r, z0[r.index], k)
+            plan = self._accept(r, z0[r.index], k, solutions[r.index], *requests[r.index][1])
             actions[self.agents[r.index]] = self._action(r, plan)
             # Algorithm 1, 1b: the remaining plan, extended by the terminal controller (kept: it is
             # also the tail of the next warm start)
-            r.tail = self._terminal_rollout(plan.z[:, -1], r.q, steps=1)
+            r.tail = plan.tail if plan.tail is not None else self._terminal_rollout(plan.z[:, -1], r.q, steps=1)
             r.own = Message(r.index, k + 1, np.concatenate([plan.z[5, 1:], r.tail[0][5, 1:]]))
             outgoing.append(r.own)
         for msg in outgoing:  # 1c: transmit after every robot has solved (all use the same round)
@@ -116,7 +126,8 @@ class DistributedNMPC:
         o = np.asarray(obs, dtype=np.float64)
         return np.array([o[0], o[1], o[2], o[3], o[4], o[7] * self.path.length])
 
-    def _update(self, r: RobotState, z0: np.ndarray, k: int) -> Solution:
+    def _request(self, r: RobotState, z0: np.ndarray, k: int) -> tuple[tuple, tuple[np.ndarray, np.ndarray]]:
+        """Arguments of robot ``r``'s solve (from its measurement and messages), and its warm start."""
         H, prob = self.horizon, r.problem
         guess_z, guess_u = self._warm_start(r, z0, k)
         # neighbours' assumed trajectories, on this step's grid and unwrapped next to s_i
@@ -129,20 +140,47 @@ class DistributedNMPC:
         s_own = self._unwrap(align(r.own, k, H, self.config.speed * self.dt), z0[5]) if r.own else guess_z[5]
         params = prob.parameters(r.q, self.config.speed, self._kappa_lin(guess_z[5]), s_own, mask, p_ij, s_nb)
         compat = self.dt**2 * self.weights.kappa if k > 0 else np.inf  # from the second update on
-        try:
-            lam = r.plan.lam if r.plan is not None and r.plan.success else ()
-            sol = prob.solve(z0, params, guess_z, guess_u, compat, lam)
-        except RuntimeError:  # CasADi errors: never raise inside an episode
+        lam = r.plan.lam if r.plan is not None and r.plan.success else ()
+        return (z0, params, guess_z, guess_u, compat, lam), (guess_z, guess_u)
+
+    def _solve(self, requests: dict[int, tuple]) -> dict[int, Solution | None]:
+        """Every robot's solve, in worker processes if configured; ``None`` marks a solver exception."""
+        if self._pool is not None:
+            return self._pool.solve(requests)
+        out: dict[int, Solution | None] = {}
+        for i, args in requests.items():
+            try:
+                out[i] = self.robots[i].problem.solve(*args)
+            except RuntimeError:  # CasADi errors: never raise inside an episode
+                out[i] = None
+        return out
+
+    def _accept(self, r: RobotState, z0: np.ndarray, k: int, sol: Solution | None, guess_z: np.ndarray,
+                guess_u: np.ndarray) -> Solution:  # fmt: skip
+        """Book-keep a solve; on failure fall back to the shifted previous plan, else the terminal controller."""
+        if sol is None:
             sol = Solution(guess_z, guess_u, False, 0, 0.0, "exception")
         r.solve_ms.append(1e3 * sol.seconds)
         r.iterations.append(sol.iterations)
-        if not sol.success:  # fallback: the shifted previous plan, else the terminal controller
+        if not sol.success:
             r.failures += 1
             if not (np.all(np.isfinite(guess_z)) and np.all(np.isfinite(guess_u))):
                 guess_z, guess_u = self._terminal_rollout(z0, r.q)
             sol = Solution(guess_z, guess_u, False, sol.iterations, sol.seconds, sol.status)
         r.plan, r.plan_step = sol, k
         return sol
+
+    def close(self) -> None:
+        """Stop the worker processes (if any)."""
+        if self._pool is not None:
+            self._pool.close()
+            self._pool = None
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown: nothing left to clean
+            pass
 
     def _warm_start(self, r: RobotState, z0: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """The previous plan shifted by the steps since it was made, else a terminal-controller rollout."""

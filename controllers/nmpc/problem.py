@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from controllers.nmpc.model import NU, NX, Discretisation, body_motion
+from controllers.nmpc.model import NU, NX, Discretisation, body_motion, terminal_control
 
 SOLVERS = ("ipopt",)
 
@@ -50,6 +50,7 @@ class Solution:
     seconds: float
     status: str = ""
     lam: tuple = field(default=(), repr=False)  # multipliers for the next warm start
+    tail: tuple | None = field(default=None, repr=False)  # terminal-controller step beyond node H
 
 
 class LocalProblem:
@@ -126,6 +127,12 @@ class LocalProblem:
         g.append(zN[5] - s_own[H])
         lbg.append([-np.inf])
         ubg.append([np.inf])
+        # one step of the terminal controller u^L = -K x_e beyond node H, for the assumed trajectory
+        # of Algorithm 1 (1b): free rows of g, so the solver returns it with the solution
+        u_term = -ca.DM(weights.K) * ca.vertcat(zN[0], zN[2], zN[3], zN[4])
+        g.append(F(zN, u_term, KL[:, H], q, u_o))
+        lbg.append(np.full(NX, -np.inf))
+        ubg.append(np.full(NX, np.inf))
         cost += 0.5 * ca.bilin(Pm, zN[:5], zN[:5])  # eq. (12)
         kapN = KL[0, H] + KL[1, H] * (zN[5] - KL[2, H])
         n_nb = ca.fmax(ca.sum1(mask), 1.0)
@@ -141,6 +148,7 @@ class LocalProblem:
         self.n_w, self.n_p, self.n_g = w.numel(), p.numel(), g.numel()
         self._lbg, self._ubg = np.concatenate(lbg), np.concatenate(ubg)
         self._compat = np.array(compat_rows)
+        self._tail_rows = slice(self.n_g - NX, self.n_g)
         nlp = {"x": w, "p": p, "f": cost, "g": g}
         self.solver = ca.nlpsol("local_ocp", self._plugin(solver), nlp, self._options(solver, max_iter))
         self.rollout = F
@@ -189,4 +197,6 @@ class LocalProblem:
         converged = bool(stats.get("success", False)) or status == "Solve_Succeeded"
         lam = (np.asarray(out["lam_x"]).ravel(), np.asarray(out["lam_g"]).ravel())
         ok = converged and bool(np.all(np.isfinite(w)) and np.all(np.isfinite(lam[0])) and np.all(np.isfinite(lam[1])))
-        return Solution(z, u, ok, int(stats.get("iter_count", -1)), seconds, status, lam)
+        z_next = np.asarray(out["g"]).ravel()[self._tail_rows]
+        tail = (np.column_stack([z[:, -1], z_next]), terminal_control(z[:, -1], self.weights.K)[:, None])
+        return Solution(z, u, ok, int(stats.get("iter_count", -1)), seconds, status, lam, tail)

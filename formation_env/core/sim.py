@@ -98,41 +98,41 @@ class FormationSim:
         poses[:, 2] = wrap_angle(poses[:, 2])
         return {"poses": poses, "s": s}
 
-    def reset(self, states: list[dict[str, Any]]) -> StepOutput:
-        """Reset every copy from ``states[b]`` (keys ``poses`` (N, 3), ``s`` (N,), optional ``twists``)."""
+    def reset(self, states: list[dict[str, Any]], out: StepOutput | None = None) -> StepOutput:
+        """Reset every copy from ``states[b]`` (keys ``poses`` (N, 3), ``s`` (N,), optional ``twists``).
+
+        ``out``: arrays to write into (from :meth:`new_output`) instead of fresh ones.
+        """
         for b, st in enumerate(states):
             self.pose[b] = st["poses"]
             self.s[b] = self.path.wrap(st["s"])
             self.twist[b] = st.get("twists", 0.0)
         self.wheels[:] = self.geometry.wheels_from_twist(self.twist)
         self.s_dot[:] = 0.0
-        return self._observe(first=True)
+        out = self.new_output() if out is None else out
+        # the kernels read each robot's previous phi and eta before overwriting them: in place is safe
+        kernels.observe(*self._observe_args(True), *out.arrays(), self._phi, self._eta, self.s_proj)
+        return out
 
     # ------------------------------------------------------------------ step
-    def step(self, actions: FloatArray) -> StepOutput:
+    def step(self, actions: FloatArray, out: StepOutput | None = None) -> StepOutput:
         """Advance every copy by ``dt``.
 
         Args:
             actions: ``(B, N, 4)`` in ``[-1, 1]`` (clipped here): wheel speeds as fractions of
                 the limit, then the virtual vehicle speed mapped onto ``[0, s_dot_max]``.
+            out: arrays to write into (from :meth:`new_output`) instead of fresh ones.
         """
         cfg = self.config
         actions = np.ascontiguousarray(actions, dtype=np.float64)
-        out, phi, eta = self._outputs()
+        out = self.new_output() if out is None else out
         kernels.step(
             actions, self._twist_per_action, cfg.wheel_speed_limit, self._s_dot_scale, self.wheels,
-            *self._observe_args(), *out.arrays(), phi, eta, self.s_proj,
+            *self._observe_args(), *out.arrays(), self._phi, self._eta, self.s_proj,
         )  # fmt: skip
-        self._phi, self._eta = phi, eta
         return out
 
     # ------------------------------------------------------------------ observation
-    def _observe(self, first: bool) -> StepOutput:
-        out, phi, eta = self._outputs()
-        kernels.observe(*self._observe_args(first), *out.arrays(), phi, eta, self.s_proj)
-        self._phi, self._eta = phi, eta
-        return out
-
     def _observe_args(self, first: bool | None = None) -> tuple:
         """State and constants in the order of :func:`formation_env.core.step.observe`."""
         cfg = self.config
@@ -143,16 +143,16 @@ class FormationSim:
             self.nbr_idx, self.nbr_mask, self.nbr_p, cfg.max_tracking_error,
         )  # fmt: skip
 
-    def _outputs(self) -> tuple[StepOutput, FloatArray, FloatArray]:
+    def new_output(self) -> StepOutput:
+        """Fresh arrays for one step's outputs."""
         b, n = self.batch, self.n
-        out = StepOutput(
+        return StepOutput(
             np.empty((b, n, self.obs_dim)),
             np.empty((b, n, 3)),
             np.empty((b, n)),
             np.empty((b, n, len(METRIC_FIELDS))),
             np.empty(b, dtype=np.bool_),
         )
-        return out, np.empty((b, n)), np.empty((b, n))
 
     def state(self) -> FloatArray:
         """Global state ``(B, N, 11)``: pose (3), body twist (3), wheel speeds (3), s, s_dot."""
