@@ -99,7 +99,7 @@ class LocalProblem:
         M = ca.DM(wheel_matrix)
 
         # stage-wise ordering (z_0, u_0, z_1, ..., z_H; each stage's constraints together), the
-        # layout structure-exploiting solvers (FATROP) detect
+        # layout that structure-exploiting solvers expect
         cost = 0
         g, lbg, ubg, compat_rows = [], [], [], []
         for k in range(H + 1):
@@ -150,18 +150,14 @@ class LocalProblem:
         self._compat = np.array(compat_rows)
         self._tail_rows = slice(self.n_g - NX, self.n_g)
         nlp = {"x": w, "p": p, "f": cost, "g": g}
-        self.solver = ca.nlpsol("local_ocp", self._plugin(solver), nlp, self._options(solver, max_iter))
+        self.solver = ca.nlpsol("local_ocp", solver, nlp, self._options(max_iter))
         self.rollout = F
         stride = NX + NU
         self._z_index = np.array([[k * stride + i for k in range(H + 1)] for i in range(NX)])  # (NX, H+1)
         self._u_index = np.array([[k * stride + NX + i for k in range(H)] for i in range(NU)])  # (NU, H)
 
     @staticmethod
-    def _plugin(solver: str) -> str:
-        return {"ipopt": "ipopt"}[solver]
-
-    @staticmethod
-    def _options(solver: str, max_iter: int) -> dict:
+    def _options(max_iter: int) -> dict:
         common = {"expand": True, "print_time": False, "record_time": True, "error_on_fail": False}
         # warm-started interior point: small initial barrier and bound pushes, so that a good guess
         # converges in 2-4 iterations
@@ -194,7 +190,7 @@ class LocalProblem:
         w = np.asarray(out["x"]).ravel()
         z, u = w[self._z_index], w[self._u_index]
         status = str(stats.get("return_status", ""))
-        converged = bool(stats.get("success", False)) or status == "Solve_Succeeded"
+        converged = bool(stats.get("success", False))
         lam = (np.asarray(out["lam_x"]).ravel(), np.asarray(out["lam_g"]).ravel())
         ok = converged and bool(np.all(np.isfinite(w)) and np.all(np.isfinite(lam[0])) and np.all(np.isfinite(lam[1])))
         z_next = np.asarray(out["g"]).ravel()[self._tail_rows]
