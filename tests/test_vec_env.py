@@ -46,7 +46,7 @@ def test_time_limit_and_terminal_observation():
     venv = make(n_envs=2, max_steps=3)
     venv.seed(1)
     venv.reset()
-    for k in range(3):
+    for _ in range(3):
         obs, rew, done, infos = venv.step(np.zeros((6, 4), dtype=np.float32))
     assert done.all()
     for info in infos:
