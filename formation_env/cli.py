@@ -59,6 +59,15 @@ def _stability(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    from baselines.train import TrainArgs, parse_overrides, train
+
+    train(TrainArgs(algo=args.algo, scenario=args.scenario, seed=args.seed, out=Path(args.out),
+                    config=Path(args.config) if args.config else None, overrides=parse_overrides(args.set),
+                    progress=not args.no_progress))  # fmt: skip
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="formation-env", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -80,6 +89,22 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--out", default="runs/experiment", help="output folder")
     exp.add_argument("--no-animation", action="store_true", help="skip the GIF (faster)")
     exp.set_defaults(func=_experiment)
+
+    tr = sub.add_parser("train", help="train an RL or imitation baseline (needs the rl extra)")
+    tr.add_argument("--algo", required=True, choices=["ppo", "sac", "ppo-central", "bc", "dagger"])
+    tr.add_argument("--scenario", default="paper-triangle", choices=sorted(SCENARIOS))
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--config", default=None, help="YAML config (default: baselines/configs/<algo>.yaml)")
+    tr.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config entry, e.g. --set total_timesteps=5000 --set hyperparams.n_steps=64",
+    )
+    tr.add_argument("--out", default="runs/train", help="parent of the run folder")
+    tr.add_argument("--no-progress", action="store_true", help="no progress bar")
+    tr.set_defaults(func=_train)
 
     stab = sub.add_parser("stability", help="evaluate the paper's stability conditions (14), Assumption 4, eq. (20)")
     stab.add_argument("--r", type=float, default=0.5)

@@ -1,0 +1,90 @@
+"""Behaviour cloning and DAgger of the distributed NMPC into an SB3 policy.
+
+Written here rather than taken from the ``imitation`` library, which pins old gymnasium and SB3
+releases and cannot be installed beside SB3 2.x (../shared/REFERENCE.md). The student is the
+policy of an SB3 ``PPO`` model, so it saves, loads and can be fine-tuned with PPO like any other.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch as th
+
+from baselines.policies import LearnedPolicy
+from formation_env.env import FormationParallelEnv
+
+
+def collect(env: FormationParallelEnv, expert: Any, episodes: int, seed: int,
+            learner: Callable[[dict], dict] | None = None, beta: float = 1.0,
+            rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Observations and the expert's actions for them, one row per robot and step.
+
+    With a ``learner``, each step is driven by the expert with probability ``beta`` and by the
+    learner otherwise (DAgger); the expert labels every visited state either way.
+    """
+    rng = rng or np.random.default_rng(seed)
+    obs_rows, act_rows = [], []
+    for ep in range(episodes):
+        obs, _ = env.reset(seed=seed + ep)
+        expert.reset(seed=seed + ep)
+        while env.agents:
+            labels = expert.act(obs)
+            obs_rows += [obs[a] for a in env.agents]
+            act_rows += [labels[a] for a in env.agents]
+            drive = labels if learner is None or rng.random() < beta else learner(obs)
+            obs, *_ = env.step(drive)
+    return np.asarray(obs_rows, dtype=np.float32), np.asarray(act_rows, dtype=np.float32)
+
+
+def fit(policy: Any, obs: np.ndarray, actions: np.ndarray, epochs: int, batch_size: int, learning_rate: float,
+        seed: int) -> list[float]:  # fmt: skip
+    """Regress the policy's mean action onto the expert's (MSE), with Adam; returns the epoch losses."""
+    gen = th.Generator().manual_seed(seed)
+    x, y = th.as_tensor(obs, device=policy.device), th.as_tensor(actions, device=policy.device)
+    opt = th.optim.Adam(policy.parameters(), lr=learning_rate)
+    losses = []
+    policy.set_training_mode(True)
+    for _ in range(epochs):
+        order = th.randperm(len(x), generator=gen)
+        total = 0.0
+        for start in range(0, len(x), batch_size):
+            idx = order[start : start + batch_size]
+            mean = policy.get_distribution(x[idx]).distribution.mean
+            loss = th.nn.functional.mse_loss(mean, y[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += loss.item() * len(idx)
+        losses.append(total / len(x))
+    policy.set_training_mode(False)
+    return losses
+
+
+def behaviour_cloning(model: Any, env: FormationParallelEnv, expert: Any, cfg: dict[str, Any], seed: int,
+                      log: Callable[[str], None] = print) -> dict[str, Any]:  # fmt: skip
+    """Label ``expert_episodes`` NMPC episodes and fit the model's policy to them."""
+    obs, act = collect(env, expert, cfg["expert_episodes"], seed)
+    losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed)
+    log(f"bc: {len(obs)} labelled robot-steps, loss {losses[0]:.4g} -> {losses[-1]:.4g}")
+    return {"samples": len(obs), "loss_first": losses[0], "loss_last": losses[-1]}
+
+
+def dagger(model: Any, env: FormationParallelEnv, expert: Any, cfg: dict[str, Any], seed: int,
+           log: Callable[[str], None] = print) -> dict[str, Any]:  # fmt: skip
+    """DAgger: BC on expert episodes, then rounds in which the learner drives and the NMPC labels."""
+    rng = np.random.default_rng(seed)
+    obs, act = collect(env, expert, cfg["expert_episodes"], seed)
+    losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed)
+    learner = LearnedPolicy(model, env.possible_agents).act
+    for r in range(1, cfg["rounds"] + 1):
+        beta = 0.5**r
+        o, a = collect(env, expert, cfg["episodes_per_round"], seed + 1000 * r, learner, beta, rng)
+        obs, act = np.concatenate([obs, o]), np.concatenate([act, a])
+        losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed + r)
+        log(
+            f"dagger round {r}/{cfg['rounds']}: beta {beta:.3f}, {len(obs)} labelled robot-steps, loss {losses[-1]:.4g}"
+        )
+    return {"samples": len(obs), "loss_last": losses[-1], "rounds": cfg["rounds"]}

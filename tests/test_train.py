@@ -1,0 +1,54 @@
+"""Smoke runs of every training algorithm with tiny budgets: they train, save, reload and act."""
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from stable_baselines3 import PPO, SAC  # noqa: E402
+
+from baselines.policies import LearnedPolicy  # noqa: E402
+from baselines.train import TrainArgs, load_config, parse_overrides, train  # noqa: E402
+from formation_env import parallel_env  # noqa: E402
+
+TINY = {
+    "ppo": {"total_timesteps": 1500, "n_envs": 1, "eval_freq": 600, "n_eval_episodes": 1, "checkpoint_freq": 600,
+            "hyperparams.n_steps": 64, "hyperparams.batch_size": 64},
+    "sac": {"total_timesteps": 1500, "n_envs": 1, "eval_freq": 600, "n_eval_episodes": 1, "checkpoint_freq": 600,
+            "hyperparams.learning_starts": 200},
+    "ppo-central": {"total_timesteps": 1500, "n_envs": 2, "eval_freq": 600, "n_eval_episodes": 1,
+                    "checkpoint_freq": 600, "hyperparams.n_steps": 64, "hyperparams.batch_size": 64},
+    "bc": {"expert_episodes": 1, "epochs": 5},
+    "dagger": {"expert_episodes": 1, "rounds": 1, "episodes_per_round": 1, "epochs": 3},
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("algo", sorted(TINY))
+def test_train_save_reload_act(algo, tmp_path):
+    run = train(TrainArgs(algo=algo, out=tmp_path, overrides=TINY[algo], progress=False))
+    assert (run / "config.yaml").is_file() and (run / "model.zip").is_file()
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["evaluation"]["steps"] >= 1
+    if algo in ("ppo", "sac", "ppo-central"):
+        assert any((run / "checkpoints").iterdir()) and (run / "eval" / "evaluations.npz").is_file()
+        assert any((run / "tb").iterdir())  # TensorBoard logs
+    model = (SAC if algo == "sac" else PPO).load(run / "model.zip", device="cpu")
+    env = parallel_env()
+    obs, _ = env.reset(seed=0)
+    actions = LearnedPolicy(model, env.possible_agents, central=algo == "ppo-central").act(obs)
+    assert set(actions) == set(env.possible_agents)
+    assert all(a.shape == (4,) and np.all(np.abs(a) <= 1.0) for a in actions.values())
+    env.step(actions)
+
+
+def test_config_errors_and_overrides(tmp_path):
+    with pytest.raises(ValueError, match="algo"):
+        load_config(TrainArgs(algo="a2c"))
+    with pytest.raises(ValueError, match="config: no such file"):
+        load_config(TrainArgs(algo="ppo", config=tmp_path / "missing.yaml"))
+    cfg = load_config(TrainArgs(algo="ppo", overrides=parse_overrides(["hyperparams.n_steps=64", "n_envs=2"])))
+    assert cfg["hyperparams"]["n_steps"] == 64 and cfg["n_envs"] == 2
+    with pytest.raises(ValueError, match="key=value"):
+        parse_overrides(["n_envs"])
