@@ -3,7 +3,8 @@
 Hyperparameters live in ``baselines/configs/<algo>.yaml`` (like rl-baselines3-zoo's); ``--set
 key=value`` overrides any entry (dotted keys reach into ``hyperparams``). Each run writes to
 ``<out>/<algo>-<scenario>-s<seed>/``: the config it used, TensorBoard logs, evaluations,
-checkpoints, ``model.zip`` and ``summary.json`` (an evaluation episode's metrics).
+checkpoints, ``model.zip`` (with ``vecnormalize.pkl`` when the config normalises) and
+``summary.json`` (an evaluation episode's metrics).
 """
 
 from __future__ import annotations
@@ -67,6 +68,7 @@ def train(args: TrainArgs) -> Path:
     import torch
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
+    from stable_baselines3.common.vec_env import VecNormalize
 
     from baselines import imitation
     from baselines.policies import LearnedPolicy
@@ -92,6 +94,9 @@ def train(args: TrainArgs) -> Path:
         n_envs = int(cfg["n_envs"])
         venv = make_vec(cfg, args.scenario, n_envs, args.seed)
         eval_env = make_vec(cfg, args.scenario, 1, args.seed + 10_000)
+        if cfg.get("normalize"):  # the stage cost is ~1e-3 per step: normalise rewards (and observations)
+            venv = VecNormalize(venv, gamma=float(hyper.get("gamma", 0.99)))
+            eval_env = VecNormalize(eval_env, training=False, norm_reward=False)  # EvalCallback syncs its stats
         algo = PPO if cfg["algo"] == "ppo" else SAC
         model = algo("MlpPolicy", venv, seed=args.seed, device="cpu", tensorboard_log=str(run / "tb"), **hyper)
         per_call = venv.num_envs  # callbacks count calls of env.step; each call is num_envs slot steps
@@ -104,8 +109,10 @@ def train(args: TrainArgs) -> Path:
         ])  # fmt: skip
         model.learn(total_timesteps=int(cfg["total_timesteps"]), callback=callbacks, progress_bar=args.progress)
     model.save(run / "model.zip")
+    if isinstance(model.get_env(), VecNormalize):
+        model.get_env().save(str(run / "vecnormalize.pkl"))
     env = parallel_env(scenario=args.scenario)
-    policy = LearnedPolicy(model, env.possible_agents, central=cfg["env"] == "central")
+    policy = LearnedPolicy.load(run, env.possible_agents)
     result["evaluation"] = run_episode(env, policy, seed=args.seed + 20_000).summary()
     (run / "summary.json").write_text(json.dumps(result, indent=2, default=float))
     ev = result["evaluation"]

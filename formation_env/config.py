@@ -40,6 +40,7 @@ class FormationConfig:
     init_s_noise: float = 0.2  # [m] half-width of the uniform initial virtual-vehicle spread
     start_s: float = 0.0  # [m] arc length at which the formation's leader starts
     max_tracking_error: float = 1.5  # [m] terminate when a robot is farther than this from its reference
+    termination_penalty: float = 1.0  # subtracted from every robot's reward on the terminating step
     scenario: str | None = field(default=None, compare=False)  # name of the preset it came from
 
     def __post_init__(self) -> None:
@@ -51,7 +52,8 @@ class FormationConfig:
             positive(name, getattr(self, name))
         if self.s_dot_max is not None:
             positive("s_dot_max", self.s_dot_max)
-        for name in ("formation_weight", "init_position_noise", "init_heading_noise", "init_s_noise"):
+        for name in ("formation_weight", "init_position_noise", "init_heading_noise", "init_s_noise",
+                     "termination_penalty"):  # fmt: skip
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name}: expected a non-negative finite number, got {value!r}")

@@ -51,8 +51,10 @@ class FormationParallelEnv(ParallelEnv):
 
     ## Reward
     ``-L_i * dt`` with ``L_i`` the stage cost of eq. (10): ``x_e' Q x_e + u_e' R u_e + W sum_j e_ij^2``,
-    where ``u_e`` are the inputs of eq. (8) realised over the step. The three parts are in
-    ``infos[agent]["reward_terms"]`` as ``state``, ``input`` and ``formation`` (each ``>= 0``).
+    where ``u_e`` are the inputs of eq. (8) realised over the step, minus ``termination_penalty``
+    on the step that terminates the episode (without it, a cost-only reward teaches RL agents to
+    end episodes early). The parts are in ``infos[agent]["reward_terms"]`` as ``state``,
+    ``input``, ``formation`` and ``termination`` (each ``>= 0``; the reward is minus their sum).
 
     ## Metrics
     ``infos[agent]["metrics"]``, from geometry only (robots projected onto the path), so that any
@@ -143,7 +145,7 @@ class FormationParallelEnv(ParallelEnv):
         self._steps = 0
         out = self.sim.reset([start], out=self._buffers)
         obs = self._split_obs(out.obs[0])
-        infos = self._infos(out)
+        infos = self._infos(out, 0.0)
         if self.render_mode == "human":
             self.render()
         return obs, infos
@@ -173,12 +175,13 @@ class FormationParallelEnv(ParallelEnv):
         out = self.sim.step(self._stack_actions(actions)[None], out=self._buffers)
         self._steps += 1
         obs = self._split_obs(out.obs[0])
-        rewards = dict(zip(self.possible_agents, out.reward[0].tolist()))
         term = bool(out.terminated[0])
         trunc = self._steps >= self.config.max_steps
+        penalty = self.config.termination_penalty if term else 0.0
+        rewards = dict(zip(self.possible_agents, (out.reward[0] - penalty).tolist()))
         terminations = dict.fromkeys(self.possible_agents, term)
         truncations = dict.fromkeys(self.possible_agents, trunc)
-        infos = self._infos(out)
+        infos = self._infos(out, penalty)
         if term or trunc:
             self.agents = []
         if self.render_mode == "human":
@@ -215,11 +218,11 @@ class FormationParallelEnv(ParallelEnv):
         o = obs.astype(np.float32)
         return dict(zip(self.possible_agents, o))
 
-    def _infos(self, out: StepOutput) -> dict[str, dict[str, Any]]:
+    def _infos(self, out: StepOutput, penalty: float) -> dict[str, dict[str, Any]]:
         # literal dicts: this runs every step and is the adapter's largest cost (see benchmarks/)
         return {
             a: {
-                "reward_terms": {"state": t[0], "input": t[1], "formation": t[2]},
+                "reward_terms": {"state": t[0], "input": t[1], "formation": t[2], "termination": penalty},
                 "metrics": {
                     "formation_error": m[0],
                     "cross_track_error": m[1],

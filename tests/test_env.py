@@ -75,7 +75,7 @@ def test_observation_matches_labels_bounds_and_reward_terms():
         for a in obs:
             assert space.contains(obs[a]), a
             terms = infos[a]["reward_terms"]
-            assert set(terms) == {"state", "input", "formation"}
+            assert set(terms) == {"state", "input", "formation", "termination"}
             assert min(terms.values()) >= 0
             assert rew[a] == pytest.approx(-sum(terms.values()))
             m = infos[a]["metrics"]
@@ -115,8 +115,9 @@ def test_termination_when_a_robot_strays_and_truncation_at_max_steps():
     start = env.sim.initial_state(np.random.default_rng(0))
     start["poses"][1, :2] += 0.6
     env.reset(options=start)
-    obs, rew, term, trunc, _ = env.step({a: np.zeros(4) for a in env.agents})
+    obs, rew, term, trunc, infos = env.step({a: np.zeros(4) for a in env.agents})
     assert all(term.values()) and not any(trunc.values()) and env.agents == []
+    assert infos["robot_0"]["reward_terms"]["termination"] == 1.0 and rew["robot_0"] < -1.0
     with pytest.raises(RuntimeError, match="reset"):
         env.step({})
     env.reset(seed=0)

@@ -2,6 +2,7 @@
 algo: sac
 env: shared
 n_envs: 4
+normalize: true       # VecNormalize observations and rewards (saved as vecnormalize.pkl)
 total_timesteps: 300000
 eval_freq: 20000
 n_eval_episodes: 5
