@@ -68,6 +68,15 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench(args: argparse.Namespace) -> int:
+    from baselines.bench import BenchArgs, bench
+
+    bench(BenchArgs(policies=args.policies or [], scenarios=args.scenarios or ["paper-triangle", "circle-square"],
+                    seeds=args.seeds, duration=args.duration, settle=args.settle, workers=args.workers,
+                    ray_address=args.ray_address, out=Path(args.out), quick=args.quick))  # fmt: skip
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="formation-env", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -105,6 +114,25 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", default="runs/train", help="parent of the run folder")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
     tr.set_defaults(func=_train)
+
+    be = sub.add_parser("bench", help="NMPC, feedback, random and learned policies on the same episodes")
+    be.add_argument(
+        "--policies",
+        nargs="+",
+        default=None,
+        help="nmpc, feedback, random and/or model folders (default: all, with every model in models/)",
+    )
+    be.add_argument(
+        "--scenarios", nargs="+", default=None, choices=sorted(SCENARIOS), help="default: paper-triangle circle-square"
+    )
+    be.add_argument("--seeds", type=int, default=5)
+    be.add_argument("--duration", type=float, default=30.0, help="[s] per episode")
+    be.add_argument("--settle", type=float, default=10.0, help="[s] errors are summarised after this time")
+    be.add_argument("--workers", type=int, default=0, help="worker processes (0: one per core)")
+    be.add_argument("--ray-address", default=None, help="run on this Ray cluster ('local' starts one here)")
+    be.add_argument("--out", default="runs/bench")
+    be.add_argument("--quick", action="store_true", help="2 seeds, 8 s episodes, paper scenario: about a minute")
+    be.set_defaults(func=_bench)
 
     stab = sub.add_parser("stability", help="evaluate the paper's stability conditions (14), Assumption 4, eq. (20)")
     stab.add_argument("--r", type=float, default=0.5)

@@ -1,0 +1,51 @@
+"""The NMPC-versus-learned benchmark: a quick run in processes, the same on a local Ray instance."""
+
+import json
+
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from baselines.bench import BenchArgs, bench, shipped_models  # noqa: E402
+
+
+def args(tmp_path, **kw):
+    kw.setdefault("policies", ["nmpc", "feedback", "random"])
+    return BenchArgs(scenarios=["paper-triangle"], seeds=2, duration=8.0,
+                     settle=4.0, workers=2, out=tmp_path, **kw)  # fmt: skip
+
+
+def test_quick_bench_in_processes_writes_tables_and_ranks_policies(tmp_path):
+    summary = {e["policy"]: e for e in bench(args(tmp_path), progress=False)}
+    assert set(summary) == {"nmpc", "feedback", "random"}
+    assert summary["nmpc"]["success"] == 1.0 and summary["random"]["success"] == 0.0
+    assert summary["nmpc"]["formation_error_rms"] < summary["random"]["formation_error_rms"]
+    assert summary["nmpc"]["act_ms"] > summary["feedback"]["act_ms"]
+    for name in ("episodes.csv", "summary.csv", "summary.md", "summary.png"):
+        assert (tmp_path / name).stat().st_size > 100
+    assert "± " in (tmp_path / "summary.md").read_text()
+    data = json.loads((tmp_path / "summary.json").read_text())
+    assert len(data["summary"]) == 3
+
+
+def test_same_results_on_a_local_ray_instance(tmp_path):
+    pytest.importorskip("ray")
+    local = {e["policy"]: e for e in bench(args(tmp_path / "p", policies=["feedback", "random"]), progress=False)}
+    on_ray = {e["policy"]: e for e in bench(args(tmp_path / "r", policies=["feedback", "random"], ray_address="local"),
+                                            progress=False)}  # fmt: skip
+    for name in ("feedback", "random"):
+        for m in ("return", "formation_error_rms", "cross_track_error_max", "success"):
+            assert on_ray[name][m] == local[name][m]
+
+
+def test_shipped_models_run_in_the_bench(tmp_path):
+    models = shipped_models()
+    if not models:
+        pytest.skip("no shipped models")
+    summary = bench(args(tmp_path, policies=models[:1]), progress=False)
+    assert summary[0]["episodes"] == 2
+
+
+def test_unknown_policy_is_refused_before_any_work(tmp_path):
+    with pytest.raises(ValueError, match="policies: 'alphago'"):
+        bench(args(tmp_path, policies=["alphago"]), progress=False)
