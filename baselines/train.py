@@ -29,6 +29,7 @@ class TrainArgs:
     config: Path | None = None  # default: baselines/configs/<algo>.yaml
     overrides: dict[str, Any] = field(default_factory=dict)  # dotted keys, e.g. {"hyperparams.n_steps": 64}
     progress: bool = True
+    export: Path | None = None  # also copy config, model and normalisation to <export>/<algo>-<scenario>/
 
 
 def load_config(args: TrainArgs) -> dict[str, Any]:
@@ -115,6 +116,15 @@ def train(args: TrainArgs) -> Path:
     policy = LearnedPolicy.load(run, env.possible_agents)
     result["evaluation"] = run_episode(env, policy, seed=args.seed + 20_000).summary()
     (run / "summary.json").write_text(json.dumps(result, indent=2, default=float))
+    if args.export is not None:
+        import shutil
+
+        dest = Path(args.export) / f"{args.algo}-{args.scenario}"
+        dest.mkdir(parents=True, exist_ok=True)
+        for name in ("config.yaml", "model.zip", "vecnormalize.pkl", "summary.json"):
+            if (run / name).is_file():
+                shutil.copy2(run / name, dest / name)
+        print(f"exported {dest}")
     ev = result["evaluation"]
     print(f"{args.algo} on {args.scenario} (seed {args.seed}): evaluation return {ev['return']:.4f}, "
           f"formation error RMS after 10 s {ev['formation_error_rms']:.4f} m, terminated {ev['terminated']}")  # fmt: skip

@@ -64,7 +64,7 @@ def _train(args: argparse.Namespace) -> int:
 
     train(TrainArgs(algo=args.algo, scenario=args.scenario, seed=args.seed, out=Path(args.out),
                     config=Path(args.config) if args.config else None, overrides=parse_overrides(args.set),
-                    progress=not args.no_progress))  # fmt: skip
+                    progress=not args.no_progress, export=Path(args.export) if args.export else None))  # fmt: skip
     return 0
 
 
@@ -113,6 +113,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     tr.add_argument("--out", default="runs/train", help="parent of the run folder")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
+    tr.add_argument(
+        "--export", default=None, help="copy the trained model to <EXPORT>/<algo>-<scenario>/ (e.g. models)"
+    )
     tr.set_defaults(func=_train)
 
     be = sub.add_parser("bench", help="NMPC, feedback, random and learned policies on the same episodes")

@@ -27,7 +27,11 @@ TINY = {
 
 @pytest.mark.parametrize("algo", sorted(TINY))
 def test_train_save_reload_act(algo, tmp_path):
-    run = train(TrainArgs(algo=algo, out=tmp_path, overrides=TINY[algo], progress=False))
+    run = train(TrainArgs(algo=algo, out=tmp_path, overrides=TINY[algo], progress=False, export=tmp_path / "models"))
+    exported = tmp_path / "models" / f"{algo}-paper-triangle"
+    assert (exported / "model.zip").is_file() and (exported / "config.yaml").is_file()
+    if algo in ("ppo", "sac", "ppo-central"):
+        assert (exported / "vecnormalize.pkl").is_file()  # the configs normalise
     assert (run / "config.yaml").is_file() and (run / "model.zip").is_file()
     summary = json.loads((run / "summary.json").read_text())
     assert summary["evaluation"]["steps"] >= 1
