@@ -19,15 +19,17 @@ from formation_env.env import FormationParallelEnv
 
 def collect(env: FormationParallelEnv, expert: Any, episodes: int, seed: int,
             learner: Callable[[dict], dict] | None = None, beta: float = 1.0,
-            rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+            rng: np.random.Generator | None = None, desc: str = "NMPC labelling") -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Observations and the expert's actions for them, one row per robot and step.
 
     With a ``learner``, each step is driven by the expert with probability ``beta`` and by the
     learner otherwise (DAgger); the expert labels every visited state either way.
     """
+    from tqdm import tqdm
+
     rng = rng or np.random.default_rng(seed)
     obs_rows, act_rows = [], []
-    for ep in range(episodes):
+    for ep in tqdm(range(episodes), desc=desc, unit="episode", leave=False):
         obs, _ = env.reset(seed=seed + ep)
         expert.reset(seed=seed + ep)
         while env.agents:
