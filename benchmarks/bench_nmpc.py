@@ -1,6 +1,6 @@
 """Per-robot NMPC solve times (median, p95) by horizon and solver, and the closed loop's speed.
 
-    python benchmarks/bench_nmpc.py [--steps 100] [--horizons 3 10 20] [--solvers ipopt] [--out FILE]
+    python benchmarks/bench_nmpc.py [--steps 100] [--horizons 3 10 20] [--solvers gauss-newton ipopt] [--out FILE]
 
 Each configuration runs the paper's experiment (3 robots) in closed loop for ``--steps`` control
 periods; the first 5 solves of each robot are dropped (warm-up). Solve times are wall-clock around
@@ -36,6 +36,7 @@ def measure(horizon: int, solver: str, steps: int) -> dict:
         "solve_ms_median": float(np.median(times)),
         "solve_ms_p95": float(np.percentile(times, 95)),
         "failures": int(sum(r.failures for r in policy.robots)),
+        "rescues": int(sum(r.rescues for r in policy.robots)),
         "solves": int(sum(len(r.solve_ms) for r in policy.robots)),
         "real_time_factor": len(ep.reward) * env.config.dt / wall,
         "formation_error_max_after_10s": float(ep.metrics["formation_error"][k:].max()) if k < len(ep.reward) else None,
@@ -46,17 +47,19 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=100)
     parser.add_argument("--horizons", type=int, nargs="+", default=[3, 10, 20])
-    parser.add_argument("--solvers", nargs="+", default=["ipopt"])
+    parser.add_argument("--solvers", nargs="+", default=["gauss-newton", "ipopt"])
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     rows = []
-    print(f"{'solver':7s} {'N':>3s} {'median ms':>10s} {'p95 ms':>8s} {'failures':>12s} {'x real time':>12s}")
+    print(
+        f"{'solver':12s} {'N':>3s} {'median ms':>10s} {'p95 ms':>8s} {'failures':>12s} {'rescues':>8s} {'x real time':>12s}"
+    )
     for solver in args.solvers:
         for horizon in args.horizons:
             r = measure(horizon, solver, args.steps)
             rows.append(r)
-            print(f"{solver:7s} {horizon:3d} {r['solve_ms_median']:10.2f} {r['solve_ms_p95']:8.2f} "
-                  f"{r['failures']:5d}/{r['solves']:<6d} {r['real_time_factor']:12.1f}", flush=True)  # fmt: skip
+            print(f"{solver:12s} {horizon:3d} {r['solve_ms_median']:10.2f} {r['solve_ms_p95']:8.2f} "
+                  f"{r['failures']:5d}/{r['solves']:<6d} {r['rescues']:8d} {r['real_time_factor']:12.1f}", flush=True)  # fmt: skip
     print("targets: median <= 1 ms at N = 3; closed loop >= 20x real time (paper: ~120 ms per update)")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -17,7 +17,7 @@ from formation_env.rollout import run_episode
 PAPER = {"formation_time_s": 8.4, "update_s": 0.12}  # Sec. IV: formation by ~8.4 s, ~0.12 s per update
 
 
-def run_experiment(scenario: str = "paper-triangle", horizon: int = 3, duration: float = 30.0, solver: str = "ipopt",
+def run_experiment(scenario: str = "paper-triangle", horizon: int = 3, duration: float = 30.0, solver: str = "gauss-newton",
                    seed: int = 0, out: str | Path = "runs/experiment", gif: bool = True, settle: float = 10.0,
                    progress: bool = True) -> dict[str, Any]:  # fmt: skip
     """Run the distributed NMPC on ``scenario`` for ``duration`` seconds; write figures and metrics.

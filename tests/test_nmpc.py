@@ -94,8 +94,9 @@ def closed_loop(scenario, seed=0, **kwargs):
     return env, policy, ep, k
 
 
-def test_paper_experiment_keeps_the_flexible_formation():
-    env, policy, ep, k = closed_loop("paper-triangle")
+@pytest.mark.parametrize("solver", ["gauss-newton", "ipopt"])
+def test_paper_experiment_keeps_the_flexible_formation(solver):
+    env, policy, ep, k = closed_loop("paper-triangle", solver=solver)
     assert not ep.terminated and len(ep.reward) == env.config.max_steps
     assert ep.metrics["formation_error"][k:].max() < 0.05
     assert ep.metrics["cross_track_error"][k:].max() < 0.05
@@ -106,6 +107,7 @@ def test_paper_experiment_keeps_the_flexible_formation():
     assert all(s["solves"] == env.config.max_steps for s in stats.values())
     assert sum(s["failures"] for s in stats.values()) <= 3
     assert set(stats["robot_0"]["solve_ms"]) == {"median", "p95", "max"}
+    assert {"failures", "rescues", "iterations", "wheel_saturations"} <= set(stats["robot_0"])
 
 
 @pytest.mark.parametrize("scenario", ["circle-square", "ellipse-chain-6"])
@@ -136,6 +138,7 @@ def test_solver_failures_fall_back_and_never_raise(monkeypatch):
 
     for r in policy.robots:
         monkeypatch.setattr(r.problem, "solver", broken)
+        monkeypatch.setattr(r.problem, "fast", broken)
     obs, _ = env.reset(seed=0)
     policy.reset(seed=0)
     while env.agents:

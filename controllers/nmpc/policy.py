@@ -38,6 +38,7 @@ class RobotState:
     solve_ms: list[float] = field(default_factory=list)
     iterations: list[int] = field(default_factory=list)
     failures: int = 0
+    rescues: int = 0  # fast-solver failures that IPOPT recovered
     saturations: int = 0
 
 
@@ -47,7 +48,8 @@ class DistributedNMPC:
     Args:
         env: the formation env (parallel env, Gymnasium view or wrapper) it will drive.
         horizon: intervals H of the prediction horizon; Tp = Tc = H dt (the paper: 3).
-        solver: ``"ipopt"`` (warm-started interior point; see :class:`LocalProblem`).
+        solver: ``"gauss-newton"`` (default: Gauss-Newton SQP, IPOPT as its fallback) or ``"ipopt"``
+            (IPOPT alone); see :class:`LocalProblem`.
         weights: :class:`~controllers.nmpc.problem.Weights` (default: the paper's Sec. IV values).
         network: the communication :class:`Network` (default: perfect, immediate delivery).
         max_iter: solver iteration cap per update.
@@ -56,7 +58,7 @@ class DistributedNMPC:
             robots (0: one after another in this process). Call :meth:`close` when done.
     """
 
-    def __init__(self, env: Any, horizon: int = 3, solver: str = "ipopt", weights: Weights | None = None,
+    def __init__(self, env: Any, horizon: int = 3, solver: str = "gauss-newton", weights: Weights | None = None,
                  network: Network | None = None, max_iter: int = 50, rk4_steps: int = 1, workers: int = 0):  # fmt: skip
         cfg = env_config(env)
         self.config, self.path = cfg, cfg.resolved_path
@@ -92,7 +94,7 @@ class DistributedNMPC:
         for r in self.robots:
             r.solve_ms.clear()
             r.iterations.clear()
-            r.failures = r.saturations = 0
+            r.failures = r.rescues = r.saturations = 0
 
     def act(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         k = self._step
@@ -162,6 +164,7 @@ class DistributedNMPC:
             sol = Solution(guess_z, guess_u, False, 0, 0.0, "exception")
         r.solve_ms.append(1e3 * sol.seconds)
         r.iterations.append(sol.iterations)
+        r.rescues += sol.rescued
         if not sol.success:
             r.failures += 1
             if not (np.all(np.isfinite(guess_z)) and np.all(np.isfinite(guess_u))):
@@ -254,7 +257,7 @@ class DistributedNMPC:
     # ------------------------------------------------------------------ statistics
     @property
     def stats(self) -> dict[str, dict[str, Any]]:
-        """Per robot: solve time [ms] (median, p95, max), iterations, failures, solves, saturations."""
+        """Per robot: solve time [ms] (median, p95, max), iterations, failures, rescues, solves, saturations."""
         out = {}
         for r in self.robots:
             t = np.asarray(r.solve_ms) if r.solve_ms else np.zeros(1)
@@ -264,6 +267,7 @@ class DistributedNMPC:
                 "solve_ms": {"median": float(np.median(t)), "p95": float(np.percentile(t, 95)), "max": float(t.max())},
                 "iterations": {"median": float(np.median(it)), "max": int(it.max())},
                 "failures": r.failures,
+                "rescues": r.rescues,
                 "wheel_saturations": r.saturations,
             }
         return out

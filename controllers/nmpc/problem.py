@@ -23,7 +23,7 @@ import numpy as np
 
 from controllers.nmpc.model import NU, NX, Discretisation, body_motion, terminal_control
 
-SOLVERS = ("ipopt",)
+SOLVERS = ("ipopt", "gauss-newton")
 
 
 @dataclass(frozen=True)
@@ -51,6 +51,7 @@ class Solution:
     status: str = ""
     lam: tuple = field(default=(), repr=False)  # multipliers for the next warm start
     tail: tuple | None = field(default=None, repr=False)  # terminal-controller step beyond node H
+    rescued: bool = False  # the fast solver failed and IPOPT solved instead
 
 
 class LocalProblem:
@@ -70,8 +71,9 @@ class LocalProblem:
         wheel_limit: [m/s].
         s_dot_max: top virtual-vehicle speed [m/s].
         w_T: lambda_max of the weighted Laplacian, for (15).
-        solver: ``"ipopt"``, warm-started (the only one offered: CasADi's sqpmethod, with qrqp or
-            qpOASES, and FATROP were tried on this problem and fail or stall; see the README).
+        solver: ``"ipopt"`` (warm-started interior point) or ``"gauss-newton"`` (CasADi's
+            sqpmethod with the Gauss-Newton Hessian of the cost and the qrqp QP solver, with IPOPT
+            as fallback when it does not converge).
         max_iter: iteration cap of the solver.
         rk4_steps: RK4 sub-steps per interval.
     """
@@ -79,7 +81,7 @@ class LocalProblem:
     COST_SCALE = 1e3
 
     def __init__(self, horizon: int, n_slots: int, dt: float, weights: Weights, wheel_matrix: np.ndarray,
-                 wheel_limit: float, s_dot_max: float, w_T: float, solver: str = "ipopt", max_iter: int = 50,
+                 wheel_limit: float, s_dot_max: float, w_T: float, solver: str = "gauss-newton", max_iter: int = 50,
                  rk4_steps: int = 1):  # fmt: skip
         if solver not in SOLVERS:
             raise ValueError(f"solver: expected one of {SOLVERS}, got {solver!r}")
@@ -101,16 +103,20 @@ class LocalProblem:
         # stage-wise ordering (z_0, u_0, z_1, ..., z_H; each stage's constraints together), the
         # layout that structure-exploiting solvers expect
         cost = 0
+        res = []  # the cost as a sum of squares, for the Gauss-Newton Hessian
         g, lbg, ubg, compat_rows = [], [], [], []
         for k in range(H + 1):
             zk = Z[:, k]
             if k > 0:  # states and the coupling term of eq. (10) over the assumed s_hat_j, nodes 1..H
                 cost += dt * ca.bilin(Qm, zk[:5], zk[:5])
                 cost += dt * weights.W * ca.sumsqr(mask * (zk[5] - S_nb[k, :].T + p_ij))
+                res += [np.sqrt(dt * np.asarray(weights.Q)) * zk[:5],
+                        np.sqrt(dt * weights.W) * mask * (zk[5] - S_nb[k, :].T + p_ij)]  # fmt: skip
             if k == H:
                 break
             uk = U[:, k]
             cost += dt * ca.bilin(Rm, uk, uk)
+            res.append(np.sqrt(dt * np.asarray(weights.R)) * uk)
             tu, tv, tw = body_motion(zk, uk, KL[:, k], q, u_o)
             # dynamics; wheel limits through eq. (6); the virtual vehicle's advance over the period
             # (what the env applies: s_dot in [0, s_dot_max] held for dt)
@@ -134,12 +140,14 @@ class LocalProblem:
         lbg.append(np.full(NX, -np.inf))
         ubg.append(np.full(NX, np.inf))
         cost += 0.5 * ca.bilin(Pm, zN[:5], zN[:5])  # eq. (12)
+        res.append(np.sqrt(0.5 * np.asarray(weights.P)) * zN[:5])
         kapN = KL[0, H] + KL[1, H] * (zN[5] - KL[2, H])
         n_nb = ca.fmax(ca.sum1(mask), 1.0)
         s_c = ca.sum1(mask * (S_nb[H, :].T - p_ij)) / n_nb  # where the neighbours' plans put robot i
         g15 = (w_T * (zN[5] - s_c) ** 2 * (ca.sum1(mask) > 0)
                + weights.P[1] * zN[1] * (zN[4] + u_o * (1 - q * kapN)) * ca.sin(zN[2]) + weights.Q[1] * zN[1] ** 2)  # fmt: skip
         cost += weights.terminal_region_weight * ca.fmax(g15, 0.0) ** 2  # (15), soft
+        res.append(np.sqrt(weights.terminal_region_weight) * ca.fmax(g15, 0.0))
         cost = cost * self.COST_SCALE
 
         w = ca.vertcat(*[ca.vertcat(Z[:, k], U[:, k]) for k in range(H)], Z[:, H])
@@ -150,7 +158,24 @@ class LocalProblem:
         self._compat = np.array(compat_rows)
         self._tail_rows = slice(self.n_g - NX, self.n_g)
         nlp = {"x": w, "p": p, "f": cost, "g": g}
-        self.solver = ca.nlpsol("local_ocp", solver, nlp, self._options(max_iter))
+        self.solver = ca.nlpsol("local_ocp", "ipopt", nlp, self._options(max_iter))
+        self.fast = None
+        if solver == "gauss-newton":
+            # SQP whose Hessian is the Gauss-Newton one of the cost, 2 J'J: positive semi-definite
+            # by construction, so every QP is convex (the exact Lagrangian Hessian is not, and
+            # sqpmethod with it fails on this problem). IPOPT stays as the fallback.
+            r = ca.vertcat(*res) * np.sqrt(self.COST_SCALE)
+            jac = ca.jacobian(r, w)
+            lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.numel())
+            hess = 2 * lam_f * ca.mtimes(jac.T, jac) + 1e-9 * ca.SX.eye(w.numel())  # tiny shift: strictly convex
+            hess_fn = ca.Function("nlp_hess_l", [w, p, lam_f, lam_g], [hess], ["x", "p", "lam_f", "lam_g"],
+                                  ["hess_gamma_x_x"])  # fmt: skip
+            self.fast = ca.nlpsol("local_ocp_gn", "sqpmethod", nlp, {
+                "expand": True, "print_time": False, "record_time": True, "error_on_fail": False,
+                "print_header": False, "print_iteration": False, "print_status": False, "hess_lag": hess_fn,
+                "max_iter": 25, "qpsol": "qrqp",
+                "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False, "max_iter": 100},
+            })  # fmt: skip
         self.rollout = F
         stride = NX + NU
         self._z_index = np.array([[k * stride + i for k in range(H + 1)] for i in range(NX)])  # (NX, H+1)
@@ -184,15 +209,24 @@ class LocalProblem:
         w0[:NX] = z0
         lam_x, lam_g = lam if lam else (np.zeros(self.n_w), np.zeros(self.n_g))
         start = time.perf_counter()
-        out = self.solver(x0=w0, p=params, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, lam_x0=lam_x, lam_g0=lam_g)
+        iterations, status, rescued = 0, "", False
+        for solver in (self.fast, self.solver):
+            if solver is None:
+                continue
+            out = solver(x0=w0, p=params, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, lam_x0=lam_x, lam_g0=lam_g)
+            stats = solver.stats()
+            iterations += int(stats.get("iter_count", 0))
+            status = str(stats.get("return_status", ""))
+            if stats.get("success", False) or solver is self.solver:
+                break
+            rescued = True  # the Gauss-Newton SQP did not converge: IPOPT from the same warm start
+            lam_x, lam_g = np.zeros(self.n_w), np.zeros(self.n_g)
         seconds = time.perf_counter() - start
-        stats = self.solver.stats()
         w = np.asarray(out["x"]).ravel()
         z, u = w[self._z_index], w[self._u_index]
-        status = str(stats.get("return_status", ""))
         converged = bool(stats.get("success", False))
         lam = (np.asarray(out["lam_x"]).ravel(), np.asarray(out["lam_g"]).ravel())
         ok = converged and bool(np.all(np.isfinite(w)) and np.all(np.isfinite(lam[0])) and np.all(np.isfinite(lam[1])))
         z_next = np.asarray(out["g"]).ravel()[self._tail_rows]
         tail = (np.column_stack([z[:, -1], z_next]), terminal_control(z[:, -1], self.weights.K)[:, None])
-        return Solution(z, u, ok, int(stats.get("iter_count", -1)), seconds, status, lam, tail)
+        return Solution(z, u, ok, iterations, seconds, status, lam, tail, rescued)
