@@ -17,7 +17,7 @@ from formation_env.rollout import run_episode
 PAPER = {"formation_time_s": 8.4, "update_s": 0.12}  # Sec. IV: formation by ~8.4 s, ~0.12 s per update
 
 
-def run_experiment(scenario: str = "paper-triangle", horizon: int = 3, duration: float = 30.0, solver: str = "gauss-newton",
+def run_experiment(scenario: str = "paper-triangle", horizon: int = 3, duration: float = 30.0, solver: str = "auto",
                    seed: int = 0, out: str | Path = "runs/experiment", gif: bool = True, settle: float = 10.0,
                    progress: bool = True) -> dict[str, Any]:  # fmt: skip
     """Run the distributed NMPC on ``scenario`` for ``duration`` seconds; write figures and metrics.
@@ -37,7 +37,7 @@ def run_experiment(scenario: str = "paper-triangle", horizon: int = 3, duration:
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=steps, desc=f"{scenario}: distributed NMPC (H={horizon}, {solver})", unit="step")
+        bar = tqdm(total=steps, desc=f"{scenario}: distributed NMPC (H={horizon}, {policy.solver})", unit="step")
     start = time.perf_counter()
     ep = run_episode(env, policy, seed=seed, progress=bar)
     wall = time.perf_counter() - start
@@ -54,6 +54,7 @@ def run_experiment(scenario: str = "paper-triangle", horizon: int = 3, duration:
             "solve_ms_median": float(np.median(solve)),
             "solve_ms_p95": float(np.percentile(solve, 95)),
             "solver_failures": int(sum(s["failures"] for s in stats.values())),
+            "solver_rescues": int(sum(s["rescues"] for s in stats.values())),
             "inner_robot_slowest": _inner_is_slowest(env, summary["mean_speed_per_robot"]),
         }
     )
@@ -67,7 +68,7 @@ def run_experiment(scenario: str = "paper-triangle", horizon: int = 3, duration:
         "scenario": scenario,
         "seed": seed,
         "horizon": horizon,
-        "solver": solver,
+        "solver": policy.solver,
         "summary": summary,
         "per_robot": stats,
         "stability": {"holds": stability.holds, "delta_max_s": stability.delta_max, "inputs": stability.inputs},
@@ -101,4 +102,7 @@ def _print_summary(record: dict[str, Any], settle: float) -> None:
     for name in ("formation_error", "cross_track_error", "heading_error", "speed_error"):
         print(f"  {name:30s} {s[name + '_rms']:10.4f} {s[name + '_max']:10.4f}")
     print(f"mean speed per robot [m/s]: {s['mean_speed_per_robot']} (inner robot slowest: {s['inner_robot_slowest']})")
-    print(f"solver failures (fell back to the shifted plan): {s['solver_failures']}")
+    print(
+        f"solves the fast solver left to IPOPT: {s['solver_rescues']}; "
+        f"failures (fell back to the shifted plan): {s['solver_failures']}"
+    )

@@ -92,7 +92,12 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--scenario", default="paper-triangle", choices=sorted(SCENARIOS))
     exp.add_argument("--horizon", type=int, default=3, help="prediction horizon in control periods (paper: 3)")
     exp.add_argument("--duration", type=float, default=30.0, help="[s] simulated time")
-    exp.add_argument("--solver", default="gauss-newton", choices=["gauss-newton", "ipopt"])
+    exp.add_argument(
+        "--solver",
+        default="auto",
+        choices=["auto", "gauss-newton", "ipopt"],
+        help="auto: Gauss-Newton SQP for horizons up to 5, IPOPT beyond",
+    )
     exp.add_argument("--seed", type=int, default=0)
     exp.add_argument("--settle", type=float, default=10.0, help="[s] errors are summarised after this time")
     exp.add_argument("--out", default="runs/experiment", help="output folder")

@@ -21,6 +21,8 @@ from controllers.nmpc.problem import LocalProblem, Solution, Weights
 from controllers.nmpc.workers import SolverPool
 from formation_env.core.kinematics import WheelGeometry, wrap_angle
 
+AUTO_GN_HORIZON = 5  # solver="auto": Gauss-Newton SQP up to this horizon, IPOPT beyond
+
 
 @dataclass
 class RobotState:
@@ -48,8 +50,10 @@ class DistributedNMPC:
     Args:
         env: the formation env (parallel env, Gymnasium view or wrapper) it will drive.
         horizon: intervals H of the prediction horizon; Tp = Tc = H dt (the paper: 3).
-        solver: ``"gauss-newton"`` (default: Gauss-Newton SQP, IPOPT as its fallback) or ``"ipopt"``
-            (IPOPT alone); see :class:`LocalProblem`.
+        solver: ``"gauss-newton"`` (Gauss-Newton SQP, IPOPT as its fallback), ``"ipopt"`` (IPOPT
+            alone), or ``"auto"`` (the default): Gauss-Newton up to ``AUTO_GN_HORIZON`` intervals,
+            where it is 4x faster than IPOPT, and IPOPT beyond, where the SQP stops converging
+            (``benchmarks/bench_nmpc.py`` measures both).
         weights: :class:`~controllers.nmpc.problem.Weights` (default: the paper's Sec. IV values).
         network: the communication :class:`Network` (default: perfect, immediate delivery).
         max_iter: solver iteration cap per update.
@@ -58,9 +62,12 @@ class DistributedNMPC:
             robots (0: one after another in this process). Call :meth:`close` when done.
     """
 
-    def __init__(self, env: Any, horizon: int = 3, solver: str = "gauss-newton", weights: Weights | None = None,
+    def __init__(self, env: Any, horizon: int = 3, solver: str = "auto", weights: Weights | None = None,
                  network: Network | None = None, max_iter: int = 50, rk4_steps: int = 1, workers: int = 0):  # fmt: skip
         cfg = env_config(env)
+        if solver == "auto":
+            solver = "gauss-newton" if isinstance(horizon, int) and horizon <= AUTO_GN_HORIZON else "ipopt"
+        self.solver = solver
         self.config, self.path = cfg, cfg.resolved_path
         self.weights = weights or Weights()
         self.horizon, self.dt = horizon, cfg.dt
