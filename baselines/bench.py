@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
-BUILTIN = ("nmpc", "feedback", "random")
+BUILTIN = ("nmpc", "nmpc-ipopt", "feedback", "random")  # nmpc: solver="auto" (Gauss-Newton SQP at H = 3)
 METRICS = ("return", "formation_error_rms", "formation_error_max", "cross_track_error_rms", "cross_track_error_max",
            "wheel_saturation", "success", "act_ms")  # fmt: skip
 
@@ -74,6 +74,8 @@ def make_policy(name: str, env: Any) -> Any | None:
 
     if name == "nmpc":
         return DistributedNMPC(env)
+    if name == "nmpc-ipopt":
+        return DistributedNMPC(env, solver="ipopt")
     if name == "feedback":
         return FeedbackPolicy(env)
     if name == "random":
