@@ -88,8 +88,6 @@ class LocalProblem:
         if not (isinstance(horizon, int) and horizon >= 1):
             raise ValueError(f"horizon: expected a positive integer number of intervals, got {horizon!r}")
         self.horizon, self.n_slots, self.dt, self.weights = horizon, n_slots, dt, weights
-        self.wheel_limit, self.s_dot_max = wheel_limit, s_dot_max
-        self.solver_name = solver
         H, D = horizon, n_slots
         F = Discretisation(dt, rk4_steps).function()
         Z, U = ca.SX.sym("Z", NX, H + 1), ca.SX.sym("U", NU, H)

@@ -24,7 +24,6 @@ __all__ = [
     "integrate_pose",
     "wrap_angle",
     "error_dynamics",
-    "commands_from_error_inputs",
 ]
 
 
@@ -148,23 +147,3 @@ def error_dynamics(
         u4,
     )
     return rates, l_dot / scale
-
-
-def commands_from_error_inputs(
-    xe: Sequence[Any], u1: Any, kappa_p: Any, q: Any, u_o: Any, cos: Callable[[Any], Any] = np.cos
-) -> tuple[Any, Any, Any]:
-    """The robot-level motion that realises an error state: forward speed, body motion angle, s_dot.
-
-    Args:
-        xe: error state ``(x_e, y_e, phi_e, theta_e, eta)``.
-        u1: first input of eq. (8).
-        kappa_p, q, u_o: as in :func:`error_dynamics`.
-
-    Returns:
-        ``(u_f, beta, s_dot)``: forward speed [m/s], direction of motion in the body frame
-        ``beta = phi_e - theta_e`` [rad], and the virtual vehicle speed [m/s].
-    """
-    _x_e, _y_e, phi_e, theta_e, eta = xe
-    scale = 1.0 - q * kappa_p
-    u_f = eta + u_o * scale
-    return u_f, phi_e - theta_e, (u_f * cos(phi_e) - u1) / scale

@@ -25,7 +25,6 @@ FloatArray = NDArray[np.float64]
 OWN_FIELDS = ("x_e", "y_e", "phi_e", "theta_e", "eta", "u_r", "s_dot", "progress", "kappa")
 NEIGHBOUR_FIELDS = ("mask", "formation_error", "s_dot", "rel_x", "rel_y")
 assert len(OWN_FIELDS) == N_OWN and len(NEIGHBOUR_FIELDS) == N_SLOT  # the kernel's layout
-REWARD_TERMS = ("state", "input", "formation")
 METRIC_FIELDS = ("formation_error", "cross_track_error", "heading_error", "speed_error", "speed")
 
 
