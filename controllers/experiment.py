@@ -29,6 +29,8 @@ def run_experiment(scenario: str = "paper-triangle", horizon: int = 3, duration:
         raise ValueError(f"duration: expected a positive number of seconds, got {duration!r}")
     probe = FormationParallelEnv(scenario=scenario)
     steps = max(int(round(duration / probe.config.dt)), 1)
+    probe.reset(seed=seed)  # compiles (or loads) the env's kernels before the clock starts
+    probe.step({a: np.zeros(4, dtype=np.float32) for a in probe.agents})
     env = FormationParallelEnv(scenario=scenario, max_steps=steps)
     policy = DistributedNMPC(env, horizon=horizon, solver=solver)
     out = Path(out)
