@@ -25,6 +25,8 @@ from formation_env.rollout import run_episode
 def measure(horizon: int, solver: str, steps: int) -> dict:
     env = parallel_env(max_steps=steps)
     policy = DistributedNMPC(env, horizon=horizon, solver=solver)
+    env.reset(seed=0)  # compile (or load) the env's kernels before the clock starts
+    env.step({a: np.zeros(4, dtype=np.float32) for a in env.agents})
     start = time.perf_counter()
     ep = run_episode(env, policy, seed=0)
     wall = time.perf_counter() - start
