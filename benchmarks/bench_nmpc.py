@@ -11,7 +11,6 @@ of the whole loop (env steps, policy overhead and all robots' solves, one after 
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -19,6 +18,7 @@ import numpy as np
 
 from controllers import DistributedNMPC
 from formation_env import parallel_env
+from formation_env.plots import write_json
 from formation_env.rollout import run_episode
 
 
@@ -64,9 +64,7 @@ def main() -> None:
                   f"{r['failures']:5d}/{r['solves']:<6d} {r['rescues']:8d} {r['real_time_factor']:12.1f}", flush=True)  # fmt: skip
     print("targets: median <= 1 ms at N = 3; closed loop >= 20x real time (paper: ~120 ms per update)")
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(rows, indent=2))
-        print(f"wrote {args.out}")
+        print(f"wrote {write_json(rows, args.out)}")
 
 
 if __name__ == "__main__":

@@ -12,7 +12,6 @@ figure VMAS reports.
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import time
 from pathlib import Path
@@ -65,6 +64,7 @@ def main() -> None:
     args = parser.parse_args()
 
     import formation_env
+    from formation_env.plots import write_json
 
     results: dict[str, float | str] = {"python": platform.python_version(), "machine": platform.machine()}
     results["formation_env"] = steps_per_second(formation_env.parallel_env(), args.steps, args.repeats)
@@ -85,9 +85,7 @@ def main() -> None:
     if "ratio" in results:
         print(f"ratio formation_env / mpe2: {results['ratio']:.1f}x (target: at least 10x)")
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(results, indent=2))
-        print(f"wrote {args.out}")
+        print(f"wrote {write_json(results, args.out)}")
 
 
 if __name__ == "__main__":

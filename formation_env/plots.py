@@ -141,6 +141,9 @@ def write_steps_csv(ep: Episode, path: Path) -> Path:
     return path
 
 
-def write_json(data: dict[str, Any], path: Path) -> Path:
+def write_json(data: Any, path: Path) -> Path:
+    """Write ``data`` as indented JSON (numpy values as lists), creating the folder."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(data, indent=2, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
     return path

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from controllers.nmpc.model import NU, NX, Discretisation, body_motion, terminal_control
+from controllers.nmpc.model import NU, NX, Discretisation, body_motion, curvature, terminal_control
 
 SOLVERS = ("ipopt", "gauss-newton")
 
@@ -139,7 +139,7 @@ class LocalProblem:
         ubg.append(np.full(NX, np.inf))
         cost += 0.5 * ca.bilin(Pm, zN[:5], zN[:5])  # eq. (12)
         res.append(np.sqrt(0.5 * np.asarray(weights.P)) * zN[:5])
-        kapN = KL[0, H] + KL[1, H] * (zN[5] - KL[2, H])
+        kapN = curvature(zN[5], KL[:, H])
         n_nb = ca.fmax(ca.sum1(mask), 1.0)
         s_c = ca.sum1(mask * (S_nb[H, :].T - p_ij)) / n_nb  # where the neighbours' plans put robot i
         g15 = (w_T * (zN[5] - s_c) ** 2 * (ca.sum1(mask) > 0)
