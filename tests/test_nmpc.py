@@ -110,6 +110,28 @@ def test_paper_experiment_keeps_the_flexible_formation(solver):
     assert {"failures", "rescues", "iterations", "wheel_saturations"} <= set(stats["robot_0"])
 
 
+def test_many_laps_of_a_closed_path_need_no_rescue_after_the_first_update():
+    """12 laps: each time a virtual vehicle wraps from s ~ L to s ~ 0 the warm start must follow it."""
+    env = parallel_env(max_steps=2000)
+    policy = DistributedNMPC(env)
+    obs, _ = env.reset(seed=0)
+    policy.reset(seed=0)
+    late = []  # (step, robot) of every hand-off to IPOPT or failure after the first update
+    laps = np.zeros(env.config.n_robots)
+    k = 0
+    while env.agents:
+        before = [(r.rescues, r.failures) for r in policy.robots]
+        actions = policy.act(obs)
+        late += [(k, r.index) for r, b in zip(policy.robots, before) if k > 0 and (r.rescues, r.failures) != b]
+        s_before = np.array([obs[a][7] for a in env.possible_agents])
+        obs, *_ = env.step(actions)
+        laps += np.array([obs[a][7] for a in env.possible_agents]) < s_before - 0.5  # progress wrapped
+        k += 1
+    assert k == 2000 and laps.min() >= 10, laps
+    assert late == []
+    assert sum(s["failures"] for s in policy.stats.values()) == 0
+
+
 @pytest.mark.parametrize("scenario", ["circle-square", "ellipse-chain-6"])
 def test_other_scenarios_keep_the_formation(scenario):
     env, policy, ep, k = closed_loop(scenario, seed=1)

@@ -203,7 +203,9 @@ class DistributedNMPC:
                 tail_z, tail_u = self._terminal_rollout(r.plan.z[:, -1], r.q, steps=shift)
             z = np.hstack([r.plan.z[:, shift:], tail_z[:, 1:]])
             u = np.hstack([r.plan.u[:, shift:], tail_u])
-            z[5] += z0[5] - z[5, 0] if not self.path.closed else self.path.wrap_difference(z0[5] - z[5, 0])
+            # move the whole plan next to the measurement: on a closed path this is a whole lap
+            # where the measured s has wrapped (to ~0) but the plan's nodes run on past L
+            z[5] += z0[5] - z[5, 0]
             z[:, 0] = z0
             return z, u
         return self._terminal_rollout(z0, r.q)
