@@ -42,8 +42,8 @@ def steps_per_second(env, steps: int, repeats: int, seed: int = 0) -> float:
 
 def batched_steps_per_second(batch: int, steps: int) -> float:
     """Env-steps/s of the core simulator stepping ``batch`` copies at once."""
-    from formation_env.config import make_config
     from formation_env.core.sim import FormationSim
+    from formation_env.scenarios import make_config
 
     sim = FormationSim(make_config(), batch=batch)
     rng = np.random.default_rng(0)

@@ -9,10 +9,11 @@ from __future__ import annotations
 import gymnasium
 import pettingzoo
 
-from formation_env import paths
-from formation_env.config import SCENARIOS, FormationConfig, make_config
+from formation_env.core import paths
+from formation_env.core.config import FormationConfig
 from formation_env.env import FormationParallelEnv, parallel_env
 from formation_env.gym_env import FormationGymEnv
+from formation_env.scenarios import SCENARIOS, make_config
 
 __version__ = "0.1.0"
 ENV_ID = "formation_env/OmniFormation-v0"

@@ -7,7 +7,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from formation_env.config import SCENARIOS
+from formation_env.scenarios import SCENARIOS
 
 
 def _demo(args: argparse.Namespace) -> int:

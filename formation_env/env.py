@@ -9,8 +9,10 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from formation_env.config import FormationConfig, make_config
-from formation_env.core.sim import FormationSim, StepOutput, observation_labels
+from formation_env.core.config import FormationConfig
+from formation_env.core.layout import N_STATE
+from formation_env.core.sim import FormationSim, StepOutput
+from formation_env.scenarios import make_config
 
 __all__ = ["FormationParallelEnv", "parallel_env"]
 
@@ -73,7 +75,7 @@ class FormationParallelEnv(ParallelEnv):
     every robot as soon as one is farther than ``max_tracking_error`` from its reference pose.
 
     ## Arguments
-    Any field of :class:`formation_env.config.FormationConfig` as a keyword (``n_robots``, ``path``,
+    Any field of :class:`formation_env.core.config.FormationConfig` as a keyword (``n_robots``, ``path``,
     ``offsets``, ``edges``, ``speed``, ``dt``, ``max_steps``, ...), ``scenario`` (a name in
     ``formation_env.SCENARIOS``, default ``"paper-triangle"``), ``render_mode``
     (``"rgb_array"`` or ``"human"``), or a ready ``config=``. Unknown keywords raise ``ValueError``.
@@ -107,13 +109,14 @@ class FormationParallelEnv(ParallelEnv):
         self.possible_agents = [f"robot_{i}" for i in range(config.n_robots)]
         self.agents: list[str] = []
         self._agent_set = frozenset(self.possible_agents)
-        self.observation_labels = observation_labels(config)
+        self.layout = self.sim.layout  # names and positions of the observation's entries
+        self.observation_labels = self.layout.labels(config.preview)
         low, high = self._observation_bounds()
         obs_space = spaces.Box(low, high, dtype=np.float32)
         act_space = spaces.Box(-1.0, 1.0, (ACTION_DIM,), dtype=np.float32)
         self.observation_spaces = {a: obs_space for a in self.possible_agents}
         self.action_spaces = {a: act_space for a in self.possible_agents}
-        self.state_space = spaces.Box(-np.inf, np.inf, (config.n_robots * 11,), dtype=np.float32)
+        self.state_space = spaces.Box(-np.inf, np.inf, (config.n_robots * N_STATE,), dtype=np.float32)
         self._rng: np.random.Generator | None = None
         self._steps = 0
         self._renderer: Any = None
@@ -126,10 +129,10 @@ class FormationParallelEnv(ParallelEnv):
         return self.action_spaces[agent]
 
     def _observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        high = np.full(len(self.observation_labels), np.inf, dtype=np.float32)
+        high = np.full(self.layout.dim, np.inf, dtype=np.float32)
         low = -high
-        for k, name in enumerate(self.observation_labels):
-            field = name.split(".")[-1]
+        for k in range(self.layout.dim):
+            field = self.layout.field_of(k)
             if field in ("phi_e", "theta_e"):
                 low[k], high[k] = -np.pi, np.pi
             elif field in ("progress", "mask"):
@@ -243,7 +246,7 @@ class FormationParallelEnv(ParallelEnv):
         }
 
     def state(self) -> np.ndarray:
-        """Global state, flattened ``(N * 11,)``: per robot pose, body twist, wheel speeds, s, s_dot."""
+        """Global state, flattened ``(N * N_STATE,)``: per robot ``formation_env.core.layout.STATE_FIELDS``."""
         return self.sim.state()[0].reshape(-1).astype(np.float32)
 
     # ------------------------------------------------------------------ rendering

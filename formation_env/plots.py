@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from formation_env.config import FormationConfig
+from formation_env.core.config import FormationConfig
 from formation_env.render import COLORS, draw_scene
 from formation_env.rollout import METRICS, Episode
 

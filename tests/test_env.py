@@ -87,7 +87,7 @@ def test_observation_matches_labels_bounds_and_reward_terms():
 def test_reward_is_the_stage_cost_of_eq_10():
     env = parallel_env(edges=((0, 1, -0.4), (1, 2, -0.4)))
     s = np.array([1.0, 0.5, 0.3])  # e_01 = 0.1, e_12 = -0.2
-    ref = formation_env.config.FormationConfig().resolved_path.evaluate(s)
+    ref = formation_env.core.config.FormationConfig().resolved_path.evaluate(s)
     q = np.array([-0.4, 0.4, -0.4])
     poses = np.stack([ref[:, 0] - q * np.sin(ref[:, 2]), ref[:, 1] + q * np.cos(ref[:, 2]), ref[:, 2]], axis=1)
     env.reset(options={"poses": poses, "s": s})
@@ -205,7 +205,7 @@ def test_bad_reset_options():
 
 
 def test_custom_paths_and_sizes():
-    from formation_env.paths import Waypoints
+    from formation_env.core.paths import Waypoints
 
     square = Waypoints([[0, 0], [4, 0], [4, 4], [0, 4]], closed=True)
     env = parallel_env(path=square, n_robots=5)

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from formation_env.paths import Circle, Ellipse, FigureEight, Line, Waypoints, make_path
+from formation_env.core.paths import Circle, Ellipse, FigureEight, Line, Waypoints, make_path
 
 
 def test_circle_is_exact():

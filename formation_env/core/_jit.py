@@ -12,5 +12,8 @@ from __future__ import annotations
 from numba import njit
 
 jit = njit(cache=True, nogil=True)
+# small per-equation helpers: inlined into their callers at numba's IR level (named tuples of arrays
+# passed across a call boundary cost about a microsecond per step)
+inline = njit(cache=True, nogil=True, inline="always")
 
-__all__ = ["jit"]
+__all__ = ["inline", "jit"]

@@ -18,7 +18,7 @@ from formation_env.core.paths import Path
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["FormationGraph", "reference_pose", "reference_velocities", "check_offsets"]
+__all__ = ["FormationGraph", "reference_velocities", "check_offsets"]
 
 
 @dataclass(frozen=True)
@@ -129,20 +129,6 @@ class FormationGraph:
             for k, j in enumerate(nb):
                 idx[i, k], mask[i, k], spacing[i, k] = j, 1.0, p[(i, j)]
         return idx, mask, spacing
-
-
-def reference_pose(path_row: FloatArray, q: FloatArray) -> FloatArray:
-    """Eq. (1): reference pose with offset ``q`` from the path state ``(x_p, y_p, theta_p, ...)``.
-
-    Args:
-        path_row: ``(..., >=3)`` rows from :meth:`Path.evaluate`.
-        q: offsets broadcastable to ``path_row.shape[:-1]`` [m].
-
-    Returns:
-        ``(..., 3)`` poses ``(x_r, y_r, theta_r)``.
-    """
-    th = path_row[..., 2]
-    return np.stack([path_row[..., 0] - q * np.sin(th), path_row[..., 1] + q * np.cos(th), th], axis=-1)
 
 
 def reference_velocities(kappa_p: FloatArray, q: FloatArray, u_o: float) -> tuple[FloatArray, FloatArray]:

@@ -21,15 +21,44 @@ FloatArray = NDArray[np.float64]
 __all__ = [
     "WheelGeometry",
     "advance_pose",
+    "twist_between",
     "integrate_pose",
+    "offset_point",
+    "reference_pose",
     "wrap_angle",
     "error_dynamics",
 ]
 
+TWO_PI = 2.0 * np.pi
 
+
+@jit
 def wrap_angle(a: Any) -> Any:
-    """Wrap angles into ``[-pi, pi)``."""
-    return np.mod(np.asarray(a) + np.pi, 2.0 * np.pi) - np.pi
+    """Wrap angles into ``[-pi, pi)`` (a float, or an array of any shape)."""
+    return (a + np.pi) % TWO_PI - np.pi
+
+
+@jit
+def offset_point(x_p: Any, y_p: Any, theta_p: Any, q: Any) -> tuple[Any, Any]:
+    """Eq. (1): the point at lateral offset ``q`` (left positive) from the path point ``(x_p, y_p)``."""
+    return x_p - q * np.sin(theta_p), y_p + q * np.cos(theta_p)
+
+
+def reference_pose(path_row: FloatArray, q: Any) -> FloatArray:
+    """Eq. (1): reference pose with offset ``q`` from the path state ``(x_p, y_p, theta_p, ...)``.
+
+    Args:
+        path_row: ``(..., >=3)`` rows from :meth:`formation_env.core.paths.Path.evaluate`.
+        q: offsets broadcastable to ``path_row.shape[:-1]`` [m].
+
+    Returns:
+        ``(..., 3)`` poses ``(x_r, y_r, theta_r)``.
+    """
+    row = np.asarray(path_row, dtype=np.float64)
+    q = np.broadcast_to(np.asarray(q, dtype=np.float64), row.shape[:-1])
+    th = row[..., 2]
+    x, y = offset_point(row[..., 0], row[..., 1], th, q)
+    return np.stack([x, y, th], axis=-1)
 
 
 @dataclass(frozen=True)
@@ -87,6 +116,26 @@ def advance_pose(x: float, y: float, theta: float, u: float, v: float, omega: fl
     c = np.cos(mid) * shrink * dt
     s = np.sin(mid) * shrink * dt
     return x + c * u - s * v, y + s * u + c * v, theta + 2.0 * half
+
+
+@jit
+def twist_between(x0: float, y0: float, theta0: float, x1: float, y1: float, theta1: float, dt: float):
+    """The body twist held over ``dt`` that carries pose 0 to pose 1: the inverse of :func:`advance_pose`.
+
+    This is the SE(2) logarithm: the turn ``h`` is the heading change (wrapped), and the body
+    velocity is the displacement rotated back by the mid-step heading and lengthened by
+    ``h / sin(h)``.
+
+    Returns:
+        ``(u, v, omega)`` [m/s, m/s, rad/s].
+    """
+    dth = wrap_angle(theta1 - theta0)
+    half = 0.5 * dth
+    shrink = np.sin(half) / half if abs(half) > 1e-9 else 1.0 - half * half / 6.0
+    mid = theta0 + half
+    c, s = np.cos(mid), np.sin(mid)
+    dx, dy = (x1 - x0) / (shrink * dt), (y1 - y0) / (shrink * dt)
+    return c * dx + s * dy, -s * dx + c * dy, dth / dt
 
 
 @jit

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from formation_env.core._jit import jit
+from formation_env.core.path_tables import PathTables, evaluate_many, project_many
 
 __all__ = [
     "Path",
@@ -79,18 +79,16 @@ class Path(ABC):
         stride = max(int(round(_SEARCH_SPACING / self._h)), 1)
         self._search_idx = np.arange(0, n + (0 if self.closed else 1), stride)
         self._search_xy = self._table[self._search_idx, :2].T.copy()  # (2, m)
+        self._tables = PathTables(self._table, self._delta, self._h, self._n, self.length, self.closed,
+                                  self._search_idx, self._search_xy)  # fmt: skip
         self.max_curvature = float(kappa.max())
         self.min_curvature = float(kappa.min())
 
     # ------------------------------------------------------------------ evaluation
     @property
-    def kernel_args(self) -> tuple:
-        """The path's tables, in the order the compiled kernels of this module take them."""
-        return (self._table, self._delta, self._h, self._n, self.length, self.closed)
-
-    @property
-    def search_args(self) -> tuple:
-        return (self._search_idx, self._search_xy)
+    def tables(self) -> PathTables:
+        """The arc-length tables the compiled kernels read (built once)."""
+        return self._tables
 
     def wrap(self, s: ArrayLike) -> FloatArray:
         """Map ``s`` onto the path: modulo the length if closed, clamped if open."""
@@ -117,7 +115,7 @@ class Path(ABC):
         """
         s = np.asarray(s, dtype=np.float64)
         out = np.empty((s.size, 4))
-        _evaluate_many(*self.kernel_args, s.ravel(), out)
+        evaluate_many(s.ravel(), out, *self._tables)
         return out.reshape(s.shape + (4,))
 
     def position(self, s: ArrayLike) -> FloatArray:
@@ -148,7 +146,7 @@ class Path(ABC):
         xy = np.asarray(xy, dtype=np.float64)
         flat = np.ascontiguousarray(xy.reshape(-1, 2))
         out = np.empty(len(flat))
-        _project_many(*self.kernel_args, *self.search_args, flat, out)
+        project_many(flat, out, *self._tables)
         return out.reshape(xy.shape[:-1])
 
     def frenet(self, s: ArrayLike, xy: ArrayLike) -> tuple[FloatArray, FloatArray]:
@@ -313,89 +311,3 @@ def make_path(spec: str | Path) -> Path:
     if isinstance(spec, str) and spec in PATHS:
         return PATHS[spec]()
     raise ValueError(f"path: expected one of {sorted(PATHS)} or a formation_env.paths.Path, got {spec!r}")
-
-
-# ---------------------------------------------------------------------- compiled kernels
-@jit
-def wrap_s(length: float, closed: bool, s: float) -> float:
-    """Arc length onto the path: modulo ``length`` if closed, clamped if open."""
-    if closed:
-        return s % length
-    return min(max(s, 0.0), length)
-
-
-@jit
-def wrap_ds(length: float, closed: bool, ds: float) -> float:
-    """Shortest signed arc-length difference on a closed path (unchanged on an open one)."""
-    if closed:
-        return (ds + 0.5 * length) % length - 0.5 * length
-    return ds
-
-
-@jit
-def lookup(table, delta, h, n, length, closed, s):
-    """``(x, y, theta, kappa)`` at arc length ``s``: linear blend of the arc-length table."""
-    u = wrap_s(length, closed, s) / h
-    i = min(int(u), n - 1)
-    f = u - i
-    return (
-        table[i, 0] + f * delta[i, 0],
-        table[i, 1] + f * delta[i, 1],
-        table[i, 2] + f * delta[i, 2],
-        table[i, 3] + f * delta[i, 3],
-    )
-
-
-@jit
-def closest(table, delta, h, n, length, closed, search_idx, search_xy, px, py, s_prev=0.0, window=-1.0):
-    """Arc length of the point of the path closest to ``(px, py)``: scan, then one Newton step.
-
-    With ``window > 0`` only samples within ``window`` [m] of arc length of ``s_prev`` are scanned
-    (tracking a previous projection, which keeps it continuous where a path crosses itself);
-    otherwise the whole path is.
-    """
-    count = search_idx.shape[0]
-    spacing = search_idx[1] * h if count > 1 else length
-    if window > 0.0:
-        half = int(window / spacing) + 1
-        centre = int(round(s_prev / spacing))
-        first, last = centre - half, centre + half + 1
-    else:
-        first, last = 0, count
-    best = np.inf
-    k = 0
-    for m in range(first, last):
-        if closed:
-            m = m % count
-        elif m < 0 or m >= count:
-            continue
-        dx = px - search_xy[0, m]
-        dy = py - search_xy[1, m]
-        d = dx * dx + dy * dy
-        if d < best:
-            best = d
-            k = search_idx[m]
-    ex = px - table[k, 0]
-    ey = py - table[k, 1]
-    c = np.cos(table[k, 2])
-    sn = np.sin(table[k, 2])
-    along = ex * c + ey * sn
-    lateral = -ex * sn + ey * c
-    step = along / max(1.0 - table[k, 3] * lateral, 0.1)
-    return wrap_s(length, closed, k * h + step)
-
-
-@jit
-def _evaluate_many(table, delta, h, n, length, closed, s, out):
-    for k in range(s.shape[0]):
-        x, y, th, kap = lookup(table, delta, h, n, length, closed, s[k])
-        out[k, 0] = x
-        out[k, 1] = y
-        out[k, 2] = th
-        out[k, 3] = kap
-
-
-@jit
-def _project_many(table, delta, h, n, length, closed, search_idx, search_xy, xy, out):
-    for k in range(xy.shape[0]):
-        out[k] = closest(table, delta, h, n, length, closed, search_idx, search_xy, xy[k, 0], xy[k, 1])

@@ -1,53 +1,62 @@
-"""Batched simulator of the formation task: pure numpy, arrays shaped ``(batch, n_robots, ...)``.
+"""Batched simulator of the formation task: arrays shaped ``(batch, n_robots, ...)``.
 
-This is the whole environment minus the PettingZoo/Gymnasium plumbing: kinematics (eq. (5)-(6)),
-virtual vehicles, error states (eq. (7)-(9)), stage cost (eq. (10)), geometric metrics and the
-observation vector. The adapters in :mod:`formation_env.env` and :mod:`formation_env.gym_env`
-only translate dicts and spaces.
+This is the whole environment minus the PettingZoo/Gymnasium plumbing: physics
+(:mod:`formation_env.core.physics`: eq. (5)-(6), virtual vehicles, projection) and task
+(:mod:`formation_env.core.task`: eq. (7)-(10), observation, metrics, termination), in the layouts
+of :mod:`formation_env.core.layout`. The adapters in :mod:`formation_env.env` and
+:mod:`formation_env.gym_env` only translate dicts and spaces.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from formation_env.config import FormationConfig
-from formation_env.core import step as kernels
-from formation_env.core.formation import reference_pose
-from formation_env.core.kinematics import WheelGeometry, wrap_angle
-from formation_env.core.step import N_OWN, N_SLOT
+from formation_env.core._jit import jit
+from formation_env.core.config import FormationConfig
+from formation_env.core.kinematics import WheelGeometry, reference_pose, wrap_angle
+from formation_env.core.layout import N_METRIC, N_STATE, N_TERM, ObservationLayout
+from formation_env.core.path_tables import PathTables
+from formation_env.core.physics import Actuation, State, advance
+from formation_env.core.task import Outputs, Task, observe
 
 FloatArray = NDArray[np.float64]
+StepOutput = Outputs  # what :meth:`FormationSim.step` and :meth:`FormationSim.reset` return
 
-OWN_FIELDS = ("x_e", "y_e", "phi_e", "theta_e", "eta", "u_r", "s_dot", "progress", "kappa")
-NEIGHBOUR_FIELDS = ("mask", "formation_error", "s_dot", "rel_x", "rel_y")
-assert len(OWN_FIELDS) == N_OWN and len(NEIGHBOUR_FIELDS) == N_SLOT  # the kernel's layout
-METRIC_FIELDS = ("formation_error", "cross_track_error", "heading_error", "speed_error", "speed")
-
-
-def observation_labels(config: FormationConfig) -> list[str]:
-    """Name of every component of a robot's observation vector, in order."""
-    labels = list(OWN_FIELDS) + [f"kappa_ahead_{d:g}m" for d in config.preview]
-    for k in range(max(config.graph.max_degree, 1)):
-        labels += [f"neighbour_{k}.{f}" for f in NEIGHBOUR_FIELDS]
-    return labels
+# The kernels' entry points take the named tuples unpacked: numba types a tuple argument field by
+# field on every call from Python (microseconds), plain arrays and scalars in nanoseconds. These
+# bounds cut the flat argument list back into the named tuples inside compiled code.
+_STATE_END = len(State._fields)
+_ACTUATION_END = _STATE_END + len(Actuation._fields)
+_PATH_END = _ACTUATION_END + len(PathTables._fields)
+_TASK_END = _PATH_END + len(Task._fields)
+_OUTPUTS_END = _TASK_END + len(Outputs._fields)
 
 
-@dataclass
-class StepOutput:
-    """What one step (or reset) of :class:`FormationSim` produces, batch-first."""
+@jit
+def _unpack(args):
+    return (
+        State(*args[:_STATE_END]),
+        Actuation(*args[_STATE_END:_ACTUATION_END]),
+        PathTables(*args[_ACTUATION_END:_PATH_END]),
+        Task(*args[_PATH_END:_TASK_END]),
+        Outputs(*args[_TASK_END:_OUTPUTS_END]),
+    )
 
-    obs: FloatArray  # (B, N, obs_dim)
-    reward_terms: FloatArray  # (B, N, 3): state, input, formation parts of L_i * dt (>= 0)
-    reward: FloatArray  # (B, N): -L_i * dt
-    metrics: FloatArray  # (B, N, 5): METRIC_FIELDS
-    terminated: NDArray[np.bool_]  # (B,): a robot strayed beyond max_tracking_error
 
-    def arrays(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, NDArray[np.bool_]]:
-        return self.obs, self.reward_terms, self.reward, self.metrics, self.terminated
+@jit
+def _step_kernel(actions, *args):
+    state, actuation, path, task, out = _unpack(args)
+    advance(state, actuation, path, actions)
+    observe(state, path, task, out, False)
+
+
+@jit
+def _reset_kernel(*args):
+    state, _, path, task, out = _unpack(args)
+    observe(state, path, task, out, True)
 
 
 class FormationSim:
@@ -67,22 +76,28 @@ class FormationSim:
         n = config.n_robots
         self.n = n
         self.q = np.asarray(config.offsets)  # (N,)
-        self.Q = np.asarray(config.state_weights)
-        self.R = np.asarray(config.input_weights)
-        self.nbr_idx, self.nbr_mask, self.nbr_p = self.graph.neighbour_table()  # (N, D)
-        self.preview = np.asarray(config.preview)
+        self.layout = ObservationLayout.of(config.preview, self.graph.max_degree)
+        self.obs_dim = self.layout.dim
         self._formation_positions = self.graph.formation_positions()  # s^c, leader at 0
-        self._twist_per_action = self.geometry.inverse * config.wheel_speed_limit  # action -> twist
-        self._s_dot_scale = 0.5 * config.virtual_speed_limit
-        self.obs_dim = len(observation_labels(config))
-        self.pose = np.zeros((batch, n, 3))
-        self.twist = np.zeros((batch, n, 3))
-        self.wheels = np.zeros((batch, n, 3))
-        self.s = np.zeros((batch, n))
-        self.s_dot = np.zeros((batch, n))
-        self._phi = np.zeros((batch, n))
-        self._eta = np.zeros((batch, n))
-        self.s_proj = np.zeros((batch, n))  # robots projected onto the path (for the metrics)
+        nbr_idx, nbr_mask, nbr_p = self.graph.neighbour_table()  # (N, D)
+        self.task = Task(self.q, np.asarray(config.state_weights), np.asarray(config.input_weights),
+                         float(config.formation_weight), float(config.speed), float(config.dt),
+                         np.asarray(config.preview, dtype=np.float64), nbr_idx, nbr_mask, nbr_p,
+                         float(config.max_tracking_error))  # fmt: skip
+        self.actuation = Actuation(self.geometry.inverse * config.wheel_speed_limit, float(config.wheel_speed_limit),
+                                   0.5 * config.virtual_speed_limit, float(config.dt))  # fmt: skip
+        z = np.zeros
+        self.state_arrays = State(z((batch, n, 3)), z((batch, n, 3)), z((batch, n, 3)), z((batch, n)),
+                                  z((batch, n)), z((batch, n)), z((batch, n)), z((batch, n)))  # fmt: skip
+        self._args: tuple[Outputs | None, tuple] = (None, ())
+
+    # views of the state, written in place by the kernels
+    pose = property(lambda self: self.state_arrays.pose, doc="(B, N, 3) poses x, y [m], theta [rad]")
+    twist = property(lambda self: self.state_arrays.twist, doc="(B, N, 3) body twists u, v [m/s], omega [rad/s]")
+    wheels = property(lambda self: self.state_arrays.wheels, doc="(B, N, 3) wheel speeds [m/s]")
+    s = property(lambda self: self.state_arrays.s, doc="(B, N) virtual vehicles' arc lengths [m]")
+    s_dot = property(lambda self: self.state_arrays.s_dot, doc="(B, N) virtual vehicles' speeds [m/s]")
+    s_proj = property(lambda self: self.state_arrays.s_proj, doc="(B, N) robots projected onto the path [m]")
 
     # ------------------------------------------------------------------ reset
     def initial_state(self, rng: np.random.Generator) -> dict[str, FloatArray]:
@@ -109,8 +124,7 @@ class FormationSim:
         self.wheels[:] = self.geometry.wheels_from_twist(self.twist)
         self.s_dot[:] = 0.0
         out = self.new_output() if out is None else out
-        # the kernels read each robot's previous phi and eta before overwriting them: in place is safe
-        kernels.observe(*self._observe_args(True), *out.arrays(), self._phi, self._eta, self.s_proj)
+        _reset_kernel(*self._kernel_args(out))
         return out
 
     # ------------------------------------------------------------------ step
@@ -122,37 +136,25 @@ class FormationSim:
                 the limit, then the virtual vehicle speed mapped onto ``[0, s_dot_max]``.
             out: arrays to write into (from :meth:`new_output`) instead of fresh ones.
         """
-        cfg = self.config
         actions = np.ascontiguousarray(actions, dtype=np.float64)
         out = self.new_output() if out is None else out
-        kernels.step(
-            actions, self._twist_per_action, cfg.wheel_speed_limit, self._s_dot_scale, self.wheels,
-            *self._observe_args(), *out.arrays(), self._phi, self._eta, self.s_proj,
-        )  # fmt: skip
+        _step_kernel(actions, *self._kernel_args(out))
         return out
 
-    # ------------------------------------------------------------------ observation
-    def _observe_args(self, first: bool | None = None) -> tuple:
-        """State and constants in the order of :func:`formation_env.core.step.observe`."""
-        cfg = self.config
-        state = (self.pose, self.twist, self.s, self.s_dot, self._phi, self._eta)
-        return (
-            *state, *(() if first is None else (first,)), *self.path.kernel_args, *self.path.search_args,
-            self.q, self.Q, self.R, cfg.formation_weight, cfg.speed, cfg.dt, self.preview,
-            self.nbr_idx, self.nbr_mask, self.nbr_p, cfg.max_tracking_error,
-        )  # fmt: skip
+    def _kernel_args(self, out: Outputs) -> tuple:
+        """The kernels' flat argument list (see ``_unpack``), kept while ``out`` stays the same."""
+        if self._args[0] is not out:
+            self._args = (out, (*self.state_arrays, *self.actuation, *self.path.tables, *self.task, *out))
+        return self._args[1]
 
     def new_output(self) -> StepOutput:
         """Fresh arrays for one step's outputs."""
         b, n = self.batch, self.n
-        return StepOutput(
-            np.empty((b, n, self.obs_dim)),
-            np.empty((b, n, 3)),
-            np.empty((b, n)),
-            np.empty((b, n, len(METRIC_FIELDS))),
-            np.empty(b, dtype=np.bool_),
-        )
+        return Outputs(np.empty((b, n, self.obs_dim)), np.empty((b, n, N_TERM)), np.empty((b, n)),
+                       np.empty((b, n, N_METRIC)), np.empty(b, dtype=np.bool_))  # fmt: skip
 
     def state(self) -> FloatArray:
-        """Global state ``(B, N, 11)``: pose (3), body twist (3), wheel speeds (3), s, s_dot."""
-        return np.concatenate([self.pose, self.twist, self.wheels, self.s[..., None], self.s_dot[..., None]], axis=-1)
+        """Global state ``(B, N, N_STATE)`` in the order of :data:`formation_env.core.layout.STATE_FIELDS`."""
+        out = np.concatenate([self.pose, self.twist, self.wheels, self.s[..., None], self.s_dot[..., None]], axis=-1)
+        assert out.shape[-1] == N_STATE
+        return out

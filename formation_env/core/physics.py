@@ -1,0 +1,73 @@
+"""Compiled physics of the batch: wheels and robot motion (eq. (5)-(6)), virtual vehicles, projection.
+
+Nothing here knows the task (errors, costs, termination): that is :mod:`formation_env.core.task`.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from formation_env.core._jit import jit
+from formation_env.core.kinematics import advance_pose, wrap_angle
+from formation_env.core.path_tables import PathTables, closest, wrap_s
+
+PROJECTION_WINDOW = 1.0  # [m] arc length scanned around the last projection (a step moves < 0.3 m)
+
+
+class State(NamedTuple):
+    """The batch's state, arrays shaped ``(B, N, ...)`` and written in place by the kernels."""
+
+    pose: np.ndarray  # (B, N, 3): x, y [m], theta [rad]
+    twist: np.ndarray  # (B, N, 3): body twist u, v [m/s], omega [rad/s] held over the last step
+    wheels: np.ndarray  # (B, N, 3): wheel speeds nu_1..nu_3 [m/s] of eq. (6)
+    s: np.ndarray  # (B, N): virtual vehicles' arc lengths [m]
+    s_dot: np.ndarray  # (B, N): their speeds over the last step [m/s]
+    phi: np.ndarray  # (B, N): direction of motion at the last observation [rad] (for u_2 of eq. (8))
+    eta: np.ndarray  # (B, N): speed error at the last observation [m/s] (for u_4 of eq. (8))
+    s_proj: np.ndarray  # (B, N): the robots' closest points on the path [m] (for the metrics)
+
+
+class Actuation(NamedTuple):
+    """How an action in ``[-1, 1]^4`` maps to wheel speeds, body twist and virtual-vehicle speed."""
+
+    twist_per_action: np.ndarray  # (3, 3): inverse of eq. (6) times the wheel limit
+    wheel_limit: float  # [m/s] nu_max
+    s_dot_scale: float  # [m/s] s_dot = (a_3 + 1) * s_dot_scale, i.e. half of s_dot_max
+    dt: float  # [s] control period
+
+
+@jit
+def advance(state: State, act: Actuation, path: PathTables, actions: np.ndarray) -> None:
+    """Apply ``actions`` (B, N, 4) for ``dt``: clip, wheels (eq. (6)), exact pose update (eq. (5)), s."""
+    pose, twist, wheels = state.pose, state.twist, state.wheels
+    for b in range(pose.shape[0]):
+        for i in range(pose.shape[1]):
+            a0 = min(max(actions[b, i, 0], -1.0), 1.0)
+            a1 = min(max(actions[b, i, 1], -1.0), 1.0)
+            a2 = min(max(actions[b, i, 2], -1.0), 1.0)
+            a3 = min(max(actions[b, i, 3], -1.0), 1.0)
+            wheels[b, i, 0] = a0 * act.wheel_limit  # |nu| <= nu_max by construction
+            wheels[b, i, 1] = a1 * act.wheel_limit
+            wheels[b, i, 2] = a2 * act.wheel_limit
+            m = act.twist_per_action
+            for r in range(3):
+                twist[b, i, r] = m[r, 0] * a0 + m[r, 1] * a1 + m[r, 2] * a2
+            state.s_dot[b, i] = (a3 + 1.0) * act.s_dot_scale
+            x, y, th = advance_pose(
+                pose[b, i, 0], pose[b, i, 1], pose[b, i, 2], twist[b, i, 0], twist[b, i, 1], twist[b, i, 2], act.dt
+            )
+            pose[b, i, 0] = x
+            pose[b, i, 1] = y
+            pose[b, i, 2] = wrap_angle(th)
+            state.s[b, i] = wrap_s(path.length, path.closed, state.s[b, i] + state.s_dot[b, i] * act.dt)
+
+
+@jit
+def project(state: State, path: PathTables, b: int, first: bool) -> None:
+    """Each robot of copy ``b`` projected onto the path, tracked from the last step (global when ``first``)."""
+    for i in range(state.pose.shape[1]):
+        state.s_proj[b, i] = closest(
+            path, state.pose[b, i, 0], state.pose[b, i, 1], state.s_proj[b, i], -1.0 if first else PROJECTION_WINDOW
+        )
