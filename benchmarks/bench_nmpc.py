@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from apps.records import write_json
 from controllers import DistributedNMPC
 from formation_env import parallel_env
-from formation_env.plots import write_json
 from formation_env.rollout import run_episode
 
 

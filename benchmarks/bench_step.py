@@ -64,7 +64,7 @@ def main() -> None:
     args = parser.parse_args()
 
     import formation_env
-    from formation_env.plots import write_json
+    from apps.records import write_json
 
     results: dict[str, float | str] = {"python": platform.python_version(), "machine": platform.machine()}
     results["formation_env"] = steps_per_second(formation_env.parallel_env(), args.steps, args.repeats)

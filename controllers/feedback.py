@@ -19,6 +19,7 @@ import numpy as np
 
 from controllers.base import env_config
 from formation_env.core.kinematics import WheelGeometry
+from formation_env.core.layout import KAPPA, THETA_E, X_E, Y_E, ObservationLayout
 
 
 @dataclass(frozen=True)
@@ -45,9 +46,8 @@ class FeedbackPolicy:
         self.geometry = WheelGeometry(cfg.wheel_alpha, cfg.wheel_base, cfg.wheel_speed_limit)
         self.agents = [f"robot_{i}" for i in range(cfg.n_robots)]
         self.q = np.asarray(cfg.offsets)
-        n_own = 9 + len(cfg.preview)
-        slots = max(cfg.graph.max_degree, 1)
-        self._slot_mask = n_own + 5 * np.arange(slots)  # index of each neighbour slot's mask
+        layout = ObservationLayout.of(cfg.preview, cfg.graph.max_degree)
+        self._slot_mask, self._slot_error = layout.slot_field("mask"), layout.slot_field("formation_error")
         self._s_dot_max = cfg.virtual_speed_limit
 
     def reset(self, seed: int | None = None) -> None:
@@ -58,8 +58,8 @@ class FeedbackPolicy:
         idx = [self.agents.index(a) for a in agents]
         o = np.asarray([observations[a] for a in agents], dtype=np.float64)
         g, cfg, q = self.gains, self.config, self.q[idx]
-        x_e, y_e, theta_e, kappa = o[:, 0], o[:, 1], o[:, 3], o[:, 8]
-        e_sum = np.sum(o[:, self._slot_mask] * o[:, self._slot_mask + 1], axis=1)
+        x_e, y_e, theta_e, kappa = o[:, X_E], o[:, Y_E], o[:, THETA_E], o[:, KAPPA]
+        e_sum = np.sum(o[:, self._slot_mask] * o[:, self._slot_error], axis=1)
         s_dot = np.clip(cfg.speed - g.k_formation * e_sum + g.k_virtual * x_e, 0.0, self._s_dot_max)
         speed = np.maximum(s_dot * (1.0 - kappa * q) - g.k_along * x_e, 0.0)
         beta = -np.arctan(g.k_lateral * y_e) - theta_e  # direction of motion in the body frame

@@ -8,9 +8,11 @@ from typing import Any
 
 import numpy as np
 
+from formation_env.core.layout import METRIC_FIELDS
 from formation_env.env import FormationParallelEnv
 
-METRICS = ("formation_error", "cross_track_error", "heading_error", "speed_error", "speed")
+METRICS = METRIC_FIELDS
+SETTLE_TIME = 10.0  # [s] episode summaries report errors after this time (the transient is left out)
 
 
 @dataclass
@@ -42,7 +44,7 @@ class Episode:
             return None
         return round(float((bad[-1] + 1) * self.dt), 6)
 
-    def summary(self, settle: float = 10.0) -> dict[str, Any]:
+    def summary(self, settle: float = SETTLE_TIME) -> dict[str, Any]:
         """Episode return, RMS and max errors after ``settle`` seconds, saturation, timing."""
         k = min(int(round(settle / self.dt)), len(self.pose) - 1)
         out: dict[str, Any] = {

@@ -6,7 +6,7 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from baselines.bench import BenchArgs, bench, shipped_models  # noqa: E402
+from apps.compare import BenchArgs, bench, shipped_models  # noqa: E402
 
 
 def args(tmp_path, **kw):
@@ -15,6 +15,7 @@ def args(tmp_path, **kw):
                      settle=4.0, workers=2, out=tmp_path, **kw)  # fmt: skip
 
 
+@pytest.mark.slow
 def test_quick_bench_in_processes_writes_tables_and_ranks_policies(tmp_path):
     summary = {e["policy"]: e for e in bench(args(tmp_path), progress=False)}
     assert set(summary) == {"nmpc", "feedback", "random"}
@@ -28,6 +29,7 @@ def test_quick_bench_in_processes_writes_tables_and_ranks_policies(tmp_path):
     assert len(data["summary"]) == 3
 
 
+@pytest.mark.slow
 def test_same_results_on_a_local_ray_instance(tmp_path):
     pytest.importorskip("ray")
     local = {e["policy"]: e for e in bench(args(tmp_path / "p", policies=["feedback", "random"]), progress=False)}
@@ -38,6 +40,7 @@ def test_same_results_on_a_local_ray_instance(tmp_path):
             assert on_ray[name][m] == local[name][m]
 
 
+@pytest.mark.slow
 def test_shipped_models_run_in_the_bench(tmp_path):
     models = shipped_models()
     if not models:

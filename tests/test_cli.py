@@ -4,7 +4,9 @@ import json
 import re
 from pathlib import Path
 
-from formation_env.cli import main
+import pytest
+
+from apps.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -32,6 +34,7 @@ def test_ci_runs_the_readme_test_command_verbatim():
     assert test_cmd in (ROOT / ".ci" / "run").read_text()
 
 
+@pytest.mark.slow
 def test_experiment_writes_the_paper_figures_and_metrics(tmp_path, capsys):
     assert main(["experiment", "--duration", "3", "--out", str(tmp_path)]) == 0
     printed = capsys.readouterr().out

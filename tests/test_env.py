@@ -11,6 +11,7 @@ from pettingzoo.test import parallel_api_test, parallel_seed_test
 
 import formation_env
 from formation_env import ENV_ID, FormationParallelEnv, parallel_env
+from formation_env.core.layout import PROGRESS, U_R
 
 
 def random_actions(env, rng):
@@ -96,7 +97,7 @@ def test_reward_is_the_stage_cost_of_eq_10():
     assert infos["robot_1"]["reward_terms"]["formation"] == pytest.approx(0.05 * (0.01 + 0.04) * 0.12, rel=1e-6)
     assert infos["robot_0"]["reward_terms"]["formation"] == pytest.approx(0.05 * 0.01 * 0.12, rel=1e-6)
     # at rest on the reference: only eta = -u_r is non-zero in the state part
-    u_r = obs["robot_0"][5]
+    u_r = obs["robot_0"][U_R]
     assert infos["robot_0"]["reward_terms"]["state"] == pytest.approx(0.05 * u_r**2 * 0.12, rel=1e-5)
 
 
@@ -106,7 +107,7 @@ def test_progress_stays_bounded_over_many_laps():
     stay = {a: np.array([0, 0, 0, 1.0]) for a in env.agents}  # virtual vehicles at 2 m/s, robots idle
     for _ in range(2000):
         obs, *_ = env.step(stay)
-        assert 0.0 <= obs["robot_0"][7] < 1.0
+        assert 0.0 <= obs["robot_0"][PROGRESS] < 1.0
     assert env.sim.s.max() < env.sim.path.length
 
 
@@ -211,7 +212,12 @@ def test_custom_paths_and_sizes():
     env = parallel_env(path=square, n_robots=5)
     assert len(env.possible_agents) == 5 and env.config.offsets == (-0.4, 0.4, -0.4, 0.4, -0.4)
     obs, _ = env.reset(seed=0)
-    env.step({a: np.zeros(4) for a in env.agents})
+    obs, rewards, *_ = env.step({a: np.zeros(4) for a in env.agents})
+    assert set(obs) == set(rewards) == {f"robot_{i}" for i in range(5)}
+    masks = np.array([obs[f"robot_{i}"][env.layout.slot_field("mask")] for i in range(5)])
+    np.testing.assert_array_equal(masks, [[1, 0], [1, 1], [1, 1], [1, 1], [1, 0]])  # the zig-zag chain's ends
+    assert all(np.isfinite(o).all() and env.observation_space(a).contains(o) for a, o in obs.items())
+    assert env.config.resolved_path.closed and 16.0 < env.config.resolved_path.length < 20.0  # through the corners
 
 
 def test_rgb_render_without_a_display():

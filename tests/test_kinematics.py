@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from formation_env.core.kinematics import WheelGeometry, error_dynamics, integrate_pose
+from formation_env.core.layout import ERROR_STATE, KAPPA, PHI_E
 
 
 def test_wheel_matrix_cases():
@@ -84,13 +85,13 @@ def test_error_dynamics_match_the_simulated_robot():
         action = np.concatenate([sim.geometry.wheels_from_twist(twist) / 1.9, [2 * s_dot / 0.8 - 1]])
         o0 = sim.reset([{"poses": pose, "s": s0, "twists": twist}]).obs[0, 0].copy()
         o1 = sim.step(action[None, None]).obs[0, 0]
-        fd = (o1[:5] - o0[:5]) / dt
-        kappa = o0[8]
+        fd = (o1[ERROR_STATE] - o0[ERROR_STATE]) / dt
+        kappa = o0[KAPPA]
         l_dot = s_dot * (1 - q * kappa)  # eq. (4)
         u_f = np.hypot(*twist[:2])
-        u1 = u_f * np.cos(o0[2]) - l_dot  # eq. (8)
+        u1 = u_f * np.cos(o0[PHI_E]) - l_dot  # eq. (8)
         u2 = twist[2] - kappa / (1 - q * kappa) * l_dot  # phi_dot - k(l) l_dot, phi_dot = omega here
         u3 = twist[2] - kappa * s_dot  # omega - omega_r along the virtual vehicle's motion
-        rates, s_rate = error_dynamics(tuple(o0[:5]), (u1, u2, u3, 0.0), kappa, q, u_o)
+        rates, s_rate = error_dynamics(tuple(o0[ERROR_STATE]), (u1, u2, u3, 0.0), kappa, q, u_o)
         np.testing.assert_allclose(fd[:4], rates[:4], atol=1e-3)
         assert s_rate == pytest.approx(s_dot, abs=1e-9)

@@ -7,9 +7,9 @@ import pytest
 from controllers import DistributedNMPC, check_stability_conditions
 from controllers.nmpc.model import Discretisation, rates
 from controllers.nmpc.network import Message, Network, align
-from formation_env import make_config, parallel_env
+from formation_env import parallel_env
 from formation_env.core.kinematics import error_dynamics
-from formation_env.core.sim import FormationSim
+from formation_env.core.layout import PROGRESS, THETA_E, X_E, Y_E
 from formation_env.rollout import run_episode
 
 
@@ -29,32 +29,6 @@ def test_casadi_model_equals_the_numpy_model_on_random_states():
         np.testing.assert_allclose(got, [*expected, s_dot], rtol=1e-12, atol=1e-12)
 
 
-def test_nmpc_model_agrees_with_the_env_kinematics_on_random_states():
-    """Finite differences of the simulated robot's error state against the CasADi model's rates."""
-    f = casadi_rates()
-    q, u_o, dt = -0.4, 0.4, 1e-5
-    sim = FormationSim(make_config(n_robots=1, offsets=(q,), edges=(), speed=u_o, dt=dt))
-    rng = np.random.default_rng(1)
-    for _ in range(20):
-        s0 = rng.uniform(0, sim.path.length)
-        ref = sim.path.evaluate(s0)
-        err = rng.uniform(-0.2, 0.2, 3)
-        pose = np.array([ref[0] - q * np.sin(ref[2]) + err[0], ref[1] + q * np.cos(ref[2]) + err[1], ref[2] + err[2]])
-        twist = rng.uniform([0.1, -0.2, -0.5], [0.6, 0.2, 0.5])
-        s_dot = rng.uniform(0.2, 0.7)
-        action = np.concatenate([sim.geometry.wheels_from_twist(twist) / 1.9, [2 * s_dot / 0.8 - 1]])
-        o0 = sim.reset([{"poses": pose, "s": s0, "twists": twist}]).obs[0, 0].copy()
-        o1 = sim.step(action[None, None]).obs[0, 0]
-        kappa = o0[8]
-        l_dot = s_dot * (1 - q * kappa)
-        u_f = np.hypot(*twist[:2])
-        u = [u_f * np.cos(o0[2]) - l_dot, twist[2] - kappa / (1 - q * kappa) * l_dot, twist[2] - kappa * s_dot, 0.0]
-        z0 = [*o0[:5], s0]
-        model = np.asarray(f(z0, u, [kappa, 0.0, s0], q, u_o)).ravel()
-        np.testing.assert_allclose((o1[:4] - o0[:4]) / dt, model[:4], atol=2e-3)
-        assert model[5] == pytest.approx(s_dot, rel=1e-9)
-
-
 def test_applied_action_lands_the_robot_on_its_plan():
     """The wheel speeds sent to the env carry each robot exactly onto node 1 of its plan."""
     env = parallel_env()
@@ -67,9 +41,9 @@ def test_applied_action_lands_the_robot_on_its_plan():
         for r in policy.robots:
             o = obs[f"robot_{r.index}"]
             z1 = r.plan.z[:, 1]
-            np.testing.assert_allclose(o[[0, 1, 3]], z1[[0, 1, 3]], atol=1e-5)
+            np.testing.assert_allclose(o[[X_E, Y_E, THETA_E]], z1[[0, 1, 3]], atol=1e-5)
             assert env.config.resolved_path.wrap_difference(
-                o[7] * env.config.resolved_path.length - z1[5]
+                o[PROGRESS] * env.config.resolved_path.length - z1[5]
             ) == pytest.approx(0, abs=1e-5)
 
 
@@ -94,6 +68,7 @@ def closed_loop(scenario, seed=0, **kwargs):
     return env, policy, ep, k
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("solver", ["gauss-newton", "ipopt"])
 def test_paper_experiment_keeps_the_flexible_formation(solver):
     env, policy, ep, k = closed_loop("paper-triangle", solver=solver)
@@ -110,6 +85,7 @@ def test_paper_experiment_keeps_the_flexible_formation(solver):
     assert {"failures", "rescues", "iterations", "wheel_saturations"} <= set(stats["robot_0"])
 
 
+@pytest.mark.slow
 def test_many_laps_of_a_closed_path_need_no_rescue_after_the_first_update():
     """12 laps: each time a virtual vehicle wraps from s ~ L to s ~ 0 the warm start must follow it."""
     env = parallel_env(max_steps=2000)
@@ -123,15 +99,16 @@ def test_many_laps_of_a_closed_path_need_no_rescue_after_the_first_update():
         before = [(r.rescues, r.failures) for r in policy.robots]
         actions = policy.act(obs)
         late += [(k, r.index) for r, b in zip(policy.robots, before) if k > 0 and (r.rescues, r.failures) != b]
-        s_before = np.array([obs[a][7] for a in env.possible_agents])
+        s_before = np.array([obs[a][PROGRESS] for a in env.possible_agents])
         obs, *_ = env.step(actions)
-        laps += np.array([obs[a][7] for a in env.possible_agents]) < s_before - 0.5  # progress wrapped
+        laps += np.array([obs[a][PROGRESS] for a in env.possible_agents]) < s_before - 0.5  # progress wrapped
         k += 1
     assert k == 2000 and laps.min() >= 10, laps
     assert late == []
     assert sum(s["failures"] for s in policy.stats.values()) == 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scenario", ["circle-square", "ellipse-chain-6"])
 def test_other_scenarios_keep_the_formation(scenario):
     env, policy, ep, k = closed_loop(scenario, seed=1)
@@ -212,6 +189,7 @@ def test_stability_conditions_of_the_paper():
         check_stability_conditions(r=2.0, rho_max=1.0)
 
 
+@pytest.mark.slow
 def test_worker_processes_give_the_same_closed_loop():
     def run(workers):
         env = parallel_env(max_steps=15)

@@ -9,8 +9,8 @@ pytest.importorskip("stable_baselines3")
 
 from stable_baselines3 import PPO, SAC  # noqa: E402
 
+from apps.train import TrainArgs, load_config, parse_overrides, train  # noqa: E402
 from baselines.policies import LearnedPolicy  # noqa: E402
-from baselines.train import TrainArgs, load_config, parse_overrides, train  # noqa: E402
 from formation_env import parallel_env  # noqa: E402
 
 TINY = {
@@ -25,6 +25,7 @@ TINY = {
 }  # fmt: skip
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", sorted(TINY))
 def test_train_save_reload_act(algo, tmp_path):
     run = train(TrainArgs(algo=algo, out=tmp_path, overrides=TINY[algo], progress=False, export=tmp_path / "models"))

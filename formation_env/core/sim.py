@@ -158,3 +158,12 @@ class FormationSim:
         out = np.concatenate([self.pose, self.twist, self.wheels, self.s[..., None], self.s_dot[..., None]], axis=-1)
         assert out.shape[-1] == N_STATE
         return out
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's disk cache) the step and reset kernels, e.g. before a timed loop."""
+    from formation_env.core.paths import Circle
+
+    sim = FormationSim(FormationConfig(n_robots=1, path=Circle(1.0), offsets=(0.0,), edges=()))
+    sim.reset([sim.initial_state(np.random.default_rng(0))])
+    sim.step(np.zeros((1, 1, 4)))

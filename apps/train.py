@@ -1,6 +1,6 @@
 """``formation-env train``: PPO, SAC, centralised PPO, BC and DAgger on the formation env.
 
-Hyperparameters live in ``baselines/configs/<algo>.yaml`` (like rl-baselines3-zoo's); ``--set
+Hyperparameters live in ``apps/configs/<algo>.yaml`` (like rl-baselines3-zoo's); ``--set
 key=value`` overrides any entry (dotted keys reach into ``hyperparams``). Each run writes to
 ``<out>/<algo>-<scenario>-s<seed>/``: the config it used, TensorBoard logs, evaluations,
 checkpoints, ``model.zip`` (with ``vecnormalize.pkl`` when the config normalises) and
@@ -26,7 +26,7 @@ class TrainArgs:
     scenario: str = "paper-triangle"
     seed: int = 0
     out: Path = Path("runs/train")
-    config: Path | None = None  # default: baselines/configs/<algo>.yaml
+    config: Path | None = None  # default: apps/configs/<algo>.yaml
     overrides: dict[str, Any] = field(default_factory=dict)  # dotted keys, e.g. {"hyperparams.n_steps": 64}
     progress: bool = True
     export: Path | None = None  # also copy config, model and normalisation to <export>/<algo>-<scenario>/

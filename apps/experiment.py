@@ -9,16 +9,19 @@ from typing import Any
 
 import numpy as np
 
+from apps.figures import animation, overview_figure, paper_figures
+from apps.records import write_json, write_steps_csv
 from controllers.nmpc import DistributedNMPC, check_stability_conditions
+from formation_env.core.sim import compile_kernels
 from formation_env.env import FormationParallelEnv
-from formation_env.plots import animation, overview_figure, paper_figures, write_json, write_steps_csv
-from formation_env.rollout import run_episode
+from formation_env.rollout import SETTLE_TIME, run_episode
 
 PAPER = {"formation_time_s": 8.4, "update_s": 0.12}  # Sec. IV: formation by ~8.4 s, ~0.12 s per update
+SNAPSHOT_TIMES = (0.0, 8.4, 18.3)  # [s] the times of the paper's Fig. 5
 
 
 def run_experiment(scenario: str = "paper-triangle", horizon: int = 3, duration: float = 30.0, solver: str = "auto",
-                   seed: int = 0, out: str | Path = "runs/experiment", gif: bool = True, settle: float = 10.0,
+                   seed: int = 0, out: str | Path = "runs/experiment", gif: bool = True, settle: float = SETTLE_TIME,
                    progress: bool = True) -> dict[str, Any]:  # fmt: skip
     """Run the distributed NMPC on ``scenario`` for ``duration`` seconds; write figures and metrics.
 
@@ -27,10 +30,9 @@ def run_experiment(scenario: str = "paper-triangle", horizon: int = 3, duration:
     """
     if not duration > 0:
         raise ValueError(f"duration: expected a positive number of seconds, got {duration!r}")
-    probe = FormationParallelEnv(scenario=scenario)
-    steps = max(int(round(duration / probe.config.dt)), 1)
-    probe.reset(seed=seed)  # compiles (or loads) the env's kernels before the clock starts
-    probe.step({a: np.zeros(4, dtype=np.float32) for a in probe.agents})
+    compile_kernels()  # before the clock starts
+    env = FormationParallelEnv(scenario=scenario)
+    steps = max(int(round(duration / env.config.dt)), 1)
     env = FormationParallelEnv(scenario=scenario, max_steps=steps)
     policy = DistributedNMPC(env, horizon=horizon, solver=solver)
     out = Path(out)
@@ -61,8 +63,8 @@ def run_experiment(scenario: str = "paper-triangle", horizon: int = 3, duration:
         }
     )
     stability = check_stability_conditions(policy.weights, env.config.graph, env.config.dt, horizon)
-    files = paper_figures(env.config, ep, out) if env.config.n_robots >= 2 else []
-    files.append(overview_figure(env.config, ep, [0.0, 8.4, 18.3], out / "overview.png"))
+    files = paper_figures(env.config, ep, out, SNAPSHOT_TIMES) if env.config.n_robots >= 2 else []
+    files.append(overview_figure(env.config, ep, SNAPSHOT_TIMES, out / "overview.png"))
     files.append(write_steps_csv(ep, out / "steps.csv"))
     if gif:
         files.append(animation(env.config, ep, out / "animation.gif"))

@@ -1,51 +1,24 @@
-"""Command line: ``formation-env experiment`` (the paper's), ``demo`` (feedback policy), ``stability``."""
+"""Command line: ``formation-env experiment`` (the paper's), ``demo``, ``train``, ``bench``, ``stability``."""
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 from pathlib import Path
 
+from formation_env.rollout import SETTLE_TIME
 from formation_env.scenarios import SCENARIOS
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
+    from apps.demo import run_demo
 
-    from controllers import FeedbackPolicy
-    from formation_env.env import FormationParallelEnv
-    from formation_env.plots import overview_figure, write_json, write_steps_csv
-    from formation_env.rollout import run_episode
-
-    kwargs = {} if args.steps is None else {"max_steps": args.steps}
-    env = FormationParallelEnv(scenario=args.scenario, **kwargs)
-    policy = FeedbackPolicy(env)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    with tqdm(total=env.config.max_steps, desc=f"{args.scenario} (feedback policy)", unit="step") as bar:
-        ep = run_episode(env, policy, seed=args.seed, progress=bar)
-    summary = ep.summary(settle=args.settle)
-    duration = len(ep.reward) * env.config.dt
-    files = [
-        overview_figure(env.config, ep, [0.0, duration / 2, duration], out / "overview.png"),
-        write_steps_csv(ep, out / "steps.csv"),
-        write_json({"scenario": args.scenario, "seed": args.seed, "policy": "feedback",
-                    "config": dataclasses.asdict(env.config), "summary": summary}, out / "metrics.json"),
-    ]  # fmt: skip
-    print(f"\n{args.scenario}, seed {args.seed}, {summary['steps']} steps ({duration:.1f} s), feedback policy")
-    print(f"  formation reached (errors < 0.05 m) at: {summary['formation_time_s']} s")
-    print(f"  after {args.settle:g} s   {'RMS':>10s} {'max':>10s}")
-    for name in ("formation_error", "cross_track_error", "heading_error", "speed_error"):
-        print(f"  {name:18s} {summary[name + '_rms']:10.4f} {summary[name + '_max']:10.4f}")
-    print(f"  mean speed per robot [m/s]: {summary['mean_speed_per_robot']}")
-    print(f"  episode return (mean over robots): {summary['return']:.4f}")
-    print("wrote " + ", ".join(str(f) for f in files))
+    run_demo(scenario=args.scenario, seed=args.seed, steps=args.steps, settle=args.settle, out=args.out)
     return 0
 
 
 def _experiment(args: argparse.Namespace) -> int:
-    from controllers.experiment import run_experiment
+    from apps.experiment import run_experiment
 
     run_experiment(scenario=args.scenario, horizon=args.horizon, duration=args.duration, solver=args.solver,
                    seed=args.seed, out=args.out, gif=not args.no_animation, settle=args.settle)  # fmt: skip
@@ -60,7 +33,7 @@ def _stability(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from baselines.train import TrainArgs, parse_overrides, train
+    from apps.train import TrainArgs, parse_overrides, train
 
     train(TrainArgs(algo=args.algo, scenario=args.scenario, seed=args.seed, out=Path(args.out),
                     config=Path(args.config) if args.config else None, overrides=parse_overrides(args.set),
@@ -69,7 +42,7 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from baselines.bench import BenchArgs, bench
+    from apps.compare import BenchArgs, bench
 
     bench(BenchArgs(policies=args.policies or [], scenarios=args.scenarios or ["paper-triangle", "circle-square"],
                     seeds=args.seeds, duration=args.duration, settle=args.settle, workers=args.workers,
@@ -84,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--scenario", default="paper-triangle", choices=sorted(SCENARIOS))
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--steps", type=int, default=None, help="episode length (default: the scenario's max_steps)")
-    demo.add_argument("--settle", type=float, default=10.0, help="[s] errors are summarised after this time")
+    demo.add_argument("--settle", type=float, default=SETTLE_TIME, help="[s] errors are summarised after this time")
     demo.add_argument("--out", default="runs/demo", help="output folder")
     demo.set_defaults(func=_demo)
 
@@ -99,7 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="auto: Gauss-Newton SQP for horizons up to 5, IPOPT beyond",
     )
     exp.add_argument("--seed", type=int, default=0)
-    exp.add_argument("--settle", type=float, default=10.0, help="[s] errors are summarised after this time")
+    exp.add_argument("--settle", type=float, default=SETTLE_TIME, help="[s] errors are summarised after this time")
     exp.add_argument("--out", default="runs/experiment", help="output folder")
     exp.add_argument("--no-animation", action="store_true", help="skip the GIF (faster)")
     exp.set_defaults(func=_experiment)
@@ -108,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--algo", required=True, choices=["ppo", "sac", "ppo-central", "bc", "dagger"])
     tr.add_argument("--scenario", default="paper-triangle", choices=sorted(SCENARIOS))
     tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument("--config", default=None, help="YAML config (default: baselines/configs/<algo>.yaml)")
+    tr.add_argument("--config", default=None, help="YAML config (default: apps/configs/<algo>.yaml)")
     tr.add_argument(
         "--set",
         action="append",
@@ -135,7 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     be.add_argument("--seeds", type=int, default=5)
     be.add_argument("--duration", type=float, default=30.0, help="[s] per episode")
-    be.add_argument("--settle", type=float, default=10.0, help="[s] errors are summarised after this time")
+    be.add_argument("--settle", type=float, default=SETTLE_TIME, help="[s] errors are summarised after this time")
     be.add_argument("--workers", type=int, default=0, help="worker processes (0: one per core)")
     be.add_argument("--ray-address", default=None, help="run on this Ray cluster ('local' starts one here)")
     be.add_argument("--out", default="runs/bench")

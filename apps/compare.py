@@ -1,4 +1,4 @@
-"""``formation-env bench``: NMPC, feedback, random and learned policies on the same episodes.
+"""``formation-env bench``: the policy comparison, NMPC, feedback, random and learned policies on the same episodes.
 
 Every (policy, scenario, seed) episode starts from ``env.reset(seed=seed)``, so all policies see
 the same initial conditions. Episodes run in parallel worker processes (one thread each), or on a
@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from formation_env.rollout import SETTLE_TIME
+
 MODELS = Path(__file__).resolve().parents[1] / "models"
 BUILTIN = ("nmpc", "nmpc-ipopt", "feedback", "random")  # nmpc: solver="auto" (Gauss-Newton SQP at H = 3)
 METRICS = ("return", "formation_error_rms", "formation_error_max", "cross_track_error_rms", "cross_track_error_max",
@@ -30,7 +32,7 @@ class BenchArgs:
     scenarios: list[str] = field(default_factory=lambda: ["paper-triangle", "circle-square"])
     seeds: int = 5
     duration: float = 30.0  # [s] per episode
-    settle: float = 10.0  # [s] errors are summarised after this time
+    settle: float = SETTLE_TIME  # [s] errors are summarised after this time
     workers: int = 0  # processes; 0 = one per core
     ray_address: str | None = None  # run on this Ray cluster instead ("local" starts one here)
     out: Path = Path("runs/bench")
@@ -93,11 +95,11 @@ def make_policy(name: str, env: Any) -> Any | None:
 
 def run_task(policy_name: str, scenario: str, seed: int, duration: float, settle: float) -> dict[str, Any]:
     """One episode; returns its row (``skipped`` when a learned model does not fit the scenario)."""
-    from formation_env import parallel_env
+    from formation_env import make_config, parallel_env
     from formation_env.rollout import run_episode
 
-    probe = parallel_env(scenario=scenario)
-    env = parallel_env(scenario=scenario, max_steps=max(int(round(duration / probe.config.dt)), 1))
+    dt = make_config(scenario).dt
+    env = parallel_env(scenario=scenario, max_steps=max(int(round(duration / dt)), 1))
     row: dict[str, Any] = {"policy": policy_name, "scenario": scenario, "seed": seed}
     policy = make_policy(policy_name, env)
     if policy is None:

@@ -1,9 +1,7 @@
-"""Figures and files of a run: snapshots over the path, errors and speeds over time, CSV/JSON."""
+"""Figures of a run: snapshots over the path, errors and speeds over time, the paper's Fig. 5-8, a GIF."""
 
 from __future__ import annotations
 
-import csv
-import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -11,8 +9,9 @@ from typing import Any
 import numpy as np
 
 from formation_env.core.config import FormationConfig
+from formation_env.core.layout import THETA_E, U_R, X_E, Y_E
 from formation_env.render import COLORS, draw_scene
-from formation_env.rollout import METRICS, Episode
+from formation_env.rollout import Episode
 
 
 def _figure(*args: Any, **kwargs: Any) -> Any:
@@ -62,7 +61,7 @@ def overview_figure(config: FormationConfig, ep: Episode, times: Sequence[float]
     return path
 
 
-def paper_figures(config: FormationConfig, ep: Episode, out: Path, times: Sequence[float] = (0.0, 8.4, 18.3),
+def paper_figures(config: FormationConfig, ep: Episode, out: Path, times: Sequence[float],
                   robots: Sequence[int] = (0, 1)) -> list[Path]:  # fmt: skip
     """Counterparts of the paper's Fig. 5-8: snapshots, pose errors, formation errors, velocities."""
     t = ep.time
@@ -75,9 +74,9 @@ def paper_figures(config: FormationConfig, ep: Episode, out: Path, times: Sequen
     fig = _figure(figsize=(10, 3.6), dpi=110, layout="constrained")
     for ax, i in zip(np.atleast_1d(fig.subplots(1, len(robots), sharey=True)), robots):
         o = ep.observations[:, i]
-        ax.plot(t, o[:, 0], label="x_e [m]")
-        ax.plot(t, o[:, 1], label="y_e [m]")
-        ax.plot(t, o[:, 3], label="theta_e [rad]")
+        ax.plot(t, o[:, X_E], label="x_e [m]")
+        ax.plot(t, o[:, Y_E], label="y_e [m]")
+        ax.plot(t, o[:, THETA_E], label="theta_e [rad]")
         ax.axhline(0.0, color="0.5", lw=0.6)
         ax.set(xlabel="t [s]", title=f"pose errors of R{i + 1}")
         ax.legend(fontsize=7)
@@ -101,7 +100,7 @@ def paper_figures(config: FormationConfig, ep: Episode, out: Path, times: Sequen
     fig = _figure(figsize=(10, 3.6), dpi=110, layout="constrained")
     for ax, i in zip(np.atleast_1d(fig.subplots(1, len(robots), sharey=True)), robots):
         ax.plot(t, ep.metrics["speed"][:, i], label="u_f (robot)")
-        ax.plot(t, ep.observations[:, i, 5], "--", label="u_r (eq. (2))")
+        ax.plot(t, ep.observations[:, i, U_R], "--", label="u_r (eq. (2))")
         ax.axhline(config.speed, color="0.5", lw=0.6, ls=":", label="u_o")
         ax.set(xlabel="t [s]", ylabel="[m/s]", title=f"velocity of R{i + 1} (q = {config.offsets[i]:+.2f} m)")
         ax.legend(fontsize=7)
@@ -125,25 +124,4 @@ def animation(config: FormationConfig, ep: Episode, path: Path, every: int = 2, 
         draw_scene(ax, config, ep.pose[k], ep.s[k], title=f"t = {ep.time[k]:.1f} s")
 
     FuncAnimation(fig, frame, frames=range(0, len(ep.pose), every)).save(path, writer=PillowWriter(fps=fps))
-    return path
-
-
-def write_steps_csv(ep: Episode, path: Path) -> Path:
-    """One row per step and robot: time, pose, virtual vehicle, metrics, reward."""
-    with path.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["t", "robot", "x", "y", "theta", "s", *METRICS, "reward"])
-        for k, t in enumerate(ep.time):
-            for i in range(ep.pose.shape[1]):
-                reward = ep.reward[k - 1, i] if k > 0 else 0.0
-                w.writerow([f"{t:.3f}", i, *np.round(ep.pose[k, i], 6), round(float(ep.s[k, i]), 6),
-                            *(round(float(ep.metrics[m][k, i]), 6) for m in METRICS), round(float(reward), 8)])  # fmt: skip
-    return path
-
-
-def write_json(data: Any, path: Path) -> Path:
-    """Write ``data`` as indented JSON (numpy values as lists), creating the folder."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data, indent=2, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
     return path
