@@ -7,6 +7,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from formation_env.config_checks import MAX_ROBOTS, check_config
+from formation_env.core.checks import integer
 from formation_env.core.formation import FormationGraph, check_offsets
 from formation_env.core.paths import Path, make_path
 
@@ -18,32 +20,42 @@ PAPER_R = (1e-5, 1e-5, 1e-5, 5e-6)  # Sec. IV: input weights of eq. (10)
 
 @dataclass(frozen=True)
 class FormationConfig:
-    """Everything that defines an episode. Field names are the env's keyword arguments."""
+    """Everything that defines an episode. Field names are the env's keyword arguments.
 
-    n_robots: int = 3  # number of robots N
+    Every field is checked at construction (``formation_env/config_checks.py``): a wrong type, NaN,
+    infinity or a value outside the range in its comment raises a ``ValueError`` naming the field.
+    Numbers may be numpy scalars (stored as Python numbers); ``bool`` is not a number, and a string
+    or a dict is not a sequence. Beyond the per-field ranges: ``s_dot_max * dt`` is at most a tenth
+    of the path length, and on an open path the whole formation starts at least one step before
+    the end.
+    """
+
+    n_robots: int = 3  # number of robots N, in [1, 256]
     path: str | Path = "ellipse"  # a name in formation_env.paths.PATHS or a Path object
-    offsets: tuple[float, ...] = (-0.4, 0.4, -0.4)  # [m] lateral offsets q_i, left positive
-    edges: tuple[tuple[int, int, float], ...] = ((0, 1, -0.4), (1, 2, -0.4))  # (i, j, p_ij [m])
-    speed: float = 0.4  # [m/s] u_o, desired forward speed along the reference path
-    dt: float = 0.12  # [s] control period delta
-    max_steps: int = 250  # steps before truncation (30 s at the default dt)
-    s_dot_max: float | None = None  # [m/s] top virtual-vehicle speed; None means 2 * speed
-    wheel_alpha: float = math.pi / 6  # [rad] alpha of eq. (6)
-    wheel_base: float = 0.2  # [m] L_w of eq. (6)
-    wheel_speed_limit: float = 1.9  # [m/s] nu_max = -nu_min
-    state_weights: tuple[float, ...] = PAPER_Q  # diag Q of eq. (10)
-    input_weights: tuple[float, ...] = PAPER_R  # diag R of eq. (10)
-    formation_weight: float = 0.05  # W of eq. (10)
-    preview: tuple[float, ...] = (0.3, 0.6, 0.9)  # [m] look-ahead distances of the curvature preview
-    init_position_noise: float = 0.25  # [m] half-width of the uniform initial position error
-    init_heading_noise: float = 0.4  # [rad] half-width of the uniform initial heading error
-    init_s_noise: float = 0.2  # [m] half-width of the uniform initial virtual-vehicle spread
-    start_s: float = 0.0  # [m] arc length at which the formation's leader starts
-    max_tracking_error: float = 1.5  # [m] terminate when a robot is farther than this from its reference
-    termination_penalty: float = 1.0  # subtracted from every robot's reward on the terminating step
+    offsets: tuple[float, ...] = (-0.4, 0.4, -0.4)  # [m] lateral offsets q_i, left positive; N values, |q_i| <= 1000
+    edges: tuple[tuple[int, int, float], ...] = ((0, 1, -0.4), (1, 2, -0.4))  # (i, j, p_ij [m]), |p_ij| <= 1000
+    speed: float = 0.4  # [m/s] u_o, desired forward speed along the reference path, in (0, 10]
+    dt: float = 0.12  # [s] control period delta, in [1e-6, 10]
+    max_steps: int = 250  # steps before truncation (30 s at the default dt), >= 1
+    s_dot_max: float | None = None  # [m/s] top virtual-vehicle speed, in [speed, 20]; None means 2 * speed
+    wheel_alpha: float = math.pi / 6  # [rad] alpha of eq. (6), in [-1.4, 1.4] (singular at +-pi/2)
+    wheel_base: float = 0.2  # [m] L_w of eq. (6), in [0.01, 10]
+    wheel_speed_limit: float = 1.9  # [m/s] nu_max = -nu_min, in (0, 10]
+    state_weights: tuple[float, ...] = PAPER_Q  # diag Q of eq. (10), 5 values in [0, 1e6]
+    input_weights: tuple[float, ...] = PAPER_R  # diag R of eq. (10), 4 values in [0, 1e6]
+    formation_weight: float = 0.05  # W of eq. (10), in [0, 1e6]
+    preview: tuple[float, ...] = (0.3, 0.6, 0.9)  # [m] curvature look-ahead, <= 32 in [0, 1000]
+    init_position_noise: float = 0.25  # [m] half-width of the uniform initial position error, in [0, 100]
+    init_heading_noise: float = 0.4  # [rad] half-width of the uniform initial heading error, in [0, pi]
+    init_s_noise: float = 0.2  # [m] half-width of the uniform initial virtual-vehicle spread, in [0, 100]
+    start_s: float = 0.0  # [m] arc length at which the formation's leader starts, in [0, path length)
+    max_tracking_error: float = 1.5  # [m] terminate when a robot is farther than this from its reference; (0, 1e6]
+    termination_penalty: float = 1.0  # subtracted from every robot's reward on the terminating step; [0, 1e6]
     scenario: str | None = field(default=None, compare=False)  # name of the preset it came from
 
     def __post_init__(self) -> None:
+        check_config(self)  # types and ranges first (formation_env/config_checks.py), numbers normalised
+
         def positive(name: str, value: Any) -> None:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name}: expected a positive finite number, got {value!r}")
@@ -157,6 +169,8 @@ def make_config(scenario: str | None = None, **kwargs: Any) -> FormationConfig:
     merged: dict[str, Any] = {**SCENARIOS[name]}
     n_preset = merged.get("n_robots", FormationConfig.n_robots)
     n = kwargs.get("n_robots", n_preset)
+    if "n_robots" in kwargs:  # before a chain of n robots is generated (np.int64 is fine, 10**9 is not)
+        n = integer("n_robots", n, 1, MAX_ROBOTS)
     if n != n_preset:
         generated = default_formation(n) if isinstance(n, int) and n >= 1 else {}
         for key in ("offsets", "edges"):

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from formation_env.core.checks import edge_triples, integer
 from formation_env.core.paths import Path
 
 FloatArray = NDArray[np.float64]
@@ -37,12 +38,9 @@ class FormationGraph:
 
     def __post_init__(self) -> None:
         n, edges = self.n, self.edges
-        if not isinstance(n, (int, np.integer)) or n < 1:
-            raise ValueError(f"n_robots: expected a positive integer, got {n!r}")
-        try:
-            edges = tuple((int(i), int(j), float(p)) for i, j, p in edges)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"edges: expected a list of (i, j, p_ij) triples, got {self.edges!r}") from exc
+        n = integer("n_robots", n, 1)
+        edges = edge_triples("edges", edges)  # integer indices (a float index is refused, not truncated)
+        object.__setattr__(self, "n", n)
         if n > 1 and not edges:
             raise ValueError(f"edges: {n} robots need at least {n - 1} edges to be connected")
         seen = set()
