@@ -195,3 +195,30 @@ def edge_triples(name: str, edges: Any, bound: float = MAX_PATH_LENGTH) -> tuple
         out.append((integer(f"{name}[{k}] robot index i", i, 0), integer(f"{name}[{k}] robot index j", j, 0),
                     real(f"{name}[{k}] spacing p_ij", p, -bound, bound, unit="m")))  # fmt: skip
     return tuple(out)
+
+
+def waypoint_array(name: str, points: Any, max_points: int = 100_000) -> np.ndarray:
+    """Waypoints shaped ``(k, 2)`` [m]: numeric, finite, within ``MAX_COORDINATE``, at most ``max_points``."""
+    if isinstance(points, (str, bytes, Mapping, Set)):
+        raise ValueError(f"{name}: expected points shaped (k, 2), got {_show(points)}")
+    try:
+        arr = np.asarray(points)
+    except (TypeError, ValueError) as exc:  # ragged nested lists
+        raise ValueError(f"{name}: expected points shaped (k, 2), got a ragged sequence") from exc
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise ValueError(f"{name}: points must be shaped (k, 2), got {arr.shape}")
+    if arr.dtype.kind not in "iuf":
+        raise ValueError(f"{name}: expected numeric points shaped (k, 2), got dtype {arr.dtype}")
+    if len(arr) > max_points:
+        raise ValueError(f"{name}: expected at most {max_points} points, got {len(arr)}")
+    arr = arr.astype(np.float64)
+    if not np.all(np.isfinite(arr)) or np.any(np.abs(arr) > MAX_COORDINATE):
+        raise ValueError(f"{name}: points must be finite, with coordinates within +-{MAX_COORDINATE:g} m")
+    return arr
+
+
+def path_length(name: str, length: float) -> None:
+    """Refuse a path longer than ``MAX_PATH_LENGTH`` before its arc-length table is allocated."""
+    if not length <= MAX_PATH_LENGTH:
+        raise ValueError(f"{name}: the path is {length:.4g} m long, expected at most {MAX_PATH_LENGTH:g} m "
+                         "(its arc-length table holds a row every 2 mm)")  # fmt: skip
