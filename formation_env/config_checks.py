@@ -1,4 +1,4 @@
-"""The ranges of :class:`formation_env.config.FormationConfig`, checked at construction.
+"""The ranges of :class:`formation_env.config.FormationConfig` (checked at construction) and of reset options.
 
 The ranges keep the physics finite and the numbers meaningful; each has its reason beside it.
 :func:`check_config` runs first in ``FormationConfig.__post_init__``: it raises a ``ValueError``
@@ -9,14 +9,16 @@ naming the field and the expected value, and otherwise stores every number as a 
 from __future__ import annotations
 
 import math
+import warnings
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
-from formation_env.core.checks import MAX_COORDINATE, MAX_PATH_LENGTH, integer, real, real_sequence
+from formation_env.core.checks import MAX_COORDINATE, MAX_PATH_LENGTH, integer, real, real_array, real_sequence
 from formation_env.core.kinematics import WheelGeometry
 
-__all__ = ["check_config", "MAX_ROBOTS", "MAX_SPEED", "MAX_WEIGHT", "MAX_WHEEL_ALPHA", "MAX_WHEEL_CONDITION"]
+__all__ = ["check_config", "check_reset_options", "MAX_ROBOTS", "MAX_SPEED", "MAX_WEIGHT", "MAX_WHEEL_ALPHA", "MAX_WHEEL_CONDITION"]
 
 MAX_ROBOTS = 256  # the graph checks decompose an N x N Laplacian; a step's arrays grow with N * degree
 MAX_SPEED = 10.0  # [m/s] path and wheel speeds (the paper's robots: 0.4 m/s on 1.9 m/s wheels)
@@ -88,3 +90,32 @@ def check_config(cfg: Any) -> None:
                 f"2 init_s_noise), expected at most the open path's length {path.length:.3g} m minus one step "
                 f"({step:.3g} m)"
             )
+
+
+RESET_KEYS = ("poses", "s", "twists")
+
+
+def check_reset_options(cfg: Any, options: Any, geometry: WheelGeometry) -> dict[str, np.ndarray]:
+    """Validated copies of ``reset(options=...)``: ``poses`` (N, 3), ``s`` (N,), ``twists`` (N, 3).
+
+    Called before the env touches its random generator, so a rejected call changes nothing.
+    Unknown keys warn rather than raise: generic tools (PettingZoo's api test) pass options of
+    their own.
+    """
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping):
+        raise ValueError(f"options: expected a dict or None, got {type(options).__name__}")
+    unknown = sorted(set(options) - set(RESET_KEYS), key=repr)
+    if unknown:
+        warnings.warn(f"reset options: ignoring unknown key(s) {unknown}; this env reads 'poses', 's' and "
+                      "'twists'", stacklevel=3)  # fmt: skip
+    n, out = cfg.n_robots, {}
+    for key, shape in (("poses", (n, 3)), ("s", (n,)), ("twists", (n, 3))):
+        if key in options:
+            out[key] = real_array(f"options[{key!r}]", options[key], shape, MAX_COORDINATE)
+    if "twists" in out:
+        wheels = geometry.wheels_from_twist(out["twists"])
+        if np.max(np.abs(wheels)) > cfg.wheel_speed_limit + 1e-9:
+            raise ValueError("options['twists']: the twists need wheel speeds beyond wheel_speed_limit")
+    return out

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import warnings
 from typing import Any
 
 import numpy as np
@@ -10,6 +9,8 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from formation_env.config import FormationConfig, make_config
+from formation_env.config_checks import check_reset_options
+from formation_env.core import checks
 from formation_env.core.sim import FormationSim, StepOutput, observation_labels
 
 __all__ = ["FormationParallelEnv", "parallel_env"]
@@ -69,8 +70,11 @@ class FormationParallelEnv(ParallelEnv):
     all at rest. ``reset(options={"poses": (N, 3), "s": (N,)})`` sets them exactly.
 
     ## Episode end
-    Truncation after ``max_steps`` steps (``max_cycles`` is accepted as an alias); termination of
-    every robot as soon as one is farther than ``max_tracking_error`` from its reference pose.
+    Truncation after ``max_steps`` steps (``max_cycles`` is accepted as an alias) and, on an open
+    path (``Line``, open ``Waypoints``), as soon as a virtual vehicle is within one step at
+    ``s_dot_max`` of the path's end (past it the virtual vehicles would clamp and the formation
+    collapse); termination of every robot as soon as one is farther than ``max_tracking_error``
+    from its reference pose.
 
     ## Arguments
     Any field of :class:`formation_env.config.FormationConfig` as a keyword (``n_robots``, ``path``,
@@ -138,9 +142,12 @@ class FormationParallelEnv(ParallelEnv):
 
     # ------------------------------------------------------------------ episode
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
+        # both checked before the generator is touched: a rejected call changes nothing
+        seed = checks.seed("seed", seed)
+        given = check_reset_options(self.config, options, self.sim.geometry)
         if seed is not None or self._rng is None:
             self._rng = np.random.default_rng(seed)
-        start = self._initial_state(options or {})
+        start = self._initial_state(given)
         self.agents = list(self.possible_agents)
         self._steps = 0
         out = self.sim.reset([start], out=self._buffers)
@@ -150,24 +157,9 @@ class FormationParallelEnv(ParallelEnv):
             self.render()
         return obs, infos
 
-    def _initial_state(self, options: dict[str, Any]) -> dict[str, np.ndarray]:
-        unknown = set(options) - {"poses", "s", "twists"}
-        if unknown:  # a warning, not an error: generic tools (pettingzoo's api test) pass options of their own
-            warnings.warn(f"reset options: ignoring unknown key(s) {sorted(unknown)}; this env reads 'poses', 's' "
-                          "and 'twists'", stacklevel=3)  # fmt: skip
-        state = self.sim.initial_state(self._rng)
-        n = self.config.n_robots
-        for key, shape in (("poses", (n, 3)), ("s", (n,)), ("twists", (n, 3))):
-            if key in options:
-                value = np.asarray(options[key], dtype=np.float64)
-                if value.shape != shape or not np.all(np.isfinite(value)):
-                    raise ValueError(f"options[{key!r}]: expected finite values shaped {shape}, got {value.shape}")
-                state[key] = value.copy()
-        if "twists" in state:
-            wheels = self.sim.geometry.wheels_from_twist(state["twists"])
-            if np.max(np.abs(wheels)) > self.config.wheel_speed_limit + 1e-9:
-                raise ValueError("options['twists']: the twists need wheel speeds beyond wheel_speed_limit")
-        return state
+    def _initial_state(self, given: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The seeded initial state, overridden by the (already validated) reset options."""
+        return {**self.sim.initial_state(self._rng), **given}
 
     def step(self, actions: dict[str, Any]):
         if not self.agents:
@@ -176,7 +168,7 @@ class FormationParallelEnv(ParallelEnv):
         self._steps += 1
         obs = self._split_obs(out.obs[0])
         term = bool(out.terminated[0])
-        trunc = self._steps >= self.config.max_steps
+        trunc = self._steps >= self.config.max_steps or self._at_path_end()
         penalty = self.config.termination_penalty if term else 0.0
         rewards = dict(zip(self.possible_agents, (out.reward[0] - penalty).tolist()))
         terminations = dict.fromkeys(self.possible_agents, term)
@@ -187,6 +179,11 @@ class FormationParallelEnv(ParallelEnv):
         if self.render_mode == "human":
             self.render()
         return obs, rewards, terminations, truncations, infos
+
+    def _at_path_end(self) -> bool:
+        """Open paths: a virtual vehicle is within one step at ``s_dot_max`` of the end (next, it would clamp)."""
+        path, cfg = self.sim.path, self.config
+        return not path.closed and float(self.sim.s[0].max()) >= path.length - cfg.virtual_speed_limit * cfg.dt
 
     def _stack_actions(self, actions: dict[str, Any]) -> np.ndarray:
         """Validate the action dict (fast path first) and stack it to ``(N, 4)``."""
@@ -255,6 +252,10 @@ class FormationParallelEnv(ParallelEnv):
 
             self._renderer = Renderer(self.config, human=self.render_mode == "human")
         return self._renderer.draw(self.sim, self._steps)
+
+    def __getstate__(self) -> dict[str, Any]:
+        # a matplotlib figure loses its canvas when copied or pickled: copies rebuild their renderer
+        return {**self.__dict__, "_renderer": None}
 
     def close(self) -> None:
         if self._renderer is not None:

@@ -41,8 +41,8 @@ class FormationGymEnv(gym.Env):
         return np.concatenate([obs[a] for a in self._agents])
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        super().reset(seed=seed)
-        obs, infos = self.parallel.reset(seed=seed, options=options)
+        obs, infos = self.parallel.reset(seed=seed, options=options)  # validates both before using either
+        super().reset(seed=None if seed is None else int(seed))  # gymnasium refuses numpy integers
         return self._join(obs), {"robots": infos}
 
     def step(self, action: np.ndarray):
