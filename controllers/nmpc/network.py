@@ -13,6 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controllers.nmpc.checks import check_network
+from formation_env.core import checks as formation_checks
+
 
 @dataclass(frozen=True)
 class Message:
@@ -30,10 +33,14 @@ class Network:
         neighbours: ``neighbours[i]`` lists robot ``i``'s neighbours.
         delay: control periods between sending and delivery.
         loss: probability that a message is dropped.
-        seed: seed of the loss process.
+        seed: seed of the loss process. An explicit seed wins: every :meth:`reset` (and so every
+            ``DistributedNMPC.reset(seed)``) then restarts the same loss sequence; with ``None``
+            the seed passed to :meth:`reset` (the episode's) is used.
     """
 
     def __init__(self, neighbours: list[list[int]] | tuple, delay: int = 0, loss: float = 0.0, seed: int | None = None):
+        neighbours, delay, loss = check_network(neighbours, delay, loss)
+        self.seed = formation_checks.seed("seed", seed)
         if not (isinstance(delay, int) and delay >= 0):
             raise ValueError(f"delay: expected a non-negative integer number of control periods, got {delay!r}")
         if not 0.0 <= loss < 1.0:
@@ -43,6 +50,9 @@ class Network:
         self.reset(seed)
 
     def reset(self, seed: int | None = None) -> None:
+        """Empty the network and restart the loss process (from the construction seed if one was given)."""
+        episode = formation_checks.seed("seed", seed)
+        seed = self.seed if self.seed is not None else episode
         self._rng = np.random.default_rng(seed)
         self._in_flight: list[tuple[int, int, Message]] = []  # (deliver_at, receiver, message)
         self._inbox: list[dict[int, Message]] = [{} for _ in self.neighbours]

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from controllers.base import env_config
+from controllers.nmpc.checks import check_policy_options
 from controllers.nmpc.model import NU, NX, terminal_control
 from controllers.nmpc.network import Message, Network, align
 from controllers.nmpc.problem import LocalProblem, Solution, Weights
@@ -65,6 +66,8 @@ class DistributedNMPC:
     def __init__(self, env: Any, horizon: int = 3, solver: str = "auto", weights: Weights | None = None,
                  network: Network | None = None, max_iter: int = 50, rk4_steps: int = 1, workers: int = 0):  # fmt: skip
         cfg = env_config(env)
+        horizon, max_iter, rk4_steps, workers = check_policy_options(cfg, horizon, solver, weights, network, max_iter,
+                                                                     rk4_steps, workers)  # fmt: skip
         if solver == "auto":
             solver = "gauss-newton" if isinstance(horizon, int) and horizon <= AUTO_GN_HORIZON else "ipopt"
         self.solver = solver

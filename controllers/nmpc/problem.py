@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from controllers.nmpc.checks import check_weights
 from controllers.nmpc.model import NU, NX, Discretisation, body_motion, curvature, terminal_control
 
 SOLVERS = ("ipopt", "gauss-newton")
@@ -28,7 +29,11 @@ SOLVERS = ("ipopt", "gauss-newton")
 
 @dataclass(frozen=True)
 class Weights:
-    """The paper's Sec. IV parameters (weights of eq. (10), (12), gains K of Sec. III-A)."""
+    """The paper's Sec. IV parameters (weights of eq. (10), (12), gains K of Sec. III-A).
+
+    Checked at construction (:func:`controllers.nmpc.checks.check_weights`): finite, ``Q``, ``P``,
+    ``W``, ``terminal_region_weight`` >= 0, ``R``, ``K``, ``kappa`` > 0, each at most 1e6 (``K`` 1e3).
+    """
 
     Q: tuple[float, ...] = (0.05, 0.05, 1e-4, 1e-4, 0.05)
     R: tuple[float, ...] = (1e-5, 1e-5, 1e-5, 5e-6)
@@ -37,6 +42,9 @@ class Weights:
     W: float = 0.05
     kappa: float = 10.0  # compatibility constant: |s - s_hat| <= dt^2 kappa
     terminal_region_weight: float = 100.0  # rho_T of the soft terminal region (15)
+
+    def __post_init__(self) -> None:
+        check_weights(self)  # ranges in controllers/nmpc/checks.py; sequences become tuples of floats
 
 
 @dataclass

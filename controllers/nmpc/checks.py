@@ -1,0 +1,92 @@
+"""Validation of the NMPC's options: :class:`Weights`, :class:`DistributedNMPC` and :class:`Network`.
+
+Every check raises a ``ValueError`` naming the option and the expected value before anything is
+built (a negative weight used to run and fail every solve; ``rk4_steps=0`` divided by zero).
+Numbers may be numpy scalars; ``bool`` is not a number. The validators are those of the env
+(:mod:`formation_env.core.checks`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from formation_env.core.checks import integer, real, real_sequence
+
+__all__ = ["check_weights", "check_policy_options", "check_network", "MAX_HORIZON", "MAX_WEIGHT"]
+
+MAX_WEIGHT = 1e6  # the objective is scaled by 1e3 again inside the solver: keep it far from overflow
+MAX_GAIN = 1e3  # terminal-controller gains K of Sec. III-A
+MAX_HORIZON = 100  # intervals; the NLP grows linearly and its construction takes seconds at 100
+MAX_ITER = 10_000
+MAX_RK4_STEPS = 100
+MAX_WORKERS = 256
+MAX_DELAY = 10_000  # control periods
+SOLVER_NAMES = ("auto", "gauss-newton", "ipopt")
+
+
+def check_weights(w: Any) -> None:
+    """Validate and normalise a frozen :class:`~controllers.nmpc.problem.Weights` in place.
+
+    Ranges: ``Q`` (5) and ``P`` (5) in ``[0, 1e6]``; ``R`` (4) in ``(0, 1e6]`` (positive definite, as
+    in the paper, so every problem is strictly convex in the inputs); ``K`` (4) in ``(0, 1e3]`` (the
+    terminal controller ``u = -K x_e`` must be stabilising); ``W`` and ``terminal_region_weight``
+    in ``[0, 1e6]``; ``kappa`` in ``(0, 1e6]``.
+    """
+
+    def put(name: str, value: Any) -> None:
+        object.__setattr__(w, name, value)
+
+    put("Q", real_sequence("Q", w.Q, 5, 0.0, MAX_WEIGHT))
+    put("R", real_sequence("R", w.R, 4, 0.0, MAX_WEIGHT, open="lo"))
+    put("P", real_sequence("P", w.P, 5, 0.0, MAX_WEIGHT))
+    put("K", real_sequence("K", w.K, 4, 0.0, MAX_GAIN, open="lo"))
+    put("W", real("W", w.W, 0.0, MAX_WEIGHT))
+    put("kappa", real("kappa", w.kappa, 0.0, MAX_WEIGHT, open="lo"))
+    put("terminal_region_weight", real("terminal_region_weight", w.terminal_region_weight, 0.0, MAX_WEIGHT))
+
+
+def check_policy_options(config: Any, horizon: Any, solver: Any, weights: Any, network: Any, max_iter: Any,
+                         rk4_steps: Any, workers: Any) -> tuple[int, int, int, int]:  # fmt: skip
+    """Check :class:`DistributedNMPC`'s options against the env's config.
+
+    Returns:
+        ``(horizon, max_iter, rk4_steps, workers)`` as Python ints.
+    """
+    from controllers.nmpc.network import Network
+    from controllers.nmpc.problem import Weights
+
+    horizon = integer("horizon", horizon, 1, MAX_HORIZON)
+    if not (isinstance(solver, str) and solver in SOLVER_NAMES):
+        raise ValueError(f"solver: expected one of {SOLVER_NAMES}, got {solver!r}")
+    if weights is not None and not isinstance(weights, Weights):
+        raise ValueError(f"weights: expected a controllers.nmpc.Weights or None, got {type(weights).__name__}")
+    if network is not None:
+        if not isinstance(network, Network):
+            raise ValueError(f"network: expected a controllers.nmpc.Network or None, got {type(network).__name__}")
+        wanted = [sorted(n) for n in config.graph.neighbours]
+        if [sorted(n) for n in network.neighbours] != wanted:
+            raise ValueError(f"network: its neighbour lists {network.neighbours} differ from the env's formation "
+                             f"graph {wanted}")  # fmt: skip
+    return (
+        horizon,
+        integer("max_iter", max_iter, 1, MAX_ITER),
+        integer("rk4_steps", rk4_steps, 1, MAX_RK4_STEPS),
+        integer("workers", workers, 0, MAX_WORKERS),
+    )
+
+
+def check_network(neighbours: Any, delay: Any, loss: Any) -> tuple[list[list[int]], int, float]:
+    """Neighbour lists (robot indices, no self-links), ``delay`` in [0, 10000] periods, ``loss`` in [0, 1)."""
+    if not isinstance(neighbours, (list, tuple)):
+        raise ValueError(f"neighbours: expected a list of neighbour lists, got {type(neighbours).__name__}")
+    n, lists = len(neighbours), []
+    for i, nbrs in enumerate(neighbours):
+        if not isinstance(nbrs, (list, tuple)):
+            raise ValueError(f"neighbours[{i}]: expected a list of robot indices, got {nbrs!r}")
+        row = [integer(f"neighbours[{i}] robot index", j, 0, n - 1) for j in nbrs]
+        if i in row:
+            raise ValueError(f"neighbours[{i}]: robot {i} cannot be its own neighbour")
+        lists.append(row)
+    delay = integer("delay", delay, 0, MAX_DELAY)
+    loss = real("loss", loss, 0.0, 1.0, open="hi")
+    return lists, delay, loss
