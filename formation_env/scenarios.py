@@ -5,7 +5,9 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+from formation_env.core.checks import integer
 from formation_env.core.config import FormationConfig
+from formation_env.core.config_checks import MAX_ROBOTS
 
 __all__ = ["SCENARIOS", "make_config", "default_formation"]
 
@@ -62,6 +64,8 @@ def make_config(scenario: str | None = None, **kwargs: Any) -> FormationConfig:
     merged: dict[str, Any] = {**SCENARIOS[name]}
     n_preset = merged.get("n_robots", FormationConfig.n_robots)
     n = kwargs.get("n_robots", n_preset)
+    if "n_robots" in kwargs:  # before a chain of n robots is generated (np.int64 is fine, 10**9 is not)
+        n = integer("n_robots", n, 1, MAX_ROBOTS)
     if n != n_preset:
         generated = default_formation(n) if isinstance(n, int) and n >= 1 else {}
         for key in ("offsets", "edges"):
