@@ -11,6 +11,7 @@ from pettingzoo import ParallelEnv
 from formation_env.core import checks
 from formation_env.core.config import FormationConfig
 from formation_env.core.config_checks import check_reset_options
+from formation_env.core.faults import FaultModel
 from formation_env.core.layout import N_STATE
 from formation_env.core.sim import FormationSim, StepOutput
 from formation_env.scenarios import make_config
@@ -122,6 +123,9 @@ class FormationParallelEnv(ParallelEnv):
         self.action_spaces = {a: act_space for a in self.possible_agents}
         self.state_space = spaces.Box(-np.inf, np.inf, (config.n_robots * N_STATE,), dtype=np.float32)
         self._rng: np.random.Generator | None = None
+        faults = config.faults
+        self._faults = (FaultModel(faults, self.layout, 1, config.n_robots, config.wheel_speed_limit)
+                        if faults is not None and faults.active else None)  # fmt: skip
         self._steps = 0
         self._renderer: Any = None
 
@@ -154,7 +158,9 @@ class FormationParallelEnv(ParallelEnv):
         self.agents = list(self.possible_agents)
         self._steps = 0
         out = self.sim.reset([start], out=self._buffers)
-        obs = self._split_obs(out.obs[0])
+        if self._faults is not None:  # a generator of the faults' own, drawn only when there are faults
+            self._faults.reset(np.random.default_rng(self._rng.integers(2**63)), out.obs)
+        obs = self._split_obs(out.obs[0] if self._faults is None else self._faults.observe(out.obs)[0])
         infos = self._infos(out, 0.0)
         if self.render_mode == "human":
             self.render()
@@ -167,9 +173,14 @@ class FormationParallelEnv(ParallelEnv):
     def step(self, actions: dict[str, Any]):
         if not self.agents:
             raise RuntimeError("step() called on a finished episode: call reset() first")
-        out = self.sim.step(self._stack_actions(actions)[None], out=self._buffers)
+        stacked = self._stack_actions(actions)[None]
+        if self._faults is None:
+            out = self.sim.step(stacked, out=self._buffers)
+        else:
+            first, second, fraction = self._faults.actuate(stacked)
+            out = self.sim.step(second, out=self._buffers, first=first, fraction=fraction)
         self._steps += 1
-        obs = self._split_obs(out.obs[0])
+        obs = self._split_obs(out.obs[0] if self._faults is None else self._faults.observe(out.obs)[0])
         term = bool(out.terminated[0])
         trunc = self._steps >= self.config.max_steps or self._at_path_end()
         penalty = self.config.termination_penalty if term else 0.0

@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass, field
 
 from formation_env.core.config_checks import check_config
+from formation_env.core.faults import FaultConfig
 from formation_env.core.formation import FormationGraph, check_offsets
 from formation_env.core.paths import Path, make_path
 
@@ -48,6 +49,7 @@ class FormationConfig:
     start_s: float = 0.0  # [m] arc length at which the formation's leader starts, in [0, path length)
     max_tracking_error: float = 1.5  # [m] terminate when a robot is farther than this from its reference; (0, 1e6]
     termination_penalty: float = 1.0  # subtracted from every robot's reward on the terminating step; [0, 1e6]
+    faults: FaultConfig | None = None  # sensing, actuation and timing faults (formation_env.core.faults); None: none
     scenario: str | None = field(default=None, compare=False)  # name of the preset it came from
 
     def __post_init__(self) -> None:

@@ -58,6 +58,16 @@ def check_config(cfg: Any) -> None:
     put("state_weights", real_sequence("state_weights", cfg.state_weights, 5, 0.0, MAX_WEIGHT))
     put("input_weights", real_sequence("input_weights", cfg.input_weights, 4, 0.0, MAX_WEIGHT))
     put("preview", real_sequence("preview", cfg.preview, None, 0.0, MAX_PATH_LENGTH, unit="m", max_length=MAX_PREVIEW))
+    if isinstance(cfg.faults, Mapping):  # faults={"pose_noise": 0.02, ...}
+        from formation_env.core.faults import FaultConfig
+
+        known = set(FaultConfig.__dataclass_fields__)
+        unknown = sorted(set(cfg.faults) - known, key=repr)
+        if unknown:
+            raise ValueError(f"faults: unknown key(s) {unknown}; expected some of {sorted(known)}")
+        put("faults", FaultConfig(**cfg.faults))
+    elif cfg.faults is not None and type(cfg.faults).__name__ != "FaultConfig":
+        raise ValueError(f"faults: expected a FaultConfig, a dict of its fields or None, got {cfg.faults!r}")
     if cfg.scenario is not None and not isinstance(cfg.scenario, str):
         raise ValueError(f"scenario: expected a preset name or None, got {cfg.scenario!r}")
 

@@ -54,6 +54,16 @@ def _step_kernel(actions, *args):
 
 
 @jit
+def _split_step_kernel(first, second, fraction, *args):
+    """``first`` for ``fraction dt``, then ``second`` for the rest of the period (computation latency)."""
+    state, act, path, task, out = _unpack(args)
+    advance(state, Actuation(act.twist_per_action, act.wheel_limit, act.s_dot_scale, fraction * act.dt), path, first)
+    advance(state, Actuation(act.twist_per_action, act.wheel_limit, act.s_dot_scale, (1.0 - fraction) * act.dt), path,
+            second)  # fmt: skip
+    observe(state, path, task, out, False)
+
+
+@jit
 def _reset_kernel(*args):
     state, _, path, task, out = _unpack(args)
     observe(state, path, task, out, True)
@@ -128,17 +138,24 @@ class FormationSim:
         return out
 
     # ------------------------------------------------------------------ step
-    def step(self, actions: FloatArray, out: StepOutput | None = None) -> StepOutput:
+    def step(self, actions: FloatArray, out: StepOutput | None = None, first: FloatArray | None = None,
+             fraction: float = 0.0) -> StepOutput:  # fmt: skip
         """Advance every copy by ``dt``.
 
         Args:
             actions: ``(B, N, 4)`` in ``[-1, 1]`` (clipped here): wheel speeds as fractions of
                 the limit, then the virtual vehicle speed mapped onto ``[0, s_dot_max]``.
             out: arrays to write into (from :meth:`new_output`) instead of fresh ones.
+            first, fraction: with ``0 < fraction < 1``, ``first`` (like ``actions``) runs for
+                ``fraction dt`` before ``actions`` runs for the rest of the period.
         """
         actions = np.ascontiguousarray(actions, dtype=np.float64)
         out = self.new_output() if out is None else out
-        _step_kernel(actions, *self._kernel_args(out))
+        if first is None or fraction <= 0.0:
+            _step_kernel(actions, *self._kernel_args(out))
+        else:
+            first = np.ascontiguousarray(first, dtype=np.float64)
+            _split_step_kernel(first, actions, float(fraction), *self._kernel_args(out))
         return out
 
     def _kernel_args(self, out: Outputs) -> tuple:
