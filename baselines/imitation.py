@@ -14,7 +14,7 @@ import numpy as np
 import torch as th
 
 from baselines.policies import LearnedPolicy
-from formation_env.env import FormationParallelEnv
+from formation_env.parallel import FormationParallelEnv
 
 
 def collect(env: FormationParallelEnv, expert: Any, episodes: int, seed: int,

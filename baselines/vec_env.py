@@ -17,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
-from formation_env.env import FormationParallelEnv
+from formation_env.parallel import FormationParallelEnv
 
 
 class SharedPolicyVecEnv(VecEnv):

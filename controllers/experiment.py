@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from controllers.nmpc import DistributedNMPC, check_stability_conditions
-from formation_env.env import FormationParallelEnv
+from formation_env.parallel import FormationParallelEnv
 from formation_env.plots import animation, overview_figure, paper_figures, write_json, write_steps_csv
 from formation_env.rollout import run_episode
 

@@ -11,8 +11,8 @@ import pettingzoo
 
 from formation_env.core import paths
 from formation_env.core.config import FormationConfig
-from formation_env.env import FormationParallelEnv, parallel_env
 from formation_env.gym_env import FormationGymEnv
+from formation_env.parallel import FormationParallelEnv, parallel_env
 from formation_env.scenarios import SCENARIOS, make_config
 
 __version__ = "0.1.0"
@@ -32,4 +32,4 @@ __all__ = [
 if ENV_ID not in gymnasium.registry:
     gymnasium.register(id=ENV_ID, entry_point="formation_env.gym_env:FormationGymEnv")
 if ENV_ID not in pettingzoo.parallel_registry:
-    pettingzoo.register("parallel", id=ENV_ID, entry_point="formation_env.env:FormationParallelEnv")
+    pettingzoo.register("parallel", id=ENV_ID, entry_point="formation_env.parallel:FormationParallelEnv")

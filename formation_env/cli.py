@@ -14,7 +14,7 @@ def _demo(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from controllers import FeedbackPolicy
-    from formation_env.env import FormationParallelEnv
+    from formation_env.parallel import FormationParallelEnv
     from formation_env.plots import overview_figure, write_json, write_steps_csv
     from formation_env.rollout import run_episode
 

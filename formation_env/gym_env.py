@@ -8,13 +8,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from formation_env.env import ACTION_DIM, FormationParallelEnv
+from formation_env.parallel import ACTION_DIM, FormationParallelEnv
 
 __all__ = ["FormationGymEnv"]
 
 
 class FormationGymEnv(gym.Env):
-    """One agent controls every robot of a :class:`~formation_env.env.FormationParallelEnv`.
+    """One agent controls every robot of a :class:`~formation_env.parallel.FormationParallelEnv`.
 
     - Observation: the robots' observations concatenated, ``(N * obs_dim,)`` float32.
     - Action: the robots' actions concatenated, ``Box(-1, 1, (N * 4,), float32)``.

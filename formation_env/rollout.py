@@ -8,9 +8,10 @@ from typing import Any
 
 import numpy as np
 
-from formation_env.env import FormationParallelEnv
+from formation_env.core.layout import METRIC_FIELDS
+from formation_env.parallel import FormationParallelEnv
 
-METRICS = ("formation_error", "cross_track_error", "heading_error", "speed_error", "speed")
+METRICS = METRIC_FIELDS  # the scalar metrics in every robot's info
 
 
 @dataclass
@@ -72,10 +73,10 @@ def run_episode(
 
     def record(obs: dict, infos: dict) -> None:
         observations.append([obs[a] for a in agents])
-        poses.append([infos[a]["metrics"]["pose"] for a in agents])
-        wheels.append([infos[a]["metrics"]["wheel_speeds"] for a in agents])
+        poses.append([infos[a]["pose"] for a in agents])
+        wheels.append([infos[a]["wheel_speeds"] for a in agents])
         for name in METRICS:
-            metrics[name].append([infos[a]["metrics"][name] for a in agents])
+            metrics[name].append([infos[a][name] for a in agents])
         s.append(env.sim.s[0].copy())
 
     poses: list = []

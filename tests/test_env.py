@@ -74,14 +74,31 @@ def test_observation_matches_labels_bounds_and_reward_terms():
         obs, rew, term, trunc, infos = env.step(random_actions(env, rng))
         for a in obs:
             assert space.contains(obs[a]), a
-            terms = infos[a]["reward_terms"]
-            assert set(terms) == {"state", "input", "formation", "termination"}
-            assert min(terms.values()) >= 0
-            assert rew[a] == pytest.approx(-sum(terms.values()))
-            m = infos[a]["metrics"]
-            assert set(m) == {"formation_error", "cross_track_error", "heading_error", "speed_error", "speed",
-                              "wheel_speeds", "pose"}  # fmt: skip
-            assert np.all(np.abs(m["wheel_speeds"]) <= 1.9 + 1e-12)
+            terms = [infos[a][f"reward/{k}"] for k in ("state", "input", "formation", "termination")]
+            assert min(terms) >= 0
+            assert rew[a] == pytest.approx(-sum(terms))
+            assert np.all(np.abs(infos[a]["wheel_speeds"]) <= 1.9 + 1e-12)
+
+
+def test_infos_are_flat_with_the_same_keys_and_shapes_every_step():
+    env = parallel_env(max_steps=30)
+    expected = ["reward/state", "reward/input", "reward/formation", "reward/termination", "formation_error",
+                "cross_track_error", "heading_error", "speed_error", "speed", "wheel_speeds", "pose"]  # fmt: skip
+    _, infos = env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    seen, resets = [], 0
+    for _ in range(80):  # across episode ends and resets
+        for a in env.possible_agents:
+            assert list(infos[a]) == expected
+            seen.append([(type(v), np.shape(v)) for v in infos[a].values()])
+        if not env.agents:
+            _, infos = env.reset()
+            resets += 1
+        else:
+            _, _, _, _, infos = env.step(random_actions(env, rng))
+    assert resets >= 2 and all(row == seen[0] for row in seen)
+    assert [t for t, _ in seen[0]] == [float] * 9 + [np.ndarray] * 2
+    assert [shape for _, shape in seen[0]][-2:] == [(3,), (3,)]
 
 
 def test_reward_is_the_stage_cost_of_eq_10():
@@ -93,11 +110,11 @@ def test_reward_is_the_stage_cost_of_eq_10():
     env.reset(options={"poses": poses, "s": s})
     obs, _, _, _, infos = env.step({a: np.array([0, 0, 0, -1.0]) for a in env.agents})  # stand still
     # robot 1 has both edges: W (0.1^2 + 0.2^2) dt
-    assert infos["robot_1"]["reward_terms"]["formation"] == pytest.approx(0.05 * (0.01 + 0.04) * 0.12, rel=1e-6)
-    assert infos["robot_0"]["reward_terms"]["formation"] == pytest.approx(0.05 * 0.01 * 0.12, rel=1e-6)
+    assert infos["robot_1"]["reward/formation"] == pytest.approx(0.05 * (0.01 + 0.04) * 0.12, rel=1e-6)
+    assert infos["robot_0"]["reward/formation"] == pytest.approx(0.05 * 0.01 * 0.12, rel=1e-6)
     # at rest on the reference: only eta = -u_r is non-zero in the state part
     u_r = obs["robot_0"][5]
-    assert infos["robot_0"]["reward_terms"]["state"] == pytest.approx(0.05 * u_r**2 * 0.12, rel=1e-5)
+    assert infos["robot_0"]["reward/state"] == pytest.approx(0.05 * u_r**2 * 0.12, rel=1e-5)
 
 
 def test_progress_stays_bounded_over_many_laps():
@@ -117,7 +134,7 @@ def test_termination_when_a_robot_strays_and_truncation_at_max_steps():
     env.reset(options=start)
     obs, rew, term, trunc, infos = env.step({a: np.zeros(4) for a in env.agents})
     assert all(term.values()) and not any(trunc.values()) and env.agents == []
-    assert infos["robot_0"]["reward_terms"]["termination"] == 1.0 and rew["robot_0"] < -1.0
+    assert infos["robot_0"]["reward/termination"] == 1.0 and rew["robot_0"] < -1.0
     with pytest.raises(RuntimeError, match="reset"):
         env.step({})
     env.reset(seed=0)
@@ -142,7 +159,7 @@ def test_wheel_limits_hold_for_any_action(scale, seed):
     rng = np.random.default_rng(seed)
     _, _, _, _, infos = env.step({a: scale * rng.normal(size=4) for a in env.agents})
     for a in env.possible_agents:
-        assert np.max(np.abs(infos[a]["metrics"]["wheel_speeds"])) <= 1.9
+        assert np.max(np.abs(infos[a]["wheel_speeds"])) <= 1.9
 
 
 @pytest.mark.parametrize(
@@ -229,8 +246,8 @@ def test_returned_arrays_are_not_overwritten_by_later_steps():
     env = parallel_env()
     obs, infos = env.reset(seed=0)
     keep_obs = {a: o.copy() for a, o in obs.items()}
-    keep_pose = infos["robot_0"]["metrics"]["pose"].copy()
+    keep_pose = infos["robot_0"]["pose"].copy()
     for _ in range(3):
         env.step({a: np.full(4, 0.5) for a in env.agents})
     assert all(np.array_equal(obs[a], keep_obs[a]) for a in obs)
-    assert np.array_equal(infos["robot_0"]["metrics"]["pose"], keep_pose)
+    assert np.array_equal(infos["robot_0"]["pose"], keep_pose)

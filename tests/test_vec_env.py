@@ -25,7 +25,7 @@ def test_shapes_dtypes_and_slots():
     obs, rew, done, infos = venv.step(np.zeros((6, 4), dtype=np.float32))
     assert obs.shape == (6, 22) and rew.shape == (6,) and rew.dtype == np.float32
     assert done.dtype == bool and len(infos) == 6
-    assert {"reward_terms", "metrics"} <= set(infos[4])
+    assert {"reward/state", "formation_error", "pose"} <= set(infos[4])
     assert venv.get_attr("render_mode") == [None] * 6
     assert venv.env_is_wrapped(VecMonitor) == [False] * 6
     venv.set_attr("render_mode", None, indices=[0])

@@ -3,7 +3,7 @@
 This is the whole environment minus the PettingZoo/Gymnasium plumbing: physics
 (:mod:`formation_env.core.physics`: eq. (5)-(6), virtual vehicles, projection) and task
 (:mod:`formation_env.core.task`: eq. (7)-(10), observation, metrics, termination), in the layouts
-of :mod:`formation_env.core.layout`. The adapters in :mod:`formation_env.env` and
+of :mod:`formation_env.core.layout`. The adapters in :mod:`formation_env.parallel` and
 :mod:`formation_env.gym_env` only translate dicts and spaces.
 """
 

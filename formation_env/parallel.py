@@ -10,13 +10,29 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from formation_env.core.config import FormationConfig
-from formation_env.core.layout import N_STATE
+from formation_env.core.layout import METRIC_FIELDS, N_STATE, N_TERM, TERM_FIELDS
 from formation_env.core.sim import FormationSim, StepOutput
 from formation_env.scenarios import make_config
 
-__all__ = ["FormationParallelEnv", "parallel_env"]
+__all__ = ["INFO_KEYS", "FormationParallelEnv", "parallel_env"]
 
 ACTION_DIM = 4
+REWARD_KEYS = tuple(f"reward/{name}" for name in (*TERM_FIELDS, "termination"))
+INFO_KEYS = (*REWARD_KEYS, *METRIC_FIELDS, "wheel_speeds", "pose")  # every robot's info, every step and at reset
+
+
+def _compile_info_dict() -> Any:
+    """``(terms, metrics, wheels, pose, penalty) -> {INFO_KEYS...}`` as one dict display.
+
+    Built once from the layout's names: a dict display costs about half of ``dict(zip(INFO_KEYS, ...))``,
+    and the infos are the adapter's largest cost per step.
+    """
+    items = [f"{k!r}: t[{i}]" for i, k in enumerate(REWARD_KEYS[:N_TERM])] + [f"{REWARD_KEYS[N_TERM]!r}: penalty"]
+    items += [f"{k!r}: m[{i}]" for i, k in enumerate(METRIC_FIELDS)] + ["'wheel_speeds': w", "'pose': p"]
+    return eval(f"lambda t, m, w, p, penalty: {{{', '.join(items)}}}")  # names only from the layout
+
+
+_info_dict = _compile_info_dict()
 
 
 class FormationParallelEnv(ParallelEnv):
@@ -55,15 +71,26 @@ class FormationParallelEnv(ParallelEnv):
     ``-L_i * dt`` with ``L_i`` the stage cost of eq. (10): ``x_e' Q x_e + u_e' R u_e + W sum_j e_ij^2``,
     where ``u_e`` are the inputs of eq. (8) realised over the step, minus ``termination_penalty``
     on the step that terminates the episode (without it, a cost-only reward teaches RL agents to
-    end episodes early). The parts are in ``infos[agent]["reward_terms"]`` as ``state``,
-    ``input``, ``formation`` and ``termination`` (each ``>= 0``; the reward is minus their sum).
+    end episodes early). The parts are the ``reward/...`` entries of the info (each ``>= 0``; the
+    reward is minus their sum).
 
-    ## Metrics
-    ``infos[agent]["metrics"]``, from geometry only (robots projected onto the path), so that any
-    two policies compare fairly: ``formation_error`` (max over edges of ``|s_i - s_j + p_ij|``),
-    ``cross_track_error`` (``|lateral distance - q_i|``), ``heading_error``, ``speed_error``
-    (``|u_f - u_r|``), ``speed`` (``u_f``) [m, m, rad, m/s, m/s], and the arrays ``wheel_speeds``
-    (3, m/s) and ``pose`` (x, y, theta).
+    ## Info
+    ``infos[agent]`` is flat, with the same keys, types and shapes at reset and every step (so that
+    TorchRL, BenchMARL and RLlib can turn it into tensors); ``formation_env.parallel.INFO_KEYS``
+    lists them. The metrics come from geometry only (robots projected onto the path), so that any
+    two policies compare fairly.
+
+    | key | value | meaning |
+    |---|---|---|
+    | ``reward/state``, ``reward/input``, ``reward/formation`` | float | the parts ``x_e' Q x_e dt``, ``u_e' R u_e dt``, ``W sum_j e_ij^2 dt`` of eq. (10) |
+    | ``reward/termination`` | float | ``termination_penalty`` on the terminating step, else 0 |
+    | ``formation_error`` | float | max over edges of ``abs(s_i - s_j + p_ij)`` on the projections [m] |
+    | ``cross_track_error`` | float | ``abs(lateral distance - q_i)`` [m] |
+    | ``heading_error`` | float | ``abs(theta - theta_p)`` at the projection [rad] |
+    | ``speed_error`` | float | ``abs(u_f - u_r)`` [m/s] |
+    | ``speed`` | float | forward speed ``u_f`` [m/s] |
+    | ``wheel_speeds`` | ``(3,)`` float64 | ``nu_1..nu_3`` [m/s] |
+    | ``pose`` | ``(3,)`` float64 | ``x, y`` [m], ``theta`` [rad] |
 
     ## Starting state
     Virtual vehicles in formation from ``start_s`` (the leader at ``start_s``) plus a uniform spread
@@ -180,7 +207,7 @@ class FormationParallelEnv(ParallelEnv):
         obs = self._split_obs(out.obs[0])
         term = bool(out.terminated[0])
         trunc = self._steps >= self.config.max_steps
-        penalty = self.config.termination_penalty if term else 0.0
+        penalty = float(self.config.termination_penalty) if term else 0.0
         rewards = dict(zip(self.possible_agents, (out.reward[0] - penalty).tolist()))
         terminations = dict.fromkeys(self.possible_agents, term)
         truncations = dict.fromkeys(self.possible_agents, trunc)
@@ -222,20 +249,10 @@ class FormationParallelEnv(ParallelEnv):
         return dict(zip(self.possible_agents, o))
 
     def _infos(self, out: StepOutput, penalty: float) -> dict[str, dict[str, Any]]:
-        # literal dicts: this runs every step and is the adapter's largest cost (see benchmarks/)
+        # this runs every step and is the adapter's largest cost (see benchmarks/)
+        build = _info_dict
         return {
-            a: {
-                "reward_terms": {"state": t[0], "input": t[1], "formation": t[2], "termination": penalty},
-                "metrics": {
-                    "formation_error": m[0],
-                    "cross_track_error": m[1],
-                    "heading_error": m[2],
-                    "speed_error": m[3],
-                    "speed": m[4],
-                    "wheel_speeds": w,
-                    "pose": p,
-                },
-            }
+            a: build(t, m, w, p, penalty)
             for a, t, m, w, p in zip(
                 self.possible_agents,
                 out.reward_terms[0].tolist(),
@@ -250,7 +267,8 @@ class FormationParallelEnv(ParallelEnv):
         return self.sim.state()[0].reshape(-1).astype(np.float32)
 
     # ------------------------------------------------------------------ rendering
-    def render(self) -> np.ndarray | None:
+    def render(self, mode: str | None = None) -> np.ndarray | None:
+        """Draw the current frame in ``render_mode`` (``mode`` is ignored: RLlib passes one positionally)."""
         if self.render_mode is None:
             return None
         if self._renderer is None:
