@@ -1,7 +1,9 @@
 """formation_env: flexible formation control of omnidirectional robots along one path.
 
-``formation_env.parallel_env(**kwargs)`` makes the PettingZoo parallel env; importing the package
-registers ``formation_env/OmniFormation-v0`` with both PettingZoo and Gymnasium.
+PettingZoo's factories are here and in :mod:`formation_env.omni_formation_v0`:
+``formation_env.parallel_env(**kwargs)`` makes the parallel env, ``formation_env.env(**kwargs)``
+the (wrapped) AEC env and ``formation_env.raw_env(**kwargs)`` the unwrapped AEC env. Importing the
+package registers ``formation_env/OmniFormation-v0`` with PettingZoo (both forms) and Gymnasium.
 """
 
 from __future__ import annotations
@@ -12,8 +14,9 @@ import pettingzoo
 from formation_env.core import paths
 from formation_env.core.config import FormationConfig
 from formation_env.gym_env import FormationGymEnv
-from formation_env.parallel import FormationParallelEnv, parallel_env
-from formation_env.scenarios import SCENARIOS, make_config
+from formation_env.omni_formation_v0 import env, parallel_env, raw_env
+from formation_env.parallel import FormationParallelEnv
+from formation_env.scenarios import SCENARIOS, ConfigKeywordError, make_config
 
 __version__ = "0.1.0"
 ENV_ID = "formation_env/OmniFormation-v0"
@@ -21,15 +24,20 @@ ENV_ID = "formation_env/OmniFormation-v0"
 __all__ = [
     "ENV_ID",
     "SCENARIOS",
+    "ConfigKeywordError",
     "FormationConfig",
     "FormationGymEnv",
     "FormationParallelEnv",
+    "env",
     "make_config",
     "parallel_env",
     "paths",
+    "raw_env",
 ]
 
 if ENV_ID not in gymnasium.registry:
     gymnasium.register(id=ENV_ID, entry_point="formation_env.gym_env:FormationGymEnv")
 if ENV_ID not in pettingzoo.parallel_registry:
-    pettingzoo.register("parallel", id=ENV_ID, entry_point="formation_env.parallel:FormationParallelEnv")
+    pettingzoo.register("parallel", id=ENV_ID, entry_point="formation_env.omni_formation_v0:parallel_env")
+if ENV_ID not in pettingzoo.aec_registry:
+    pettingzoo.register("aec", id=ENV_ID, entry_point="formation_env.omni_formation_v0:env")

@@ -105,7 +105,8 @@ class FormationParallelEnv(ParallelEnv):
     Any field of :class:`formation_env.core.config.FormationConfig` as a keyword (``n_robots``, ``path``,
     ``offsets``, ``edges``, ``speed``, ``dt``, ``max_steps``, ...), ``scenario`` (a name in
     ``formation_env.SCENARIOS``, default ``"paper-triangle"``), ``render_mode``
-    (``"rgb_array"`` or ``"human"``), or a ready ``config=``. Unknown keywords raise ``ValueError``.
+    (``"rgb_array"`` or ``"human"``), or a ready ``config=``. An unknown keyword raises
+    :class:`formation_env.scenarios.ConfigKeywordError` (both a ``TypeError`` and a ``ValueError``), naming it.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "name": "omni_formation_v0", "render_fps": 8}

@@ -7,7 +7,12 @@ from typing import Any
 
 from formation_env.core.config import FormationConfig
 
-__all__ = ["SCENARIOS", "make_config", "default_formation"]
+__all__ = ["SCENARIOS", "ConfigKeywordError", "make_config", "default_formation"]
+
+
+class ConfigKeywordError(TypeError, ValueError):
+    """An unknown keyword argument: a ``TypeError`` as Python raises for a bad keyword (tools such as
+    TorchRL's ``GymEnv`` probe keywords and catch only that), and a ``ValueError`` as before."""
 
 
 def default_formation(n: int, spacing: float = 0.4, offset: float = 0.4) -> dict[str, Any]:
@@ -50,7 +55,8 @@ def make_config(scenario: str | None = None, **kwargs: Any) -> FormationConfig:
     the zig-zag chain of :func:`default_formation` is used for the new size.
 
     Raises:
-        ValueError: for an unknown scenario or keyword, naming it.
+        ValueError: for an unknown scenario, naming it.
+        ConfigKeywordError: (a ``TypeError`` and a ``ValueError``) for an unknown keyword, naming it.
     """
     name = "paper-triangle" if scenario is None else scenario
     if name not in SCENARIOS:
@@ -58,7 +64,7 @@ def make_config(scenario: str | None = None, **kwargs: Any) -> FormationConfig:
     known = {f.name for f in dataclasses.fields(FormationConfig)} - {"scenario"}
     unknown = sorted(set(kwargs) - known)
     if unknown:
-        raise ValueError(f"unknown keyword argument(s) {unknown}; expected some of {sorted(known)}")
+        raise ConfigKeywordError(f"unknown keyword argument(s) {unknown}; expected some of {sorted(known)}")
     merged: dict[str, Any] = {**SCENARIOS[name]}
     n_preset = merged.get("n_robots", FormationConfig.n_robots)
     n = kwargs.get("n_robots", n_preset)

@@ -1,0 +1,48 @@
+"""OmniFormation, version 0: PettingZoo's three factories for the formation task.
+
+    from formation_env import omni_formation_v0
+
+    par = omni_formation_v0.parallel_env()  # the native parallel env (FormationParallelEnv)
+    aec = omni_formation_v0.env()  # the AEC form, wrapped as PettingZoo's own envs are
+    raw = omni_formation_v0.raw_env()  # the AEC form without wrappers
+
+The package exposes the same three at top level (``formation_env.env()`` and so on) and registers
+them as ``formation_env/OmniFormation-v0`` with ``pettingzoo.make("aec", ...)`` and
+``pettingzoo.make("parallel", ...)``, and the centralised single-agent view with
+``gymnasium.make``. All take the keyword arguments of
+:class:`formation_env.parallel.FormationParallelEnv`.
+
+The AEC form is PettingZoo's ``parallel_to_aec`` of the parallel env: robots act in turn and the
+step happens once every robot has acted, so the dynamics, rewards and observations are those of
+the parallel env.
+
+Version history:
+    * v0: the paper's task (eq. (1)-(10)) with the named scenarios of ``formation_env.SCENARIOS``.
+      Later changes that left observations, rewards and dynamics unchanged (and so the shipped
+      models valid): flat ``infos`` (``reward/state``, ``formation_error``, ...) instead of nested
+      ``reward_terms``/``metrics`` dicts; finite observation bounds; the AEC form.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pettingzoo import AECEnv
+from pettingzoo.utils import wrappers
+from pettingzoo.utils.conversions import parallel_to_aec_wrapper
+
+from formation_env.parallel import FormationParallelEnv, parallel_env
+
+__all__ = ["env", "raw_env", "parallel_env"]
+
+
+def raw_env(**kwargs: Any) -> AECEnv:
+    """The AEC form without wrappers (``parallel_to_aec_wrapper`` of :func:`parallel_env`)."""
+    return parallel_to_aec_wrapper(FormationParallelEnv(**kwargs))
+
+
+def env(**kwargs: Any) -> AECEnv:
+    """The AEC form as PettingZoo's continuous envs ship it: actions clipped to the box (with a
+    warning) and the call order enforced."""
+    aec = wrappers.ClipOutOfBoundsWrapper(raw_env(**kwargs))
+    return wrappers.OrderEnforcingWrapper(aec)

@@ -1,0 +1,79 @@
+"""Hand-offs to the RL stacks: PettingZoo's AEC form and checkers, keyword probing, bounds, TorchRL, RLlib."""
+
+import gymnasium
+import matplotlib
+import numpy as np
+import pettingzoo
+import pytest
+from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, render_test, seed_test
+
+import formation_env
+from formation_env import ENV_ID, ConfigKeywordError, FormationParallelEnv, omni_formation_v0
+
+matplotlib.use("Agg")
+
+
+def test_pettingzoo_module_layout_and_aec_checkers():
+    assert formation_env.env is omni_formation_v0.env and formation_env.parallel_env is omni_formation_v0.parallel_env
+    max_cycles_test(formation_env)
+    max_cycles_test(omni_formation_v0)
+    api_test(formation_env.env(), num_cycles=300)
+    api_test(formation_env.raw_env(scenario="circle-square", max_steps=40), num_cycles=100)
+    seed_test(formation_env.env, num_cycles=100)
+    render_test(formation_env.env)
+    parallel_api_test(omni_formation_v0.parallel_env(scenario="figure8-column", max_steps=40), num_cycles=100)
+
+
+def test_both_forms_are_registered():
+    aec = pettingzoo.make("aec", ENV_ID, n_robots=2, max_cycles=5)
+    assert isinstance(aec, pettingzoo.AECEnv) and aec.unwrapped.possible_agents == ["robot_0", "robot_1"]
+    assert isinstance(pettingzoo.make("parallel", ENV_ID), FormationParallelEnv)
+    aec.reset(seed=0)
+    steps = 0
+    for _agent in aec.agent_iter():
+        _, _, term, trunc, _ = aec.last()
+        aec.step(None if term or trunc else np.zeros(4, dtype=np.float32))
+        steps += 1
+    assert steps == 5 * 2 + 2  # five rounds of two robots, then each finished robot steps out
+
+
+def test_aec_form_matches_the_parallel_env():
+    par, aec = formation_env.parallel_env(), formation_env.env()
+    obs, _ = par.reset(seed=3)
+    aec.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        # small wheel speeds, virtual vehicles at rest: the episode outlasts the comparison
+        actions = {a: np.append(rng.uniform(-0.2, 0.2, 3), -1.0).astype(np.float32) for a in par.agents}
+        for a in par.agents:
+            aec.step(actions[a])
+        obs, rew, *_ = par.step(actions)
+        for a in par.possible_agents:
+            np.testing.assert_array_equal(aec.observe(a), obs[a])
+            assert aec.rewards[a] == rew[a]
+    assert par.agents and aec.agents  # still running: all 20 steps compared
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: formation_env.parallel_env(frameskip=4),
+        lambda: FormationParallelEnv(frameskip=4),
+        lambda: formation_env.env(frameskip=4),
+        lambda: gymnasium.make(ENV_ID, frameskip=4),
+        lambda: pettingzoo.make("parallel", ENV_ID, frameskip=4),
+    ],
+)
+def test_unknown_keywords_are_type_and_value_errors_naming_them(make):
+    with pytest.raises(ConfigKeywordError, match="frameskip") as info:
+        make()
+    assert isinstance(info.value, TypeError) and isinstance(info.value, ValueError)
+
+
+def test_render_ignores_a_positional_mode():
+    env = formation_env.parallel_env(render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render("rgb_array")  # as RLlib's ParallelPettingZooEnv calls it
+    assert frame.ndim == 3 and frame.dtype == np.uint8
+    assert formation_env.parallel_env().render("human") is None
+    env.close()
