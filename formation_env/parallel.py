@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import warnings
 from typing import Any
 
@@ -52,20 +53,29 @@ class FormationParallelEnv(ParallelEnv):
 
     ## Observation space
     ``Box(float32)`` per robot, of length ``9 + P + 5 D`` (P preview points, D the graph's
-    maximum degree); ``env.observation_labels`` names every entry.
+    maximum degree); ``env.observation_labels`` names every entry. The bounds are finite and follow
+    from the config (``e_max`` below: ``max(max_tracking_error, sqrt(2) init_position_noise)``
+    plus one step of the fastest robot and virtual vehicle, since the episode ends as soon as a robot
+    is farther than ``max_tracking_error`` from its reference pose; ``u_f_max``: the fastest forward
+    speed the wheel limit allows through the inverse of eq. (6); ``k_min``, ``k_max``: the path's
+    curvature range; a relative margin of 1e-6 on computed bounds). Poses set through
+    ``reset(options=...)`` farther than that from their references give observations outside the box.
 
-    | index | name | meaning |
-    |---|---|---|
-    | 0-1 | x_e, y_e | position error in the Serret-Frenet frame of the offset path [m], eq. (7) |
-    | 2 | phi_e | direction-of-motion error [rad] |
-    | 3 | theta_e | heading error [rad] |
-    | 4 | eta | speed error u_f - u_r [m/s] |
-    | 5 | u_r | reference speed of eq. (2) [m/s] |
-    | 6 | s_dot | own virtual-vehicle speed over the last step [m/s] |
-    | 7 | progress | s_i / path length, in [0, 1] (wraps on closed paths) |
-    | 8 | kappa | path curvature k_p(s_i) [1/m] |
-    | 9..8+P | kappa_ahead | k_p(s_i + d) for each preview distance d [1/m] |
-    | then, per neighbour slot | mask, formation_error, s_dot, rel_x, rel_y | 1 if the slot is used; s_i - s_j + p_ij [m]; the neighbour's s_dot [m/s]; its position in this robot's body frame [m] (all 0 when unused) |
+    | index | name | meaning | bounds |
+    |---|---|---|---|
+    | 0-1 | x_e, y_e | position error in the Serret-Frenet frame of the offset path [m], eq. (7) | ``+-e_max`` |
+    | 2 | phi_e | direction-of-motion error [rad] | ``[-pi, pi]`` |
+    | 3 | theta_e | heading error [rad] | ``[-pi, pi]`` |
+    | 4 | eta | speed error u_f - u_r [m/s] | ``[-max u_r, u_f_max - min u_r]`` |
+    | 5 | u_r | reference speed of eq. (2) [m/s] | ``u_o (1 - k q_i)`` over ``k_min..k_max`` and all ``q_i`` |
+    | 6 | s_dot | own virtual-vehicle speed over the last step [m/s] | ``[0, s_dot_max]`` |
+    | 7 | progress | s_i / path length (wraps on closed paths) | ``[0, 1]`` |
+    | 8 | kappa | path curvature k_p(s_i) [1/m] | ``[k_min, k_max]`` |
+    | 9..8+P | kappa_ahead | k_p(s_i + d) for each preview distance d [1/m] | ``[k_min, k_max]`` |
+    | then, per neighbour slot | mask | 1 if the slot is used (the slot is all 0 when unused) | ``[0, 1]`` |
+    | | formation_error | s_i - s_j + p_ij [m] | ``+-L/2`` on a closed path, ``+-(L + max abs(p_ij))`` on an open one |
+    | | s_dot | the neighbour's s_dot [m/s] | ``[0, s_dot_max]`` |
+    | | rel_x, rel_y | its position in this robot's body frame [m] | ``+-(diagonal of the path's bounding box + 2 max abs(q_i) + 2 e_max)`` (virtual vehicles may drift apart, so not the spacings) |
 
     ## Reward
     ``-L_i * dt`` with ``L_i`` the stage cost of eq. (10): ``x_e' Q x_e + u_e' R u_e + W sum_j e_ij^2``,
@@ -157,15 +167,49 @@ class FormationParallelEnv(ParallelEnv):
         return self.action_spaces[agent]
 
     def _observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        high = np.full(self.layout.dim, np.inf, dtype=np.float32)
-        low = -high
-        for k in range(self.layout.dim):
-            field = self.layout.field_of(k)
-            if field in ("phi_e", "theta_e"):
-                low[k], high[k] = -np.pi, np.pi
-            elif field in ("progress", "mask"):
-                low[k], high[k] = 0.0, 1.0
-        return low, high
+        """Finite ``(low, high)`` of every entry, float32 (the class docstring says where each comes from)."""
+        cfg, path = self.config, self.sim.path
+        q = np.asarray(cfg.offsets)
+        k_lo, k_hi = path.min_curvature, path.max_curvature  # the tables' extremes; look-ups blend between rows
+        scale = 1.0 - np.outer([k_lo, k_hi], q)  # eq. (4) dl/ds, linear in kappa: extremes at k_lo, k_hi
+        u_r_lo, u_r_hi = cfg.speed * scale.min(), cfg.speed * scale.max()  # eq. (2)
+        corners = np.array(list(itertools.product((-1.0, 1.0), repeat=3))) * cfg.wheel_speed_limit
+        twists = corners @ self.sim.geometry.inverse.T  # |(u, v)| is convex in nu: largest at a corner of the box
+        u_f_max = float(np.hypot(twists[:, 0], twists[:, 1]).max())
+        s_dot_max = cfg.virtual_speed_limit
+        # A robot is within max_tracking_error of its reference pose, or the episode ends; after a reset it is
+        # within the initial noise. The terminating step adds one step of its motion and of its reference's.
+        start = max(cfg.max_tracking_error, np.sqrt(2.0) * cfg.init_position_noise)
+        e_max = start + cfg.dt * (u_f_max + s_dot_max * (1.0 + np.abs(q).max() * max(abs(k_lo), abs(k_hi))))
+        p_max = max((abs(p) for *_, p in cfg.edges), default=0.0)
+        e_form = 0.5 * path.length if path.closed else path.length + p_max  # s in [0, L] on an open path
+        # virtual vehicles drift apart freely, so the neighbour's offset is bounded by the path's extent (a box
+        # around its points), both offsets and both tracking errors, not by the formation's spacings
+        xy = path.tables.table[:, :2]
+        rel = float(np.hypot(*(xy.max(axis=0) - xy.min(axis=0)))) + 2.0 * np.abs(q).max() + 2.0 * e_max
+        ranges = {
+            "x_e": (-e_max, e_max),
+            "y_e": (-e_max, e_max),
+            "phi_e": (-np.pi, np.pi),
+            "theta_e": (-np.pi, np.pi),
+            "eta": (-u_r_hi, u_f_max - u_r_lo),
+            "u_r": (u_r_lo, u_r_hi),
+            "s_dot": (0.0, s_dot_max),
+            "progress": (0.0, 1.0),
+            "kappa": (k_lo, k_hi),
+            "kappa_ahead": (k_lo, k_hi),
+            "mask": (0.0, 1.0),
+            "formation_error": (-e_form, e_form),
+            "rel_x": (-rel, rel),
+            "rel_y": (-rel, rel),
+        }
+        fields = [self.layout.field_of(k) for k in range(self.layout.dim)]
+        low = np.array([ranges[f][0] for f in fields])
+        high = np.array([ranges[f][1] for f in fields])
+        # a margin for the kernels' rounding where a bound is computed, not exact (angles, 0, 1, s_dot_max)
+        inexact = np.array([f not in ("phi_e", "theta_e", "progress", "mask", "s_dot") for f in fields])
+        pad = np.where(inexact, 1e-6 * (1.0 + np.maximum(np.abs(low), np.abs(high))), 0.0)
+        return (low - pad).astype(np.float32), (high + pad).astype(np.float32)
 
     # ------------------------------------------------------------------ episode
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):

@@ -1,10 +1,12 @@
 """Hand-offs to the RL stacks: PettingZoo's AEC form and checkers, keyword probing, bounds, TorchRL, RLlib."""
 
 import gymnasium
+import hypothesis.strategies as st
 import matplotlib
 import numpy as np
 import pettingzoo
 import pytest
+from hypothesis import given, settings
 from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, render_test, seed_test
 
 import formation_env
@@ -77,3 +79,51 @@ def test_render_ignores_a_positional_mode():
     assert frame.ndim == 3 and frame.dtype == np.uint8
     assert formation_env.parallel_env().render("human") is None
     env.close()
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    scenario=st.sampled_from(sorted(formation_env.SCENARIOS)),
+    max_tracking_error=st.floats(0.2, 3.0),
+    speed=st.floats(0.05, 1.0),
+    s_dot_max=st.one_of(st.none(), st.floats(0.1, 2.0)),
+    wheel_speed_limit=st.floats(0.3, 3.0),
+    dt=st.floats(0.02, 0.4),
+    init_position_noise=st.floats(0.0, 1.5),
+    bang_bang=st.booleans(),
+    seed=st.integers(0, 2**31),
+)
+def test_observations_stay_inside_finite_bounds(scenario, bang_bang, seed, **kwargs):
+    env = formation_env.parallel_env(scenario=scenario, max_steps=150, **kwargs)
+    space = env.observation_space("robot_0")
+    assert np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    for _ in range(500):  # across terminations, truncations and resets
+        for a, o in obs.items():
+            outside = [n for n, v, lo, hi in zip(env.observation_labels, o, space.low, space.high) if not lo <= v <= hi]
+            assert space.contains(o), (a, outside)
+        if not env.agents:
+            obs, _ = env.reset()
+            continue
+        if bang_bang:  # the corners of the action box: the fastest wheels, the extreme virtual-vehicle speeds
+            actions = {a: rng.choice([-1.0, 1.0], 4) for a in env.agents}
+        else:  # beyond the box too (clipped)
+            actions = {a: rng.uniform(-1.5, 1.5, 4) for a in env.agents}
+        obs, *_ = env.step(actions)
+
+
+def test_bounds_are_those_of_the_paper_scenario():
+    env = formation_env.parallel_env()
+    space, labels = env.observation_space("robot_0"), env.observation_labels
+    bounds = {name: (float(lo), float(hi)) for name, lo, hi in zip(labels, space.low, space.high)}
+    assert bounds["progress"] == (0.0, 1.0) and bounds["neighbour_0.mask"] == (0.0, 1.0)
+    assert bounds["s_dot"] == pytest.approx((0.0, 0.8)) and bounds["neighbour_1.s_dot"] == pytest.approx((0.0, 0.8))
+    # the ellipse's curvature runs from b / a^2 to a / b^2, and u_r = u_o (1 - kappa q) with q = +-0.4
+    assert bounds["kappa"] == pytest.approx((1.0 / 1.5**2, 1.5), rel=1e-4)
+    assert bounds["u_r"] == pytest.approx((0.4 * (1 - 1.5 * 0.4), 0.4 * (1 + 1.5 * 0.4)), rel=1e-4)
+    # termination at 1.5 m plus one step of the fastest robot and virtual vehicle
+    assert 1.5 < bounds["x_e"][1] < 2.0 and bounds["x_e"][0] == -bounds["x_e"][1]
+    # closed path: arc-length differences wrap into half the length
+    length = env.sim.path.length
+    assert bounds["neighbour_0.formation_error"][1] == pytest.approx(0.5 * length, rel=1e-5)
