@@ -11,8 +11,8 @@ __all__ = ["SCENARIOS", "ConfigKeywordError", "make_config", "default_formation"
 
 
 class ConfigKeywordError(TypeError, ValueError):
-    """An unknown keyword argument: a ``TypeError`` as Python raises for a bad keyword (tools such as
-    TorchRL's ``GymEnv`` probe keywords and catch only that), and a ``ValueError`` as before."""
+    """An unknown keyword argument: a ``TypeError`` worded as Python's own (tools such as TorchRL's
+    ``GymEnv`` probe keywords, catch only that and match its message), and a ``ValueError`` as before."""
 
 
 def default_formation(n: int, spacing: float = 0.4, offset: float = 0.4) -> dict[str, Any]:
@@ -64,7 +64,9 @@ def make_config(scenario: str | None = None, **kwargs: Any) -> FormationConfig:
     known = {f.name for f in dataclasses.fields(FormationConfig)} - {"scenario"}
     unknown = sorted(set(kwargs) - known)
     if unknown:
-        raise ConfigKeywordError(f"unknown keyword argument(s) {unknown}; expected some of {sorted(known)}")
+        # worded as Python's own TypeError, which tools match (TorchRL: "unexpected keyword argument 'frameskip'")
+        named = "; ".join(f"unexpected keyword argument {k!r}" for k in unknown)
+        raise ConfigKeywordError(f"{named} (expected some of {sorted(known)})")
     merged: dict[str, Any] = {**SCENARIOS[name]}
     n_preset = merged.get("n_robots", FormationConfig.n_robots)
     n = kwargs.get("n_robots", n_preset)

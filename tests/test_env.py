@@ -203,7 +203,7 @@ def test_bad_actions_raise_and_leave_the_state_alone(actions, match):
         ({"max_steps": 0}, "max_steps"),
         ({"path": "spiral"}, "path: expected one of"),
         ({"scenario": "nope"}, "scenario: expected one of"),
-        ({"wheels": 3}, r"unknown keyword argument\(s\) \['wheels'\]"),
+        ({"wheels": 3}, "unexpected keyword argument 'wheels'"),
         ({"render_mode": "ascii"}, "render_mode"),
         ({"state_weights": (1, 2)}, "state_weights: expected 5 values"),
     ],
