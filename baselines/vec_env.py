@@ -3,8 +3,8 @@
 Every robot of every env copy is one slot, so one SB3 policy acts for all robots (the
 MAPPO/IPPO-style shared-parameter baseline). Written here rather than taken from SuperSuit: with
 gymnasium 1.x, pettingzoo 1.27 and SB3 2.x, SuperSuit's VecEnv has no working ``seed`` (so
-``PPO(seed=...)`` crashes), its copies share one RNG state, and it never sets
-``TimeLimit.truncated`` (see ../shared/REFERENCE.md).
+``PPO(seed=...)`` crashes), its copies start from the same state after a pre-reset, and it never
+sets ``TimeLimit.truncated`` (VecMonitor and VecNormalize do work with it).
 """
 
 from __future__ import annotations
