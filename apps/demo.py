@@ -9,7 +9,7 @@ from typing import Any
 from apps.figures import overview_figure
 from apps.records import write_json, write_steps_csv
 from controllers import FeedbackPolicy
-from formation_env.env import FormationParallelEnv
+from formation_env.parallel import FormationParallelEnv
 from formation_env.rollout import SETTLE_TIME, run_episode
 
 

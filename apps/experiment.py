@@ -13,7 +13,7 @@ from apps.figures import animation, overview_figure, paper_figures
 from apps.records import write_json, write_steps_csv
 from controllers.nmpc import DistributedNMPC, check_stability_conditions
 from formation_env.core.sim import compile_kernels
-from formation_env.env import FormationParallelEnv
+from formation_env.parallel import FormationParallelEnv
 from formation_env.rollout import SETTLE_TIME, run_episode
 
 PAPER = {"formation_time_s": 8.4, "update_s": 0.12}  # Sec. IV: formation by ~8.4 s, ~0.12 s per update

@@ -3,8 +3,8 @@
 Every robot of every env copy is one slot, so one SB3 policy acts for all robots (the
 MAPPO/IPPO-style shared-parameter baseline). Written here rather than taken from SuperSuit: with
 gymnasium 1.x, pettingzoo 1.27 and SB3 2.x, SuperSuit's VecEnv has no working ``seed`` (so
-``PPO(seed=...)`` crashes), its copies share one RNG state, and it never sets
-``TimeLimit.truncated`` (see ../shared/REFERENCE.md).
+``PPO(seed=...)`` crashes), its copies start from the same state after a pre-reset, and it never
+sets ``TimeLimit.truncated`` (VecMonitor and VecNormalize do work with it).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
-from formation_env.env import FormationParallelEnv
+from formation_env.parallel import FormationParallelEnv
 
 
 class SharedPolicyVecEnv(VecEnv):

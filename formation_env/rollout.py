@@ -9,9 +9,9 @@ from typing import Any
 import numpy as np
 
 from formation_env.core.layout import METRIC_FIELDS
-from formation_env.env import FormationParallelEnv
+from formation_env.parallel import FormationParallelEnv
 
-METRICS = METRIC_FIELDS
+METRICS = METRIC_FIELDS  # the scalar metrics in every robot's info
 SETTLE_TIME = 10.0  # [s] episode summaries report errors after this time (the transient is left out)
 
 
@@ -74,10 +74,10 @@ def run_episode(
 
     def record(obs: dict, infos: dict) -> None:
         observations.append([obs[a] for a in agents])
-        poses.append([infos[a]["metrics"]["pose"] for a in agents])
-        wheels.append([infos[a]["metrics"]["wheel_speeds"] for a in agents])
+        poses.append([infos[a]["pose"] for a in agents])
+        wheels.append([infos[a]["wheel_speeds"] for a in agents])
         for name in METRICS:
-            metrics[name].append([infos[a]["metrics"][name] for a in agents])
+            metrics[name].append([infos[a][name] for a in agents])
         s.append(env.sim.s[0].copy())
 
     poses: list = []

@@ -9,7 +9,12 @@ from formation_env.core.checks import integer
 from formation_env.core.config import FormationConfig
 from formation_env.core.config_checks import MAX_ROBOTS
 
-__all__ = ["SCENARIOS", "make_config", "default_formation"]
+__all__ = ["SCENARIOS", "ConfigKeywordError", "make_config", "default_formation"]
+
+
+class ConfigKeywordError(TypeError, ValueError):
+    """An unknown keyword argument: a ``TypeError`` worded as Python's own (tools such as TorchRL's
+    ``GymEnv`` probe keywords, catch only that and match its message), and a ``ValueError`` as before."""
 
 
 def default_formation(n: int, spacing: float = 0.4, offset: float = 0.4) -> dict[str, Any]:
@@ -52,7 +57,8 @@ def make_config(scenario: str | None = None, **kwargs: Any) -> FormationConfig:
     the zig-zag chain of :func:`default_formation` is used for the new size.
 
     Raises:
-        ValueError: for an unknown scenario or keyword, naming it.
+        ValueError: for an unknown scenario, naming it.
+        ConfigKeywordError: (a ``TypeError`` and a ``ValueError``) for an unknown keyword, naming it.
     """
     name = "paper-triangle" if scenario is None else scenario
     if name not in SCENARIOS:
@@ -60,7 +66,9 @@ def make_config(scenario: str | None = None, **kwargs: Any) -> FormationConfig:
     known = {f.name for f in dataclasses.fields(FormationConfig)} - {"scenario"}
     unknown = sorted(set(kwargs) - known)
     if unknown:
-        raise ValueError(f"unknown keyword argument(s) {unknown}; expected some of {sorted(known)}")
+        # worded as Python's own TypeError, which tools match (TorchRL: "unexpected keyword argument 'frameskip'")
+        named = "; ".join(f"unexpected keyword argument {k!r}" for k in unknown)
+        raise ConfigKeywordError(f"{named} (expected some of {sorted(known)})")
     merged: dict[str, Any] = {**SCENARIOS[name]}
     n_preset = merged.get("n_robots", FormationConfig.n_robots)
     n = kwargs.get("n_robots", n_preset)

@@ -18,8 +18,8 @@ def run(steps=40, seed=0, actions=None, **kwargs):
     for k in range(steps):
         obs, _, _, _, infos = env.step(dict(zip(env.possible_agents, acts[k])))
         o.append(np.stack([obs[a] for a in env.possible_agents]))
-        w.append(np.stack([infos[a]["metrics"]["wheel_speeds"] for a in env.possible_agents]))
-        p.append(np.stack([infos[a]["metrics"]["pose"] for a in env.possible_agents]))
+        w.append(np.stack([infos[a]["wheel_speeds"] for a in env.possible_agents]))
+        p.append(np.stack([infos[a]["pose"] for a in env.possible_agents]))
     return np.array(o, dtype=np.float64), np.array(w), np.array(p), env
 
 

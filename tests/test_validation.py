@@ -184,7 +184,7 @@ def test_an_open_path_ends_the_episode_by_truncation_before_the_formation_collap
     length = env.sim.path.length
     assert env.sim.s[0].max() >= length - step and s_before.max() < length - step  # the first step that gets there
     assert env.sim.s[0].max() < length  # no virtual vehicle was clamped at the end
-    assert max(i["metrics"]["formation_error"] for i in infos.values()) < 0.05  # still in formation
+    assert max(i["formation_error"] for i in infos.values()) < 0.05  # still in formation
 
 
 def test_a_closed_path_is_not_truncated_early():
@@ -494,7 +494,7 @@ def test_random_valid_configs_construct_and_step_finitely(path, n, speed, dt, s_
         obs, rew, _, _, infos = env.step({a: rng.uniform(-1, 1, 4) for a in env.agents})
         assert all(np.all(np.isfinite(o)) for o in obs.values())
         assert all(np.isfinite(r) for r in rew.values())
-        assert all(np.max(np.abs(i["metrics"]["wheel_speeds"])) <= wheel_speed_limit + 1e-9 for i in infos.values())
+        assert all(np.max(np.abs(i["wheel_speeds"])) <= wheel_speed_limit + 1e-9 for i in infos.values())
 
 
 BAD_OPTIONS = st.one_of(

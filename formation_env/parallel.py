@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from typing import Any
 
 import numpy as np
@@ -12,13 +13,29 @@ from formation_env.core import checks
 from formation_env.core.config import FormationConfig
 from formation_env.core.config_checks import check_reset_options
 from formation_env.core.faults import FaultModel
-from formation_env.core.layout import N_STATE
+from formation_env.core.layout import METRIC_FIELDS, N_STATE, N_TERM, TERM_FIELDS
 from formation_env.core.sim import FormationSim, StepOutput
 from formation_env.scenarios import make_config
 
-__all__ = ["FormationParallelEnv", "parallel_env"]
+__all__ = ["INFO_KEYS", "FormationParallelEnv", "parallel_env"]
 
 ACTION_DIM = 4
+REWARD_KEYS = tuple(f"reward/{name}" for name in (*TERM_FIELDS, "termination"))
+INFO_KEYS = (*REWARD_KEYS, *METRIC_FIELDS, "wheel_speeds", "pose")  # every robot's info, every step and at reset
+
+
+def _compile_info_dict() -> Any:
+    """``(terms, metrics, wheels, pose, penalty) -> {INFO_KEYS...}`` as one dict display.
+
+    Built once from the layout's names: a dict display costs about half of ``dict(zip(INFO_KEYS, ...))``,
+    and the infos are the adapter's largest cost per step.
+    """
+    items = [f"{k!r}: t[{i}]" for i, k in enumerate(REWARD_KEYS[:N_TERM])] + [f"{REWARD_KEYS[N_TERM]!r}: penalty"]
+    items += [f"{k!r}: m[{i}]" for i, k in enumerate(METRIC_FIELDS)] + ["'wheel_speeds': w", "'pose': p"]
+    return eval(f"lambda t, m, w, p, penalty: {{{', '.join(items)}}}")  # names only from the layout
+
+
+_info_dict = _compile_info_dict()
 
 
 class FormationParallelEnv(ParallelEnv):
@@ -38,34 +55,54 @@ class FormationParallelEnv(ParallelEnv):
 
     ## Observation space
     ``Box(float32)`` per robot, of length ``9 + P + 5 D`` (P preview points, D the graph's
-    maximum degree); ``env.observation_labels`` names every entry.
+    maximum degree); ``env.observation_labels`` names every entry. The bounds are finite and follow
+    from the config (``e_max`` below: ``max(max_tracking_error, sqrt(2) init_position_noise)``
+    plus one step of the fastest robot and virtual vehicle, since the episode ends as soon as a robot
+    is farther than ``max_tracking_error`` from its reference pose; ``u_f_max``: the fastest forward
+    speed the wheel limit allows through the inverse of eq. (6); ``k_min``, ``k_max``: the path's
+    curvature range; a relative margin of 1e-6 on computed bounds). Poses set through
+    ``reset(options=...)`` farther than that from their references give observations outside the box.
 
-    | index | name | meaning |
-    |---|---|---|
-    | 0-1 | x_e, y_e | position error in the Serret-Frenet frame of the offset path [m], eq. (7) |
-    | 2 | phi_e | direction-of-motion error [rad] |
-    | 3 | theta_e | heading error [rad] |
-    | 4 | eta | speed error u_f - u_r [m/s] |
-    | 5 | u_r | reference speed of eq. (2) [m/s] |
-    | 6 | s_dot | own virtual-vehicle speed over the last step [m/s] |
-    | 7 | progress | s_i / path length, in [0, 1] (wraps on closed paths) |
-    | 8 | kappa | path curvature k_p(s_i) [1/m] |
-    | 9..8+P | kappa_ahead | k_p(s_i + d) for each preview distance d [1/m] |
-    | then, per neighbour slot | mask, formation_error, s_dot, rel_x, rel_y | 1 if the slot is used; s_i - s_j + p_ij [m]; the neighbour's s_dot [m/s]; its position in this robot's body frame [m] (all 0 when unused) |
+    | index | name | meaning | bounds |
+    |---|---|---|---|
+    | 0-1 | x_e, y_e | position error in the Serret-Frenet frame of the offset path [m], eq. (7) | ``+-e_max`` |
+    | 2 | phi_e | direction-of-motion error [rad] | ``[-pi, pi]`` |
+    | 3 | theta_e | heading error [rad] | ``[-pi, pi]`` |
+    | 4 | eta | speed error u_f - u_r [m/s] | ``[-max u_r, u_f_max - min u_r]`` |
+    | 5 | u_r | reference speed of eq. (2) [m/s] | ``u_o (1 - k q_i)`` over ``k_min..k_max`` and all ``q_i`` |
+    | 6 | s_dot | own virtual-vehicle speed over the last step [m/s] | ``[0, s_dot_max]`` |
+    | 7 | progress | s_i / path length (wraps on closed paths) | ``[0, 1]`` |
+    | 8 | kappa | path curvature k_p(s_i) [1/m] | ``[k_min, k_max]`` |
+    | 9..8+P | kappa_ahead | k_p(s_i + d) for each preview distance d [1/m] | ``[k_min, k_max]`` |
+    | then, per neighbour slot | mask | 1 if the slot is used (the slot is all 0 when unused) | ``[0, 1]`` |
+    | | formation_error | s_i - s_j + p_ij [m] | ``+-L/2`` on a closed path, ``+-(L + max abs(p_ij))`` on an open one |
+    | | s_dot | the neighbour's s_dot [m/s] | ``[0, s_dot_max]`` |
+    | | rel_x, rel_y | its position in this robot's body frame [m] | ``+-(diagonal of the path's bounding box + 2 max abs(q_i) + 2 e_max)`` (virtual vehicles may drift apart, so not the spacings) |
 
     ## Reward
     ``-L_i * dt`` with ``L_i`` the stage cost of eq. (10): ``x_e' Q x_e + u_e' R u_e + W sum_j e_ij^2``,
     where ``u_e`` are the inputs of eq. (8) realised over the step, minus ``termination_penalty``
     on the step that terminates the episode (without it, a cost-only reward teaches RL agents to
-    end episodes early). The parts are in ``infos[agent]["reward_terms"]`` as ``state``,
-    ``input``, ``formation`` and ``termination`` (each ``>= 0``; the reward is minus their sum).
+    end episodes early). The parts are the ``reward/...`` entries of the info (each ``>= 0``; the
+    reward is minus their sum).
 
-    ## Metrics
-    ``infos[agent]["metrics"]``, from geometry only (robots projected onto the path), so that any
-    two policies compare fairly: ``formation_error`` (max over edges of ``|s_i - s_j + p_ij|``),
-    ``cross_track_error`` (``|lateral distance - q_i|``), ``heading_error``, ``speed_error``
-    (``|u_f - u_r|``), ``speed`` (``u_f``) [m, m, rad, m/s, m/s], and the arrays ``wheel_speeds``
-    (3, m/s) and ``pose`` (x, y, theta).
+    ## Info
+    ``infos[agent]`` is flat, with the same keys, types and shapes at reset and every step (so that
+    TorchRL, BenchMARL and RLlib can turn it into tensors); ``formation_env.parallel.INFO_KEYS``
+    lists them. The metrics come from geometry only (robots projected onto the path), so that any
+    two policies compare fairly.
+
+    | key | value | meaning |
+    |---|---|---|
+    | ``reward/state``, ``reward/input``, ``reward/formation`` | float | the parts ``x_e' Q x_e dt``, ``u_e' R u_e dt``, ``W sum_j e_ij^2 dt`` of eq. (10) |
+    | ``reward/termination`` | float | ``termination_penalty`` on the terminating step, else 0 |
+    | ``formation_error`` | float | max over edges of ``abs(s_i - s_j + p_ij)`` on the projections [m] |
+    | ``cross_track_error`` | float | ``abs(lateral distance - q_i)`` [m] |
+    | ``heading_error`` | float | ``abs(theta - theta_p)`` at the projection [rad] |
+    | ``speed_error`` | float | ``abs(u_f - u_r)`` [m/s] |
+    | ``speed`` | float | forward speed ``u_f`` [m/s] |
+    | ``wheel_speeds`` | ``(3,)`` float64 | ``nu_1..nu_3`` [m/s] |
+    | ``pose`` | ``(3,)`` float64 | ``x, y`` [m], ``theta`` [rad] |
 
     ## Starting state
     Virtual vehicles in formation from ``start_s`` (the leader at ``start_s``) plus a uniform spread
@@ -83,7 +120,8 @@ class FormationParallelEnv(ParallelEnv):
     Any field of :class:`formation_env.core.config.FormationConfig` as a keyword (``n_robots``, ``path``,
     ``offsets``, ``edges``, ``speed``, ``dt``, ``max_steps``, ...), ``scenario`` (a name in
     ``formation_env.SCENARIOS``, default ``"paper-triangle"``), ``render_mode``
-    (``"rgb_array"`` or ``"human"``), or a ready ``config=``. Unknown keywords raise ``ValueError``.
+    (``"rgb_array"`` or ``"human"``), or a ready ``config=``. An unknown keyword raises
+    :class:`formation_env.scenarios.ConfigKeywordError` (both a ``TypeError`` and a ``ValueError``), naming it.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "name": "omni_formation_v0", "render_fps": 8}
@@ -137,15 +175,49 @@ class FormationParallelEnv(ParallelEnv):
         return self.action_spaces[agent]
 
     def _observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        high = np.full(self.layout.dim, np.inf, dtype=np.float32)
-        low = -high
-        for k in range(self.layout.dim):
-            field = self.layout.field_of(k)
-            if field in ("phi_e", "theta_e"):
-                low[k], high[k] = -np.pi, np.pi
-            elif field in ("progress", "mask"):
-                low[k], high[k] = 0.0, 1.0
-        return low, high
+        """Finite ``(low, high)`` of every entry, float32 (the class docstring says where each comes from)."""
+        cfg, path = self.config, self.sim.path
+        q = np.asarray(cfg.offsets)
+        k_lo, k_hi = path.min_curvature, path.max_curvature  # the tables' extremes; look-ups blend between rows
+        scale = 1.0 - np.outer([k_lo, k_hi], q)  # eq. (4) dl/ds, linear in kappa: extremes at k_lo, k_hi
+        u_r_lo, u_r_hi = cfg.speed * scale.min(), cfg.speed * scale.max()  # eq. (2)
+        corners = np.array(list(itertools.product((-1.0, 1.0), repeat=3))) * cfg.wheel_speed_limit
+        twists = corners @ self.sim.geometry.inverse.T  # |(u, v)| is convex in nu: largest at a corner of the box
+        u_f_max = float(np.hypot(twists[:, 0], twists[:, 1]).max())
+        s_dot_max = cfg.virtual_speed_limit
+        # A robot is within max_tracking_error of its reference pose, or the episode ends; after a reset it is
+        # within the initial noise. The terminating step adds one step of its motion and of its reference's.
+        start = max(cfg.max_tracking_error, np.sqrt(2.0) * cfg.init_position_noise)
+        e_max = start + cfg.dt * (u_f_max + s_dot_max * (1.0 + np.abs(q).max() * max(abs(k_lo), abs(k_hi))))
+        p_max = max((abs(p) for *_, p in cfg.edges), default=0.0)
+        e_form = 0.5 * path.length if path.closed else path.length + p_max  # s in [0, L] on an open path
+        # virtual vehicles drift apart freely, so the neighbour's offset is bounded by the path's extent (a box
+        # around its points), both offsets and both tracking errors, not by the formation's spacings
+        xy = path.tables.table[:, :2]
+        rel = float(np.hypot(*(xy.max(axis=0) - xy.min(axis=0)))) + 2.0 * np.abs(q).max() + 2.0 * e_max
+        ranges = {
+            "x_e": (-e_max, e_max),
+            "y_e": (-e_max, e_max),
+            "phi_e": (-np.pi, np.pi),
+            "theta_e": (-np.pi, np.pi),
+            "eta": (-u_r_hi, u_f_max - u_r_lo),
+            "u_r": (u_r_lo, u_r_hi),
+            "s_dot": (0.0, s_dot_max),
+            "progress": (0.0, 1.0),
+            "kappa": (k_lo, k_hi),
+            "kappa_ahead": (k_lo, k_hi),
+            "mask": (0.0, 1.0),
+            "formation_error": (-e_form, e_form),
+            "rel_x": (-rel, rel),
+            "rel_y": (-rel, rel),
+        }
+        fields = [self.layout.field_of(k) for k in range(self.layout.dim)]
+        low = np.array([ranges[f][0] for f in fields])
+        high = np.array([ranges[f][1] for f in fields])
+        # a margin for the kernels' rounding where a bound is computed, not exact (angles, 0, 1, s_dot_max)
+        inexact = np.array([f not in ("phi_e", "theta_e", "progress", "mask", "s_dot") for f in fields])
+        pad = np.where(inexact, 1e-6 * (1.0 + np.maximum(np.abs(low), np.abs(high))), 0.0)
+        return (low - pad).astype(np.float32), (high + pad).astype(np.float32)
 
     # ------------------------------------------------------------------ episode
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -183,7 +255,7 @@ class FormationParallelEnv(ParallelEnv):
         obs = self._split_obs(out.obs[0] if self._faults is None else self._faults.observe(out.obs)[0])
         term = bool(out.terminated[0])
         trunc = self._steps >= self.config.max_steps or self._at_path_end()
-        penalty = self.config.termination_penalty if term else 0.0
+        penalty = float(self.config.termination_penalty) if term else 0.0
         rewards = dict(zip(self.possible_agents, (out.reward[0] - penalty).tolist()))
         terminations = dict.fromkeys(self.possible_agents, term)
         truncations = dict.fromkeys(self.possible_agents, trunc)
@@ -230,20 +302,10 @@ class FormationParallelEnv(ParallelEnv):
         return dict(zip(self.possible_agents, o))
 
     def _infos(self, out: StepOutput, penalty: float) -> dict[str, dict[str, Any]]:
-        # literal dicts: this runs every step and is the adapter's largest cost (see benchmarks/)
+        # this runs every step and is the adapter's largest cost (see benchmarks/)
+        build = _info_dict
         return {
-            a: {
-                "reward_terms": {"state": t[0], "input": t[1], "formation": t[2], "termination": penalty},
-                "metrics": {
-                    "formation_error": m[0],
-                    "cross_track_error": m[1],
-                    "heading_error": m[2],
-                    "speed_error": m[3],
-                    "speed": m[4],
-                    "wheel_speeds": w,
-                    "pose": p,
-                },
-            }
+            a: build(t, m, w, p, penalty)
             for a, t, m, w, p in zip(
                 self.possible_agents,
                 out.reward_terms[0].tolist(),
@@ -258,7 +320,8 @@ class FormationParallelEnv(ParallelEnv):
         return self.sim.state()[0].reshape(-1).astype(np.float32)
 
     # ------------------------------------------------------------------ rendering
-    def render(self) -> np.ndarray | None:
+    def render(self, mode: str | None = None) -> np.ndarray | None:
+        """Draw the current frame in ``render_mode`` (``mode`` is ignored: RLlib passes one positionally)."""
         if self.render_mode is None:
             return None
         if self._renderer is None:
