@@ -106,7 +106,7 @@ def test_paper_experiment_keeps_the_flexible_formation(solver):
     assert set(stats) == set(env.possible_agents)
     assert all(s["solves"] == env.config.max_steps for s in stats.values())
     assert sum(s["failures"] for s in stats.values()) <= 3
-    assert set(stats["robot_0"]["solve_ms"]) == {"median", "p95", "max"}
+    assert {"mean", "median", "p95", "p99", "max"} <= set(stats["robot_0"]["solve_ms"])
     assert {"failures", "rescues", "iterations", "wheel_saturations"} <= set(stats["robot_0"])
 
 

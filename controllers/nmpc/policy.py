@@ -9,6 +9,7 @@ as it would be configured on a real robot; the env's internal state is never rea
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -17,11 +18,12 @@ import numpy as np
 from controllers.base import env_config
 from controllers.nmpc.model import NU, NX, terminal_control
 from controllers.nmpc.network import Message, Network, align
-from controllers.nmpc.problem import LocalProblem, Solution, Weights
+from controllers.nmpc.problem import LocalProblem, Solution, SqpOptions, Weights
+from controllers.nmpc.stability import check_stability_conditions
 from controllers.nmpc.workers import SolverPool
 from formation_env.core.kinematics import WheelGeometry, wrap_angle
 
-AUTO_GN_HORIZON = 5  # solver="auto": Gauss-Newton SQP up to this horizon, IPOPT beyond
+SOLVER_NAMES = ("auto", "gauss-newton", "ipopt")
 
 
 @dataclass
@@ -38,6 +40,8 @@ class RobotState:
     own: Message | None = None  # the assumed trajectory it last sent
     tail: tuple[np.ndarray, np.ndarray] | None = None  # terminal-controller step beyond ``plan``
     solve_ms: list[float] = field(default_factory=list)
+    costs: list[float] = field(default_factory=list)  # J_i* of each update (nan where the solve failed)
+    stage_costs: list[float] = field(default_factory=list)  # its first interval, dt L_i
     iterations: list[int] = field(default_factory=list)
     failures: int = 0
     rescues: int = 0  # fast-solver failures that IPOPT recovered
@@ -51,22 +55,28 @@ class DistributedNMPC:
         env: the formation env (parallel env, Gymnasium view or wrapper) it will drive.
         horizon: intervals H of the prediction horizon; Tp = Tc = H dt (the paper: 3).
         solver: ``"gauss-newton"`` (Gauss-Newton SQP, IPOPT as its fallback), ``"ipopt"`` (IPOPT
-            alone), or ``"auto"`` (the default): Gauss-Newton up to ``AUTO_GN_HORIZON`` intervals,
-            where it is 4x faster than IPOPT, and IPOPT beyond, where the SQP stops converging
-            (``benchmarks/bench_nmpc.py`` measures both).
+            alone), or ``"auto"`` (the default, the same as ``"gauss-newton"``: with the QP solver
+            chosen by horizon, see :class:`~controllers.nmpc.problem.SqpOptions`, it is 3-10x faster
+            than IPOPT at every horizon; ``benchmarks/bench_nmpc.py`` measures both).
         weights: :class:`~controllers.nmpc.problem.Weights` (default: the paper's Sec. IV values).
         network: the communication :class:`Network` (default: perfect, immediate delivery).
         max_iter: solver iteration cap per update.
         rk4_steps: RK4 sub-steps per interval of the prediction model.
         workers: solve the robots' problems in this many processes, in parallel as on separate
             robots (0: one after another in this process). Call :meth:`close` when done.
+        sqp: options of the Gauss-Newton SQP and its QP solver.
+
+    Besides actions it records, per update, each robot's optimal cost ``J_i*`` of (11) and their
+    sum ``J_Sigma*`` of eq. (16) (:attr:`j_sigma`), which Lemma 1 bounds (:meth:`lemma1`).
     """
 
     def __init__(self, env: Any, horizon: int = 3, solver: str = "auto", weights: Weights | None = None,
-                 network: Network | None = None, max_iter: int = 50, rk4_steps: int = 1, workers: int = 0):  # fmt: skip
+                 network: Network | None = None, max_iter: int = 50, rk4_steps: int = 1, workers: int = 0,
+                 sqp: SqpOptions | None = None):  # fmt: skip
         cfg = env_config(env)
-        if solver == "auto":
-            solver = "gauss-newton" if isinstance(horizon, int) and horizon <= AUTO_GN_HORIZON else "ipopt"
+        if solver not in SOLVER_NAMES:
+            raise ValueError(f"solver: expected one of {SOLVER_NAMES}, got {solver!r}")
+        solver = "gauss-newton" if solver == "auto" else solver
         self.solver = solver
         self.config, self.path = cfg, cfg.resolved_path
         self.weights = weights or Weights()
@@ -79,15 +89,24 @@ class DistributedNMPC:
         p = {(i, j): pij for i, j, pij in graph.edges} | {(j, i): -pij for i, j, pij in graph.edges}
         self.robots = []
         specs = {}
+        shared: dict[int, LocalProblem] = {}  # robots of equal degree solve the same parametric NLP
         for i, nbrs in enumerate(graph.neighbours):  # one solver per robot, built once
             specs[i] = dict(horizon=horizon, n_slots=max(len(nbrs), 1), dt=cfg.dt, weights=self.weights,
                             wheel_matrix=self.geometry.matrix, wheel_limit=cfg.wheel_speed_limit,
                             s_dot_max=cfg.virtual_speed_limit, w_T=w_T, solver=solver, max_iter=max_iter,
-                            rk4_steps=rk4_steps)  # fmt: skip
-            problem = LocalProblem(**specs[i])
+                            rk4_steps=rk4_steps, sqp=sqp)  # fmt: skip
+            n_slots = specs[i]["n_slots"]
+            if n_slots not in shared:  # it holds no robot's state: build once, share
+                shared[n_slots] = LocalProblem(**specs[i])
+            problem = shared[n_slots]
             self.robots.append(RobotState(i, list(nbrs), [p[(i, j)] for j in nbrs], cfg.offsets[i], problem))
         self._pool = SolverPool(specs, workers) if workers != 0 else None
         self._step = 0
+        # Lemma 1: J_Sigma* rises by at most delta^2 xi per update, xi of eq. (17)
+        self.xi = check_stability_conditions(self.weights, graph, cfg.dt, horizon).xi if graph.edges else 0.0
+        self._act_s: list[float] = []  # wall time of each act() [s]
+        self._loop_s: list[float] = []  # wall time from one act() start to the next: the closed loop's period
+        self._last_act: float | None = None
 
     # ------------------------------------------------------------------ policy interface
     def reset(self, seed: int | None = None) -> None:
@@ -96,14 +115,29 @@ class DistributedNMPC:
         for r in self.robots:
             r.plan, r.plan_step, r.own, r.tail = None, -1, None, None
         self._step = 0
+        self._last_act = None
 
     def clear_stats(self) -> None:
         for r in self.robots:
             r.solve_ms.clear()
             r.iterations.clear()
+            r.costs.clear()
+            r.stage_costs.clear()
             r.failures = r.rescues = r.saturations = 0
+        self._act_s.clear()
+        self._loop_s.clear()
+        self._last_act = None
 
     def act(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        start = time.perf_counter()
+        if self._last_act is not None and self._step > 0:
+            self._loop_s.append(start - self._last_act)
+        self._last_act = start
+        actions = self._act(observations)
+        self._act_s.append(time.perf_counter() - start)
+        return actions
+
+    def _act(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         k = self._step
         live = [r for r in self.robots if self.agents[r.index] in observations]
         z0 = {r.index: self._measure(observations[self.agents[r.index]]) for r in live}
@@ -149,7 +183,9 @@ class DistributedNMPC:
         s_own = self._unwrap(align(r.own, k, H, self.config.speed * self.dt), z0[5]) if r.own else guess_z[5]
         params = prob.parameters(r.q, self.config.speed, self._kappa_lin(guess_z[5]), s_own, mask, p_ij, s_nb)
         compat = self.dt**2 * self.weights.kappa if k > 0 else np.inf  # from the second update on
-        lam = r.plan.lam if r.plan is not None and r.plan.success else ()
+        # multipliers only from the same solver's converged plan: IPOPT's (after a hand-off) sit on
+        # another path and stall the SQP at its first step
+        lam = r.plan.lam if r.plan is not None and r.plan.success and not r.plan.rescued else ()
         return (z0, params, guess_z, guess_u, compat, lam), (guess_z, guess_u)
 
     def _solve(self, requests: dict[int, tuple]) -> dict[int, Solution | None]:
@@ -171,6 +207,8 @@ class DistributedNMPC:
             sol = Solution(guess_z, guess_u, False, 0, 0.0, "exception")
         r.solve_ms.append(1e3 * sol.seconds)
         r.iterations.append(sol.iterations)
+        r.costs.append(sol.cost if sol.success else np.nan)
+        r.stage_costs.append(sol.stage_cost if sol.success else np.nan)
         r.rescues += sol.rescued
         if not sol.success:
             r.failures += 1
@@ -266,17 +304,74 @@ class DistributedNMPC:
     # ------------------------------------------------------------------ statistics
     @property
     def stats(self) -> dict[str, dict[str, Any]]:
-        """Per robot: solve time [ms] (median, p95, max), iterations, failures, rescues, solves, saturations."""
+        """Per robot: update time [ms] (mean, median, p95, p99, max), iterations, convergence of the
+        first solver, hand-offs to IPOPT (``rescues``), failures, solves, wheel saturations."""
         out = {}
         for r in self.robots:
             t = np.asarray(r.solve_ms) if r.solve_ms else np.zeros(1)
             it = np.asarray(r.iterations) if r.iterations else np.zeros(1)
+            n = len(r.solve_ms)
             out[self.agents[r.index]] = {
-                "solves": len(r.solve_ms),
-                "solve_ms": {"median": float(np.median(t)), "p95": float(np.percentile(t, 95)), "max": float(t.max())},
-                "iterations": {"median": float(np.median(it)), "max": int(it.max())},
+                "solves": n,
+                "solve_ms": {"mean": float(t.mean()), "median": float(np.median(t)),
+                             "p95": float(np.percentile(t, 95)), "p99": float(np.percentile(t, 99)),
+                             "max": float(t.max())},  # fmt: skip
+                "iterations": {"mean": float(it.mean()), "median": float(np.median(it)), "max": int(it.max())},
+                # the first solver (the SQP, or IPOPT alone) converged: neither handed off nor failed
+                "converged": (n - r.rescues - r.failures) / n if n else float("nan"),
                 "failures": r.failures,
                 "rescues": r.rescues,
                 "wheel_saturations": r.saturations,
             }
         return out
+
+    @property
+    def loop_stats(self) -> dict[str, float]:
+        """The closed loop as the policy sees it: its period (one ``act`` start to the next, so env
+        step and recording included), the share spent inside the solvers, the real-time factor."""
+        loop = np.asarray(self._loop_s)
+        n = len(loop)
+        act = np.asarray(self._act_s[:n]) if n else np.zeros(0)
+        # the solves of the updates whose loop period is known (all but the last act)
+        solves = sum(sum(r.solve_ms[:n]) for r in self.robots) / 1e3
+        total = float(loop.sum())
+        return {
+            "periods": n,
+            "loop_ms_mean": 1e3 * total / n if n else float("nan"),
+            "act_ms_mean": 1e3 * float(act.mean()) if n else float("nan"),
+            "real_time_factor": self.dt * n / total if total > 0 else float("nan"),
+            "outside_solvers": 1.0 - solves / total if total > 0 else float("nan"),
+        }
+
+    @property
+    def j_sigma(self) -> np.ndarray:
+        """``J_Sigma*`` of eq. (16) at each update: the sum of the robots' optimal costs of (11),
+        eq. (10) integrated plus (12), unscaled and without the soft terminal-region penalty
+        (nan where a robot's solve failed), shaped ``(updates,)``."""
+        n = min((len(r.costs) for r in self.robots), default=0)
+        return np.sum([r.costs[:n] for r in self.robots], axis=0) if n else np.zeros(0)
+
+    def lemma1(self) -> dict[str, float]:
+        """Lemma 1 along the recorded closed loop, from the second update on (k >= 1).
+
+        ``rise = J_Sigma*(t_{k+1}) - J_Sigma*(t_k)`` is checked against ``delta^2 xi`` (the bound as
+        the issue states it) and against the lemma's sharper ``-sum_i dt L_i + delta^2 xi``, with the
+        first interval's stage cost of the optimal plan at ``t_k`` (rectangle rule, as in (11)).
+        """
+        j = self.j_sigma
+        n = len(j)
+        stage = np.sum([r.stage_costs[:n] for r in self.robots], axis=0) if n else np.zeros(0)
+        bound = self.dt**2 * self.xi
+        rise = np.diff(j[1:]) if n > 2 else np.zeros(0)
+        sharp = -stage[1:-1] + bound if n > 2 else np.zeros(0)
+        ok = np.isfinite(rise)
+        excess = rise[ok] - bound
+        return {
+            "bound": bound,
+            "updates_checked": int(ok.sum()),
+            "rises": int(np.sum(rise[ok] > 0)),
+            "violations": int(np.sum(excess > 0)),
+            "max_excess": float(excess.max()) if excess.size else 0.0,
+            "max_rise": float(rise[ok].max()) if ok.any() else 0.0,
+            "violations_sharp": int(np.sum(rise[ok] > sharp[ok])),
+        }

@@ -24,6 +24,7 @@ import numpy as np
 from controllers.nmpc.model import NU, NX, Discretisation, body_motion, curvature, terminal_control
 
 SOLVERS = ("ipopt", "gauss-newton")
+QP_SOLVERS = ("qrqp", "hpipm", "osqp", "daqp")  # convex QP solvers of CasADi 3.8 that solve this QP
 
 
 @dataclass(frozen=True)
@@ -39,6 +40,84 @@ class Weights:
     terminal_region_weight: float = 100.0  # rho_T of the soft terminal region (15)
 
 
+QRQP_MAX_HORIZON = 5  # qpsol="auto": CasADi's qrqp up to this horizon, HPIPM beyond (bench_nmpc.py)
+
+
+@dataclass(frozen=True)
+class SqpOptions:
+    """The Gauss-Newton SQP (CasADi ``sqpmethod``) and its QP solver."""
+
+    qpsol: str = "auto"  # "qrqp", "hpipm", or "auto": qrqp up to QRQP_MAX_HORIZON intervals, HPIPM beyond
+    max_iter: int = 25  # SQP iterations before the update is handed to IPOPT
+    tol_pr: float = 1e-6  # primal infeasibility tolerance (constraint units: m, m/s)
+    tol_du: float = 1e-6  # dual infeasibility tolerance (of the COST_SCALE-d objective)
+    min_step_size: float = 1e-10  # a smaller step ends the SQP (CasADi reports it as not converged)
+    hessian_shift: float = 1e-9  # added to the Gauss-Newton Hessian: strictly convex QPs
+    qp_max_iter: int = 100  # qrqp active-set iterations per QP
+
+    def qp_solver(self, horizon: int) -> str:
+        """The QP solver for ``horizon`` intervals."""
+        if self.qpsol == "auto":
+            return "qrqp" if horizon <= QRQP_MAX_HORIZON else "hpipm"
+        return self.qpsol
+
+    def qp_options(self, horizon: int) -> dict:
+        common = {"error_on_fail": False}
+        if self.qp_solver(horizon) == "qrqp":
+            return {**common, "print_iter": False, "print_header": False, "print_info": False,
+                    "max_iter": self.qp_max_iter}  # fmt: skip
+        return common
+
+
+@dataclass(frozen=True)
+class ParameterLayout:
+    """The parameter vector ``p`` of problem (11): field names, shapes and order, defined once.
+
+    Matrices are stored column-major, as ``casadi.vec`` and ``casadi.reshape`` read them.
+    """
+
+    horizon: int
+    n_slots: int
+
+    @property
+    def fields(self) -> tuple[tuple[str, tuple[int, int]], ...]:
+        H1, D = self.horizon + 1, self.n_slots
+        return (
+            ("q", (1, 1)),  # [m] the robot's offset from the path
+            ("u_o", (1, 1)),  # [m/s] the desired forward speed
+            ("kappa_lin", (3, H1)),  # (k_bar, dk/ds, s_bar) of the linearised curvature per node
+            ("s_own", (H1, 1)),  # [m] the robot's own assumed trajectory s_hat_i
+            ("mask", (D, 1)),  # 1 where a neighbour slot holds a received trajectory
+            ("p_ij", (D, 1)),  # [m] desired spacing s_i - s_j = -p_ij per slot
+            ("s_nb", (H1, D)),  # [m] the neighbours' assumed trajectories s_hat_j
+        )
+
+    @property
+    def size(self) -> int:
+        return sum(r * c for _, (r, c) in self.fields)
+
+    def symbols(self) -> tuple[ca.SX, dict[str, ca.SX]]:
+        """The symbolic vector ``p`` and a view of each field."""
+        p = ca.SX.sym("p", self.size)
+        views, start = {}, 0
+        for name, (r, c) in self.fields:
+            views[name] = ca.reshape(p[start : start + r * c], r, c)
+            start += r * c
+        return p, views
+
+    def pack(self, **values: np.ndarray | float) -> np.ndarray:
+        """Numeric ``p`` from every field (shapes as in :attr:`fields`)."""
+        if set(values) != {name for name, _ in self.fields}:
+            raise ValueError(f"parameters: expected {[n for n, _ in self.fields]}, got {sorted(values)}")
+        parts = []
+        for name, (r, c) in self.fields:
+            v = np.asarray(values[name], dtype=np.float64)
+            if v.size != r * c:
+                raise ValueError(f"parameters: {name} needs {r}x{c} values, got shape {v.shape}")
+            parts.append(v.reshape(r, c).ravel(order="F"))
+        return np.concatenate(parts)
+
+
 @dataclass
 class Solution:
     """What one solve returns (or the fallback that replaced it)."""
@@ -52,6 +131,8 @@ class Solution:
     lam: tuple = field(default=(), repr=False)  # multipliers for the next warm start
     tail: tuple | None = field(default=None, repr=False)  # terminal-controller step beyond node H
     rescued: bool = False  # the fast solver failed and IPOPT solved instead
+    cost: float = float("nan")  # J_i* of (11): eq. (10) integrated plus (12), unscaled, without the (15) penalty
+    stage_cost: float = float("nan")  # the first interval's share of it, dt * L_i (for Lemma 1)
 
 
 class LocalProblem:
@@ -72,35 +153,41 @@ class LocalProblem:
         s_dot_max: top virtual-vehicle speed [m/s].
         w_T: lambda_max of the weighted Laplacian, for (15).
         solver: ``"ipopt"`` (warm-started interior point) or ``"gauss-newton"`` (CasADi's
-            sqpmethod with the Gauss-Newton Hessian of the cost and the qrqp QP solver, with IPOPT
-            as fallback when it does not converge).
-        max_iter: iteration cap of the solver.
+            sqpmethod with the Gauss-Newton Hessian of the cost and a convex QP solver, see
+            :class:`SqpOptions`, with IPOPT as fallback when it does not converge).
+        max_iter: iteration cap of IPOPT.
         rk4_steps: RK4 sub-steps per interval.
+        sqp: options of the Gauss-Newton SQP.
     """
 
     COST_SCALE = 1e3
 
     def __init__(self, horizon: int, n_slots: int, dt: float, weights: Weights, wheel_matrix: np.ndarray,
                  wheel_limit: float, s_dot_max: float, w_T: float, solver: str = "gauss-newton", max_iter: int = 50,
-                 rk4_steps: int = 1):  # fmt: skip
+                 rk4_steps: int = 1, sqp: SqpOptions | None = None):  # fmt: skip
         if solver not in SOLVERS:
             raise ValueError(f"solver: expected one of {SOLVERS}, got {solver!r}")
         if not (isinstance(horizon, int) and horizon >= 1):
             raise ValueError(f"horizon: expected a positive integer number of intervals, got {horizon!r}")
-        self.horizon, self.n_slots, self.dt, self.weights = horizon, n_slots, dt, weights
+        sqp = sqp or SqpOptions()
+        if sqp.qp_solver(horizon) not in QP_SOLVERS:
+            raise ValueError(f"qpsol: expected one of {QP_SOLVERS} or 'auto', got {sqp.qpsol!r}")
+        self.horizon, self.n_slots, self.dt, self.weights, self.sqp = horizon, n_slots, dt, weights, sqp
         H, D = horizon, n_slots
+        stagewise = solver == "gauss-newton" and sqp.qp_solver(H) == "hpipm"
         F = Discretisation(dt, rk4_steps).function()
         Z, U = ca.SX.sym("Z", NX, H + 1), ca.SX.sym("U", NU, H)
-        q, u_o = ca.SX.sym("q"), ca.SX.sym("u_o")
-        KL = ca.SX.sym("kappa_lin", 3, H + 1)
-        s_own = ca.SX.sym("s_hat_i", H + 1)
-        mask, p_ij, S_nb = ca.SX.sym("mask", D), ca.SX.sym("p", D), ca.SX.sym("s_hat_j", H + 1, D)
+        self.layout = ParameterLayout(H, D)
+        p, par = self.layout.symbols()
+        q, u_o, KL, s_own = par["q"], par["u_o"], par["kappa_lin"], par["s_own"]
+        mask, p_ij, S_nb = par["mask"], par["p_ij"], par["s_nb"]
         Qm, Rm, Pm = (ca.diag(ca.DM(w)) for w in (weights.Q, weights.R, weights.P))
         M = ca.DM(wheel_matrix)
 
         # stage-wise ordering (z_0, u_0, z_1, ..., z_H; each stage's constraints together), the
         # layout that structure-exploiting solvers expect
         cost = 0
+        first_stage = 0  # dt L_i over the first interval (Lemma 1's integral term)
         res = []  # the cost as a sum of squares, for the Gauss-Newton Hessian
         g, lbg, ubg, compat_rows = [], [], [], []
         for k in range(H + 1):
@@ -110,6 +197,8 @@ class LocalProblem:
                 cost += dt * weights.W * ca.sumsqr(mask * (zk[5] - S_nb[k, :].T + p_ij))
                 res += [np.sqrt(dt * np.asarray(weights.Q)) * zk[:5],
                         np.sqrt(dt * weights.W) * mask * (zk[5] - S_nb[k, :].T + p_ij)]  # fmt: skip
+                if k == 1:
+                    first_stage = cost
             if k == H:
                 break
             uk = U[:, k]
@@ -117,8 +206,13 @@ class LocalProblem:
             res.append(np.sqrt(dt * np.asarray(weights.R)) * uk)
             tu, tv, tw = body_motion(zk, uk, KL[:, k], q, u_o)
             # dynamics; wheel limits through eq. (6); the virtual vehicle's advance over the period
-            # (what the env applies: s_dot in [0, s_dot_max] held for dt)
-            g += [Z[:, k + 1] - F(zk, uk, KL[:, k], q, u_o), M @ ca.vertcat(tu, tv, tw), Z[5, k + 1] - zk[5]]
+            # (what the env applies: s_dot in [0, s_dot_max] held for dt). For HPIPM the advance is
+            # written with F rather than Z[5, k + 1] (equal on the dynamics) so that every row
+            # involves one stage only, the block structure it needs; qrqp keeps the linear form,
+            # with which the SQP converges in fewer iterations during the start-up transient
+            zn = F(zk, uk, KL[:, k], q, u_o)
+            advance = zn[5] - zk[5] if stagewise else Z[5, k + 1] - zk[5]
+            g += [Z[:, k + 1] - zn, M @ ca.vertcat(tu, tv, tw), advance]
             lbg += [np.zeros(NX), np.full(3, -wheel_limit), [0.0]]
             ubg += [np.zeros(NX), np.full(3, wheel_limit), [s_dot_max * dt]]
             if k > 0:
@@ -139,6 +233,7 @@ class LocalProblem:
         ubg.append(np.full(NX, np.inf))
         cost += 0.5 * ca.bilin(Pm, zN[:5], zN[:5])  # eq. (12)
         res.append(np.sqrt(0.5 * np.asarray(weights.P)) * zN[:5])
+        true_cost = cost  # J_i of (11), what Lemma 1 and Theorem 1 speak about
         kapN = curvature(zN[5], KL[:, H])
         n_nb = ca.fmax(ca.sum1(mask), 1.0)
         s_c = ca.sum1(mask * (S_nb[H, :].T - p_ij)) / n_nb  # where the neighbours' plans put robot i
@@ -149,15 +244,16 @@ class LocalProblem:
         cost = cost * self.COST_SCALE
 
         w = ca.vertcat(*[ca.vertcat(Z[:, k], U[:, k]) for k in range(H)], Z[:, H])
-        p = ca.vertcat(q, u_o, ca.vec(KL), s_own, mask, p_ij, ca.vec(S_nb))
         g = ca.vertcat(*g)
         self.n_w, self.n_p, self.n_g = w.numel(), p.numel(), g.numel()
         self._lbg, self._ubg = np.concatenate(lbg), np.concatenate(ubg)
         self._compat = np.array(compat_rows)
         self._tail_rows = slice(self.n_g - NX, self.n_g)
         nlp = {"x": w, "p": p, "f": cost, "g": g}
+        # the true cost and its first interval, evaluated once per update on the solution
+        self.cost_function = ca.Function("true_cost", [w, p], [true_cost, first_stage], ["x", "p"], ["J", "L_0"])
         self.solver = ca.nlpsol("local_ocp", "ipopt", nlp, self._options(max_iter))
-        self.fast = None
+        self.fast = self.rescue = None
         if solver == "gauss-newton":
             # SQP whose Hessian is the Gauss-Newton one of the cost, 2 J'J: positive semi-definite
             # by construction, so every QP is convex (the exact Lagrangian Hessian is not, and
@@ -165,23 +261,31 @@ class LocalProblem:
             r = ca.vertcat(*res) * np.sqrt(self.COST_SCALE)
             jac = ca.jacobian(r, w)
             lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.numel())
-            hess = 2 * lam_f * ca.mtimes(jac.T, jac) + 1e-9 * ca.SX.eye(w.numel())  # tiny shift: strictly convex
+            hess = 2 * lam_f * ca.mtimes(jac.T, jac) + sqp.hessian_shift * ca.SX.eye(w.numel())
             hess_fn = ca.Function("nlp_hess_l", [w, p, lam_f, lam_g], [hess], ["x", "p", "lam_f", "lam_g"],
                                   ["hess_gamma_x_x"])  # fmt: skip
             self.fast = ca.nlpsol("local_ocp_gn", "sqpmethod", nlp, {
                 "expand": True, "print_time": False, "record_time": True, "error_on_fail": False,
                 "print_header": False, "print_iteration": False, "print_status": False, "hess_lag": hess_fn,
-                "max_iter": 25, "qpsol": "qrqp",
-                "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False, "max_iter": 100},
+                "max_iter": sqp.max_iter, "tol_pr": sqp.tol_pr, "tol_du": sqp.tol_du,
+                "min_step_size": sqp.min_step_size, "qpsol": sqp.qp_solver(H), "qpsol_options": sqp.qp_options(H),
             })  # fmt: skip
+            # the hand-off has no multipliers worth keeping: IPOPT from its default barrier, not
+            # the warm-start settings above (which, with zero multipliers, take 10x longer)
+            self.rescue = ca.nlpsol("local_ocp_rescue", "ipopt", nlp, self._options(max_iter, warm=False))
         self.rollout = F
         stride = NX + NU
         self._z_index = np.array([[k * stride + i for k in range(H + 1)] for i in range(NX)])  # (NX, H+1)
         self._u_index = np.array([[k * stride + NX + i for k in range(H)] for i in range(NU)])  # (NU, H)
+        # bounds prepared once: each solve only writes node 0 and the compatibility rows
+        self._lbx, self._ubx = np.full(self.n_w, -np.inf), np.full(self.n_w, np.inf)
+        self._zero_lam = (np.zeros(self.n_w), np.zeros(self.n_g))
 
     @staticmethod
-    def _options(max_iter: int) -> dict:
+    def _options(max_iter: int, warm: bool = True) -> dict:
         common = {"expand": True, "print_time": False, "record_time": True, "error_on_fail": False}
+        if not warm:
+            return {**common, "ipopt": {"print_level": 0, "sb": "yes", "max_iter": max_iter, "tol": 1e-6}}
         # warm-started interior point: small initial barrier and bound pushes, so that a good guess
         # converges in 2-4 iterations
         return {**common, "ipopt": {"print_level": 0, "sb": "yes", "max_iter": max_iter, "tol": 1e-6,
@@ -191,34 +295,37 @@ class LocalProblem:
 
     def parameters(self, q: float, u_o: float, kappa_lin: np.ndarray, s_own: np.ndarray, mask: np.ndarray,
                    p_ij: np.ndarray, s_nb: np.ndarray) -> np.ndarray:  # fmt: skip
-        """Pack the parameter vector (``kappa_lin`` (3, H+1), ``s_nb`` (H+1, D))."""
-        return np.concatenate([[q, u_o], kappa_lin.T.ravel(), s_own, mask, p_ij, s_nb.T.ravel()])
+        """Pack the parameter vector (``kappa_lin`` (3, H+1), ``s_nb`` (H+1, D)) by :class:`ParameterLayout`."""
+        return self.layout.pack(q=q, u_o=u_o, kappa_lin=kappa_lin, s_own=s_own, mask=mask, p_ij=p_ij, s_nb=s_nb)
 
     def solve(self, z0: np.ndarray, params: np.ndarray, guess_z: np.ndarray, guess_u: np.ndarray,
               compatibility: float, lam: tuple = ()) -> Solution:  # fmt: skip
-        """Solve from the measured state ``z0`` with a warm start; ``compatibility = inf`` opens it."""
-        lbx = np.full(self.n_w, -np.inf)
-        ubx = np.full(self.n_w, np.inf)
+        """Solve from the measured state ``z0`` with a warm start; ``compatibility = inf`` opens it.
+
+        ``lam`` are multipliers of an earlier solve by the same (fast) solver; none: zeros.
+        """
+        lbx, ubx = self._lbx, self._ubx  # CasADi copies its inputs: reusing the arrays is safe
         lbx[:NX] = ubx[:NX] = z0  # x_e(t_k) is measured: node 0 is fixed
-        lbg, ubg = self._lbg.copy(), self._ubg.copy()
+        lbg, ubg = self._lbg, self._ubg
         lbg[self._compat], ubg[self._compat] = -compatibility, compatibility
         w0 = np.empty(self.n_w)
         w0[self._z_index], w0[self._u_index] = guess_z, guess_u
         w0[:NX] = z0
-        lam_x, lam_g = lam if lam else (np.zeros(self.n_w), np.zeros(self.n_g))
+        lam_x, lam_g = lam if lam else self._zero_lam
         start = time.perf_counter()
         iterations, status, rescued = 0, "", False
-        for solver in (self.fast, self.solver):
-            if solver is None:
-                continue
+        chain = (self.solver,) if self.fast is None else (self.fast, self.rescue)
+        for solver in chain:
             out = solver(x0=w0, p=params, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, lam_x0=lam_x, lam_g0=lam_g)
             stats = solver.stats()
             iterations += int(stats.get("iter_count", 0))
             status = str(stats.get("return_status", ""))
-            if stats.get("success", False) or solver is self.solver:
+            if stats.get("success", False) or solver is chain[-1]:
                 break
-            rescued = True  # the Gauss-Newton SQP did not converge: IPOPT from the same warm start
-            lam_x, lam_g = np.zeros(self.n_w), np.zeros(self.n_g)
+            # the Gauss-Newton SQP did not converge: IPOPT from the same primal warm start (its
+            # multipliers belong to another algorithm's path, so they start from zero)
+            rescued = True
+            lam_x, lam_g = self._zero_lam
         seconds = time.perf_counter() - start
         w = np.asarray(out["x"]).ravel()
         z, u = w[self._z_index], w[self._u_index]
@@ -227,4 +334,5 @@ class LocalProblem:
         ok = converged and bool(np.all(np.isfinite(w)) and np.all(np.isfinite(lam[0])) and np.all(np.isfinite(lam[1])))
         z_next = np.asarray(out["g"]).ravel()[self._tail_rows]
         tail = (np.column_stack([z[:, -1], z_next]), terminal_control(z[:, -1], self.weights.K)[:, None])
-        return Solution(z, u, ok, iterations, seconds, status, lam, tail, rescued)
+        cost, first = (float(v) for v in self.cost_function(out["x"], params))
+        return Solution(z, u, ok, iterations, seconds, status, lam, tail, rescued, cost, first)
