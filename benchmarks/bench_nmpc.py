@@ -1,11 +1,19 @@
-"""Per-robot NMPC solve times (median, p95) by horizon and solver, and the closed loop's speed.
+"""Per-robot NMPC update times (mean, median, p99, max) by horizon and solver, and the closed loop.
 
-    python benchmarks/bench_nmpc.py [--steps 100] [--horizons 3 10 20] [--solvers gauss-newton ipopt] [--out FILE]
+    python benchmarks/bench_nmpc.py [--steps 250] [--horizons 3 10 20] [--solvers gauss-newton ipopt]
+                                    [--seeds 0] [--out FILE]
+    python benchmarks/bench_nmpc.py --scale [--robots 3 10 30 100] [--steps 250]
 
 Each configuration runs the paper's experiment (3 robots) in closed loop for ``--steps`` control
-periods; the first 5 solves of each robot are dropped (warm-up). Solve times are wall-clock around
-the solver call, on one core. The closed loop's real-time factor is simulated time over wall time
-of the whole loop (env steps, policy overhead and all robots' solves, one after another).
+periods from each seed; every update is counted (no warm-up is dropped: the start-up transient
+is part of the tail). Update times are wall-clock around the solver calls, on one core. The closed
+loop's real-time factor is simulated time over the wall time of the whole loop (env steps, policy
+overhead, all robots' solves one after another, recording); "outside" is the share of that wall
+time spent outside the solver calls.
+
+``--scale`` runs teams of 3 to 100 robots (the zig-zag chain of ``default_formation``) on a circle
+large enough for the chain (circumference 2.5x its length, radius at least 10 x the offsets) and
+prints the per-robot closed-loop cost: loop wall time / (robots x steps).
 """
 
 from __future__ import annotations
@@ -17,52 +25,97 @@ from pathlib import Path
 import numpy as np
 
 from controllers import DistributedNMPC
-from formation_env import parallel_env
+from formation_env import make_config, parallel_env
+from formation_env.env import FormationParallelEnv
+from formation_env.paths import Circle
 from formation_env.plots import write_json
 from formation_env.rollout import run_episode
 
+TARGETS = ("targets (issue 8): N=3 mean <= 0.3 ms, p99 <= 1 ms; N=10, 20 mean <= 1 ms, converged >= 99%; "
+           "loop >= 100x real time, outside the solvers <= 20%; 100 robots within 1.5x of 3 per robot")  # fmt: skip
 
-def measure(horizon: int, solver: str, steps: int) -> dict:
-    env = parallel_env(max_steps=steps)
-    policy = DistributedNMPC(env, horizon=horizon, solver=solver)
-    env.reset(seed=0)  # compile (or load) the env's kernels before the clock starts
+
+def _warm(env: FormationParallelEnv) -> None:
+    """Compile (or load) the env's kernels before any clock starts."""
+    env.reset(seed=0)
     env.step({a: np.zeros(4, dtype=np.float32) for a in env.agents})
+
+
+def measure(env: FormationParallelEnv, horizon: int, solver: str, seed: int) -> dict:
+    """One closed loop of ``env``: timing, convergence, hand-offs, failures and errors after 10 s."""
+    _warm(env)
+    policy = DistributedNMPC(env, horizon=horizon, solver=solver)
     start = time.perf_counter()
-    ep = run_episode(env, policy, seed=0)
+    ep = run_episode(env, policy, seed=seed)
     wall = time.perf_counter() - start
-    times = np.concatenate([np.asarray(r.solve_ms[5:]) for r in policy.robots])
-    k = min(int(round(10.0 / env.config.dt)), len(ep.reward))
+    times = np.concatenate([np.asarray(r.solve_ms) for r in policy.robots])
+    stats = policy.stats
+    n, steps = env.config.n_robots, len(ep.reward)
+    k = min(int(round(10.0 / env.config.dt)), steps)
+    late = ep.metrics["formation_error"][k:] if k < steps else np.zeros(1)
     return {
         "horizon": horizon,
         "solver": solver,
+        "seed": seed,
+        "robots": n,
+        "solve_ms_mean": float(times.mean()),
         "solve_ms_median": float(np.median(times)),
-        "solve_ms_p95": float(np.percentile(times, 95)),
-        "failures": int(sum(r.failures for r in policy.robots)),
-        "rescues": int(sum(r.rescues for r in policy.robots)),
-        "solves": int(sum(len(r.solve_ms) for r in policy.robots)),
-        "real_time_factor": len(ep.reward) * env.config.dt / wall,
-        "formation_error_max_after_10s": float(ep.metrics["formation_error"][k:].max()) if k < len(ep.reward) else None,
+        "solve_ms_p99": float(np.percentile(times, 99)),
+        "solve_ms_max": float(times.max()),
+        "converged": float(np.mean([s["converged"] for s in stats.values()])),
+        "failures": int(sum(s["failures"] for s in stats.values())),
+        "rescues": int(sum(s["rescues"] for s in stats.values())),
+        "solves": int(times.size),
+        "real_time_factor": steps * env.config.dt / wall,
+        "outside_solvers": 1.0 - float(times.sum()) / 1e3 / wall,
+        "ms_per_robot_step": 1e3 * wall / (n * steps),
+        "formation_error_rms_after_10s": float(np.sqrt(np.mean(late**2))),
+        "formation_error_max_after_10s": float(late.max()),
     }
+
+
+def scale_env(n_robots: int, steps: int) -> FormationParallelEnv:
+    """``n_robots`` in the zig-zag chain on a circle that fits it (offsets far from its centre)."""
+    chain = 0.4 * (n_robots - 1)
+    radius = max(10 * 0.4, 2.5 * chain / (2 * np.pi))
+    return FormationParallelEnv(config=make_config(n_robots=n_robots, path=Circle(radius), max_steps=steps))
+
+
+def _table(rows: list[dict], key: str) -> None:
+    print(f"{key:>12s} {'N':>3s} {'mean':>7s} {'median':>7s} {'p99':>7s} {'max':>7s} {'conv %':>7s} "
+          f"{'rescues':>7s} {'fails':>6s} {'x real':>7s} {'outside':>8s} {'ms/robot/step':>14s}")  # fmt: skip
+    for r in rows:
+        print(f"{r[key]!s:>12s} {r['horizon']:3d} {r['solve_ms_mean']:7.3f} {r['solve_ms_median']:7.3f} "
+              f"{r['solve_ms_p99']:7.3f} {r['solve_ms_max']:7.2f} {100 * r['converged']:7.2f} {r['rescues']:7d} "
+              f"{r['failures']:6d} {r['real_time_factor']:7.1f} {100 * r['outside_solvers']:7.1f}% "
+              f"{r['ms_per_robot_step']:14.3f}", flush=True)  # fmt: skip
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=100)
+    parser.add_argument("--steps", type=int, default=250)
     parser.add_argument("--horizons", type=int, nargs="+", default=[3, 10, 20])
     parser.add_argument("--solvers", nargs="+", default=["gauss-newton", "ipopt"])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--scale", action="store_true", help="team sizes instead of horizons")
+    parser.add_argument("--robots", type=int, nargs="+", default=[3, 10, 30, 100])
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     rows = []
-    print(
-        f"{'solver':12s} {'N':>3s} {'median ms':>10s} {'p95 ms':>8s} {'failures':>12s} {'rescues':>8s} {'x real time':>12s}"
-    )
-    for solver in args.solvers:
-        for horizon in args.horizons:
-            r = measure(horizon, solver, args.steps)
-            rows.append(r)
-            print(f"{solver:12s} {horizon:3d} {r['solve_ms_median']:10.2f} {r['solve_ms_p95']:8.2f} "
-                  f"{r['failures']:5d}/{r['solves']:<6d} {r['rescues']:8d} {r['real_time_factor']:12.1f}", flush=True)  # fmt: skip
-    print("targets: median <= 1 ms at N = 3; closed loop >= 20x real time (paper: ~120 ms per update)")
+    if args.scale:
+        for n in args.robots:
+            rows.append(measure(scale_env(n, args.steps), args.horizons[0], args.solvers[0], args.seeds[0]))
+        _table(rows, "robots")
+        base = rows[0]["ms_per_robot_step"]
+        print("per-robot cost relative to the first row: "
+              + ", ".join(f"{r['robots']}: {r['ms_per_robot_step'] / base:.2f}x" for r in rows))  # fmt: skip
+    else:
+        for solver in args.solvers:
+            for horizon in args.horizons:
+                for seed in args.seeds:
+                    rows.append(measure(parallel_env(max_steps=args.steps), horizon, solver, seed))
+        _table(rows, "solver")
+    print("update times in ms per robot; " + TARGETS)
     if args.out:
         print(f"wrote {write_json(rows, args.out)}")
 
