@@ -224,3 +224,48 @@ def test_worker_processes_give_the_same_closed_loop():
     assert np.array_equal(run(0), run(2))
     with pytest.raises(ValueError, match="workers"):
         DistributedNMPC(parallel_env(), workers=-1)
+
+
+def test_j_sigma_is_recorded_finite_and_obeys_lemma_1_on_the_paper_experiment():
+    env = parallel_env(max_steps=60)
+    policy = DistributedNMPC(env)
+    run_episode(env, policy, seed=0)
+    j = policy.j_sigma
+    assert j.shape == (60,) and np.all(np.isfinite(j)) and np.all(j >= 0)
+    # J_Sigma* is the sum of the robots' J_i*, the unscaled cost of (11)
+    np.testing.assert_allclose(j, np.sum([r.costs for r in policy.robots], axis=0))
+    assert j[-1] < j[0]  # the formation is reached: the optimal cost falls
+    lemma = policy.lemma1()
+    assert lemma["bound"] == pytest.approx(env.config.dt**2 * policy.xi) and lemma["updates_checked"] == 58
+    assert lemma["violations"] == 0 and lemma["max_rise"] <= lemma["bound"]
+
+
+def test_stats_report_the_tail_and_the_loop():
+    env = parallel_env(max_steps=20)
+    policy = DistributedNMPC(env, horizon=10)
+    run_episode(env, policy, seed=0)
+    s = policy.stats["robot_1"]
+    t = s["solve_ms"]
+    assert t["median"] <= t["p99"] <= t["max"] and t["mean"] > 0
+    assert 0.0 <= s["converged"] <= 1.0
+    loop = policy.loop_stats
+    assert loop["periods"] == 19 and loop["real_time_factor"] > 0 and 0.0 < loop["outside_solvers"] < 1.0
+    policy.clear_stats()
+    assert policy.j_sigma.size == 0 and policy.loop_stats["periods"] == 0
+
+
+def test_sqp_options_pick_the_qp_solver_by_horizon_and_refuse_unknown_ones():
+    from controllers.nmpc.problem import QRQP_MAX_HORIZON, ParameterLayout, SqpOptions
+
+    assert SqpOptions().qp_solver(QRQP_MAX_HORIZON) == "qrqp"
+    assert SqpOptions().qp_solver(QRQP_MAX_HORIZON + 1) == "hpipm"
+    env = parallel_env()
+    policy = DistributedNMPC(env, horizon=10)
+    assert policy.robots[0].problem.sqp.qp_solver(10) == "hpipm"
+    assert policy.robots[0].problem is policy.robots[2].problem  # equal degree: one shared solver
+    with pytest.raises(ValueError, match="qpsol"):
+        DistributedNMPC(env, sqp=SqpOptions(qpsol="gurobi"))
+    layout = ParameterLayout(horizon=3, n_slots=2)
+    with pytest.raises(ValueError, match="s_nb needs 4x2"):
+        layout.pack(q=0, u_o=0.4, kappa_lin=np.zeros((3, 4)), s_own=np.zeros(4), mask=np.zeros(2),
+                    p_ij=np.zeros(2), s_nb=np.zeros(3))  # fmt: skip

@@ -149,6 +149,7 @@ class DistributedNMPC:
         self.network.deliver(now=k)
         requests = {r.index: self._request(r, z0[r.index], k) for r in live}  # 2a: measure, prepare
         solutions = self._solve({i: req[0] for i, req in requests.items()})  # 2b: solve (11)
+        self._record_costs(live, solutions, requests)
         actions, outgoing = {}, []
         for r in live:
             plan = self._accept(r, z0[r.index], k, solutions[r.index], *requests[r.index][1])
@@ -188,6 +189,24 @@ class DistributedNMPC:
         lam = r.plan.lam if r.plan is not None and r.plan.success and not r.plan.rescued else ()
         return (z0, params, guess_z, guess_u, compat, lam), (guess_z, guess_u)
 
+    def _record_costs(self, live: list[RobotState], solutions: dict[int, Solution | None],
+                      requests: dict[int, tuple]) -> None:  # fmt: skip
+        """Each robot's optimal cost ``J_i*`` (nan where its solve failed), batched per shared problem."""
+        groups: dict[int, list[RobotState]] = {}
+        for r in live:
+            sol = solutions[r.index]
+            if sol is not None and sol.success and sol.w is not None:
+                groups.setdefault(id(r.problem), []).append(r)
+            else:
+                r.costs.append(np.nan)
+                r.stage_costs.append(np.nan)
+        for members in groups.values():
+            J, L0 = members[0].problem.costs([solutions[r.index].w for r in members],
+                                             [requests[r.index][0][1] for r in members])  # fmt: skip
+            for r, j, l0 in zip(members, J, L0):
+                r.costs.append(float(j))
+                r.stage_costs.append(float(l0))
+
     def _solve(self, requests: dict[int, tuple]) -> dict[int, Solution | None]:
         """Every robot's solve, in worker processes if configured; ``None`` marks a solver exception."""
         if self._pool is not None:
@@ -207,8 +226,6 @@ class DistributedNMPC:
             sol = Solution(guess_z, guess_u, False, 0, 0.0, "exception")
         r.solve_ms.append(1e3 * sol.seconds)
         r.iterations.append(sol.iterations)
-        r.costs.append(sol.cost if sol.success else np.nan)
-        r.stage_costs.append(sol.stage_cost if sol.success else np.nan)
         r.rescues += sol.rescued
         if not sol.success:
             r.failures += 1

@@ -131,8 +131,7 @@ class Solution:
     lam: tuple = field(default=(), repr=False)  # multipliers for the next warm start
     tail: tuple | None = field(default=None, repr=False)  # terminal-controller step beyond node H
     rescued: bool = False  # the fast solver failed and IPOPT solved instead
-    cost: float = float("nan")  # J_i* of (11): eq. (10) integrated plus (12), unscaled, without the (15) penalty
-    stage_cost: float = float("nan")  # the first interval's share of it, dt * L_i (for Lemma 1)
+    w: np.ndarray | None = field(default=None, repr=False)  # the solver's decision vector, for costs()
 
 
 class LocalProblem:
@@ -280,6 +279,7 @@ class LocalProblem:
         # bounds prepared once: each solve only writes node 0 and the compatibility rows
         self._lbx, self._ubx = np.full(self.n_w, -np.inf), np.full(self.n_w, np.inf)
         self._zero_lam = (np.zeros(self.n_w), np.zeros(self.n_g))
+        self._cost_maps: dict[int, ca.Function] = {}
 
     @staticmethod
     def _options(max_iter: int, warm: bool = True) -> dict:
@@ -334,5 +334,16 @@ class LocalProblem:
         ok = converged and bool(np.all(np.isfinite(w)) and np.all(np.isfinite(lam[0])) and np.all(np.isfinite(lam[1])))
         z_next = np.asarray(out["g"]).ravel()[self._tail_rows]
         tail = (np.column_stack([z[:, -1], z_next]), terminal_control(z[:, -1], self.weights.K)[:, None])
-        cost, first = (float(v) for v in self.cost_function(out["x"], params))
-        return Solution(z, u, ok, iterations, seconds, status, lam, tail, rescued, cost, first)
+        return Solution(z, u, ok, iterations, seconds, status, lam, tail, rescued, w)
+
+    def costs(self, ws: list[np.ndarray], params: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """``J_i*`` of (11) and its first interval ``dt L_i`` for several solutions in one call.
+
+        One mapped CasADi call for all robots sharing this problem, not one call per robot: the
+        Python overhead of a call (~40 us) is larger than the evaluation itself.
+        """
+        n = len(ws)
+        if n not in self._cost_maps:
+            self._cost_maps[n] = self.cost_function.map(n)
+        J, L0 = self._cost_maps[n](np.column_stack(ws), np.column_stack(params))
+        return np.asarray(J).ravel(), np.asarray(L0).ravel()
