@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from apps.figures import animation, overview_figure, paper_figures
+from apps.figures import animation, lemma1_figure, overview_figure, paper_figures
 from apps.records import write_json, write_steps_csv
 from controllers.nmpc import DistributedNMPC, check_stability_conditions
 from formation_env.core.sim import compile_kernels
@@ -50,13 +50,20 @@ def run_experiment(scenario: str = "paper-triangle", horizon: int = 3, duration:
     summary = ep.summary(settle=settle)
     stats = policy.stats
     solve = np.concatenate([r.solve_ms for r in policy.robots])
+    lemma = policy.lemma1()
     summary.update(
         {
             "simulated_s": len(ep.reward) * env.config.dt,
             "wall_s": wall,
             "real_time_factor": len(ep.reward) * env.config.dt / wall,
+            # the share of the closed loop's wall time spent outside the solver calls
+            "outside_solvers": 1.0 - float(solve.sum()) / 1e3 / wall,
+            "solve_ms_mean": float(solve.mean()),
             "solve_ms_median": float(np.median(solve)),
             "solve_ms_p95": float(np.percentile(solve, 95)),
+            "solve_ms_p99": float(np.percentile(solve, 99)),
+            "solve_ms_max": float(solve.max()),
+            "converged": float(np.mean([s["converged"] for s in stats.values()])),
             "solver_failures": int(sum(s["failures"] for s in stats.values())),
             "solver_rescues": int(sum(s["rescues"] for s in stats.values())),
             "inner_robot_slowest": _inner_is_slowest(env, summary["mean_speed_per_robot"]),
@@ -65,6 +72,7 @@ def run_experiment(scenario: str = "paper-triangle", horizon: int = 3, duration:
     stability = check_stability_conditions(policy.weights, env.config.graph, env.config.dt, horizon)
     files = paper_figures(env.config, ep, out, SNAPSHOT_TIMES) if env.config.n_robots >= 2 else []
     files.append(overview_figure(env.config, ep, SNAPSHOT_TIMES, out / "overview.png"))
+    files.append(lemma1_figure(env.config, ep, policy.j_sigma, lemma["bound"], out / "fig7b_lemma1.png"))
     files.append(write_steps_csv(ep, out / "steps.csv"))
     if gif:
         files.append(animation(env.config, ep, out / "animation.gif"))
@@ -76,6 +84,10 @@ def run_experiment(scenario: str = "paper-triangle", horizon: int = 3, duration:
         "summary": summary,
         "per_robot": stats,
         "stability": {"holds": stability.holds, "delta_max_s": stability.delta_max, "inputs": stability.inputs},
+        # Lemma 1 along the loop; J_Sigma* is the true cost of (11), (10) integrated plus (12),
+        # without the solver's scaling and without the soft terminal-region penalty
+        "lemma1": {**lemma, "xi": policy.xi},
+        "j_sigma": [None if not np.isfinite(v) else float(v) for v in policy.j_sigma],
         "paper": PAPER,
         "config": dataclasses.asdict(env.config),
     }
@@ -100,8 +112,10 @@ def _print_summary(record: dict[str, Any], settle: float) -> None:
     print(f"{'':38s} {'this run':>12s} {'paper':>10s}")
     formed = "never" if s["formation_time_s"] is None else f"{s['formation_time_s']:.2f} s"
     print(f"{'formation reached (errors < 0.05 m)':38s} {formed:>12s} {'~8.4 s':>10s}")
-    print(f"{'update time per robot (median)':38s} {s['solve_ms_median']:9.2f} ms {'~120 ms':>10s}")
-    print(f"{'update time per robot (p95)':38s} {s['solve_ms_p95']:9.2f} ms")
+    print(f"{'update time per robot (mean)':38s} {s['solve_ms_mean']:9.2f} ms {'~120 ms':>10s}")
+    print(f"{'update time per robot (median)':38s} {s['solve_ms_median']:9.2f} ms")
+    print(f"{'update time per robot (p99 / max)':38s} {s['solve_ms_p99']:9.2f} ms {s['solve_ms_max']:7.2f} ms")
+    print(f"{'time outside the solvers':38s} {100 * s['outside_solvers']:9.1f} %")
     print(f"after {settle:g} s: {'RMS':>26s} {'max':>10s}")
     for name in ("formation_error", "cross_track_error", "heading_error", "speed_error"):
         print(f"  {name:30s} {s[name + '_rms']:10.4f} {s[name + '_max']:10.4f}")
@@ -110,3 +124,7 @@ def _print_summary(record: dict[str, Any], settle: float) -> None:
         f"solves the fast solver left to IPOPT: {s['solver_rescues']}; "
         f"failures (fell back to the shifted plan): {s['solver_failures']}"
     )
+    lem = record["lemma1"]
+    print(f"Lemma 1: J_Sigma* rose in {lem['rises']} of {lem['updates_checked']} updates, beyond delta^2 xi = "
+          f"{lem['bound']:.3g} in {lem['violations']} (largest rise {lem['max_rise']:.3g}; beyond the sharper "
+          f"-dt sum L_i + delta^2 xi in {lem['violations_sharp']})")  # fmt: skip

@@ -109,6 +109,31 @@ def paper_figures(config: FormationConfig, ep: Episode, out: Path, times: Sequen
     return files
 
 
+def lemma1_figure(config: FormationConfig, ep: Episode, j_sigma: np.ndarray, bound: float, path: Path) -> Path:
+    """Beside Fig. 7: the formation errors, ``J_Sigma*`` of eq. (16) per update, and its rise per
+    update against Lemma 1's ``delta^2 xi``."""
+    fig = _figure(figsize=(11, 3.6), dpi=110, layout="constrained")
+    ax_e, ax_j, ax_d = fig.subplots(1, 3)
+    t = ep.time
+    p = config.resolved_path
+    for i, j, pij in config.edges:
+        ax_e.plot(t, p.wrap_difference(ep.s[:, i] - ep.s[:, j] + pij), label=f"e_{i + 1}{j + 1}")
+    ax_e.axhline(0.0, color="0.5", lw=0.6)
+    ax_e.set(xlabel="t [s]", ylabel="[m]", title="formation errors (Fig. 7)")
+    ax_e.legend(fontsize=7)
+    tk = np.arange(len(j_sigma)) * config.dt
+    ax_j.semilogy(tk, j_sigma)
+    ax_j.set(xlabel="t_k [s]", title="J_Sigma* (eq. (16))")
+    rise = np.diff(j_sigma)
+    ax_d.plot(tk[1:], rise, ".", ms=3, label="J_Sigma*(t_k+1) - J_Sigma*(t_k)")
+    ax_d.axhline(bound, color="r", lw=0.8, label="delta^2 xi (Lemma 1)")
+    ax_d.set_yscale("symlog", linthresh=1e-8)
+    ax_d.set(xlabel="t_k [s]", title="rise per update")
+    ax_d.legend(fontsize=7)
+    fig.savefig(path)
+    return path
+
+
 def animation(config: FormationConfig, ep: Episode, path: Path, every: int = 2, fps: int = 12) -> Path:
     """A GIF of the run (every ``every``-th step), drawn off-screen."""
     from matplotlib.animation import FuncAnimation, PillowWriter
