@@ -4,7 +4,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from controllers import DistributedNMPC, check_stability_conditions
+from controllers import DistributedNMPC, Weights, check_stability_conditions
 from controllers.nmpc.model import Discretisation, rates
 from controllers.nmpc.network import Message, Network, align
 from formation_env import parallel_env
@@ -247,3 +247,12 @@ def test_sqp_options_pick_the_qp_solver_by_horizon_and_refuse_unknown_ones():
     with pytest.raises(ValueError, match="s_nb needs 4x2"):
         layout.pack(q=0, u_o=0.4, kappa_lin=np.zeros((3, 4)), s_own=np.zeros(4), mask=np.zeros(2),
                     p_ij=np.zeros(2), s_nb=np.zeros(3))  # fmt: skip
+
+
+def test_the_stage_cost_weights_come_from_the_env_unless_overridden():
+    env = parallel_env(state_weights=(0.1, 0.1, 1e-3, 1e-3, 0.1), formation_weight=0.2)
+    w = DistributedNMPC(env).weights
+    assert w.Q == env.config.state_weights and w.R == env.config.input_weights and w.W == 0.2
+    assert DistributedNMPC(env, weights=Weights(W=0.05)).weights.W == 0.05
+    paper = DistributedNMPC(parallel_env()).weights
+    assert paper.Q == (0.05, 0.05, 1e-4, 1e-4, 0.05) and paper.R == (1e-5, 1e-5, 1e-5, 5e-6) and paper.W == 0.05

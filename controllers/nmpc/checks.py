@@ -27,7 +27,7 @@ SOLVER_NAMES = ("auto", "gauss-newton", "ipopt")
 def check_weights(w: Any) -> None:
     """Validate and normalise a frozen :class:`~controllers.nmpc.problem.Weights` in place.
 
-    Ranges: ``Q`` (5) and ``P`` (5) in ``[0, 1e6]``; ``R`` (4) in ``(0, 1e6]`` (positive definite, as
+    Ranges: ``Q`` (5) and ``P`` (5) in ``[0, 1e6]``; ``R`` (4) in ``(0, 1e6]`` (``Q``, ``R``, ``W`` may be ``None``: the env's) (positive definite, as
     in the paper, so every problem is strictly convex in the inputs); ``K`` (4) in ``(0, 1e3]`` (the
     terminal controller ``u = -K x_e`` must be stabilising); ``W`` and ``terminal_region_weight``
     in ``[0, 1e6]``; ``kappa`` in ``(0, 1e6]``.
@@ -36,11 +36,14 @@ def check_weights(w: Any) -> None:
     def put(name: str, value: Any) -> None:
         object.__setattr__(w, name, value)
 
-    put("Q", real_sequence("Q", w.Q, 5, 0.0, MAX_WEIGHT))
-    put("R", real_sequence("R", w.R, 4, 0.0, MAX_WEIGHT, open="lo"))
+    if w.Q is not None:  # None: the env's state_weights (Weights.resolve)
+        put("Q", real_sequence("Q", w.Q, 5, 0.0, MAX_WEIGHT))
+    if w.R is not None:
+        put("R", real_sequence("R", w.R, 4, 0.0, MAX_WEIGHT, open="lo"))
     put("P", real_sequence("P", w.P, 5, 0.0, MAX_WEIGHT))
     put("K", real_sequence("K", w.K, 4, 0.0, MAX_GAIN, open="lo"))
-    put("W", real("W", w.W, 0.0, MAX_WEIGHT))
+    if w.W is not None:
+        put("W", real("W", w.W, 0.0, MAX_WEIGHT))
     put("kappa", real("kappa", w.kappa, 0.0, MAX_WEIGHT, open="lo"))
     put("terminal_region_weight", real("terminal_region_weight", w.terminal_region_weight, 0.0, MAX_WEIGHT))
 

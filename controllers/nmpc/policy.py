@@ -22,7 +22,8 @@ from controllers.nmpc.network import Message, Network, align
 from controllers.nmpc.problem import LocalProblem, Solution, SqpOptions, Weights
 from controllers.nmpc.stability import check_stability_conditions
 from controllers.nmpc.workers import SolverPool
-from formation_env.core.kinematics import WheelGeometry, wrap_angle
+from formation_env.core.kinematics import WheelGeometry, offset_point, twist_between
+from formation_env.core.layout import ERROR_STATE, PROGRESS
 
 SOLVER_NAMES = ("auto", "gauss-newton", "ipopt")
 
@@ -80,7 +81,7 @@ class DistributedNMPC:
         solver = "gauss-newton" if solver == "auto" else solver
         self.solver = solver
         self.config, self.path = cfg, cfg.resolved_path
-        self.weights = weights or Weights()
+        self.weights = (weights or Weights()).resolve(cfg)  # Q, R, W: the env's stage cost unless overridden
         self.horizon, self.dt = horizon, cfg.dt
         graph = cfg.graph
         self.network = network or Network(graph.neighbours)
@@ -169,7 +170,7 @@ class DistributedNMPC:
     def _measure(self, obs: np.ndarray) -> np.ndarray:
         """State ``(x_e, y_e, phi_e, theta_e, eta, s)`` from the robot's own observation."""
         o = np.asarray(obs, dtype=np.float64)
-        return np.array([o[0], o[1], o[2], o[3], o[4], o[7] * self.path.length])
+        return np.concatenate([o[ERROR_STATE], [o[PROGRESS] * self.path.length]])
 
     def _request(self, r: RobotState, z0: np.ndarray, k: int) -> tuple[tuple, tuple[np.ndarray, np.ndarray]]:
         """Arguments of robot ``r``'s solve (from its measurement and messages), and its warm start."""
@@ -293,8 +294,8 @@ class DistributedNMPC:
     def _pose(self, z: np.ndarray, q: float) -> np.ndarray:
         """World pose of a robot in error state ``z`` (its own localisation on the known path)."""
         x_p, y_p, th_p, _ = self.path.evaluate(z[5])
+        x_r, y_r = offset_point(x_p, y_p, th_p, q)  # eq. (1)
         c, s = np.cos(th_p), np.sin(th_p)
-        x_r, y_r = x_p - q * s, y_p + q * c  # eq. (1)
         return np.array([x_r + c * z[0] - s * z[1], y_r + s * z[0] + c * z[1], th_p + z[3]])
 
     def _action(self, r: RobotState, plan: Solution) -> np.ndarray:
@@ -305,12 +306,7 @@ class DistributedNMPC:
         of :func:`formation_env.core.kinematics.advance_pose`) lands the robot on the plan.
         """
         p0, p1 = self._pose(plan.z[:, 0], r.q), self._pose(plan.z[:, 1], r.q)
-        dth = wrap_angle(p1[2] - p0[2])
-        half = 0.5 * dth
-        shrink = np.sin(half) / half if abs(half) > 1e-9 else 1.0
-        c, s = np.cos(p0[2] + half), np.sin(p0[2] + half)
-        dx, dy = (p1[:2] - p0[:2]) / (shrink * self.dt)
-        twist = np.array([c * dx + s * dy, -s * dx + c * dy, dth / self.dt])
+        twist = np.array(twist_between(*p0, *p1, self.dt))
         wheels = self.geometry.wheels_from_twist(twist)
         if np.max(np.abs(wheels)) > self.config.wheel_speed_limit:
             r.saturations += 1

@@ -16,7 +16,8 @@ the robot's offset and speed, the linearised curvature at each node, its own ass
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -30,22 +31,37 @@ QP_SOLVERS = ("qrqp", "hpipm", "osqp", "daqp")  # convex QP solvers of CasADi 3.
 
 @dataclass(frozen=True)
 class Weights:
-    """The paper's Sec. IV parameters (weights of eq. (10), (12), gains K of Sec. III-A).
+    """The NMPC's weights of eq. (10) and (12), the gains K of Sec. III-A and its constants.
+
+    ``Q``, ``R`` and ``W`` are the stage cost of eq. (10), which is also the env's reward: left at
+    ``None`` they are read from the env's config (``state_weights``, ``input_weights``,
+    ``formation_weight``) by :meth:`resolve`, so that the controller minimises the cost the env
+    charges; give them to override. ``P``, ``K``, ``kappa`` and the terminal region's weight are
+    the NMPC's own (the paper's Sec. IV values).
 
     Checked at construction (:func:`controllers.nmpc.checks.check_weights`): finite, ``Q``, ``P``,
     ``W``, ``terminal_region_weight`` >= 0, ``R``, ``K``, ``kappa`` > 0, each at most 1e6 (``K`` 1e3).
     """
 
-    Q: tuple[float, ...] = (0.05, 0.05, 1e-4, 1e-4, 0.05)
-    R: tuple[float, ...] = (1e-5, 1e-5, 1e-5, 5e-6)
-    P: tuple[float, ...] = (0.12, 0.12, 0.02, 0.02, 0.12)
-    K: tuple[float, ...] = (0.5, 0.5, 0.5, 0.5)
-    W: float = 0.05
+    Q: tuple[float, ...] | None = None  # diag Q of eq. (10); None: the env's state_weights
+    R: tuple[float, ...] | None = None  # diag R of eq. (10); None: the env's input_weights
+    P: tuple[float, ...] = (0.12, 0.12, 0.02, 0.02, 0.12)  # diag P of the terminal penalty (12)
+    K: tuple[float, ...] = (0.5, 0.5, 0.5, 0.5)  # terminal controller u^L = -K (x_e, phi_e, theta_e, eta)
+    W: float | None = None  # W of eq. (10); None: the env's formation_weight
     kappa: float = 10.0  # compatibility constant: |s - s_hat| <= dt^2 kappa
     terminal_region_weight: float = 100.0  # rho_T of the soft terminal region (15)
 
     def __post_init__(self) -> None:
         check_weights(self)  # ranges in controllers/nmpc/checks.py; sequences become tuples of floats
+
+    def resolve(self, config: Any) -> Weights:
+        """These weights with ``Q``, ``R``, ``W`` left at ``None`` read from the env's ``config``."""
+        return replace(
+            self,
+            Q=config.state_weights if self.Q is None else self.Q,
+            R=config.input_weights if self.R is None else self.R,
+            W=config.formation_weight if self.W is None else self.W,
+        )
 
 
 QRQP_MAX_HORIZON = 5  # qpsol="auto": CasADi's qrqp up to this horizon, HPIPM beyond (bench_nmpc.py)

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from controllers.nmpc.problem import Weights
+from formation_env.core.config import FormationConfig
 from formation_env.core.formation import FormationGraph
 
 PAPER_GRAPH = FormationGraph(3, ((0, 1, -0.4), (1, 2, -0.4)))
@@ -83,7 +84,7 @@ def check_stability_conditions(
         lipschitz: Lipschitz constant K >= 1 of Assumption 3(b).
         u_max: bound on the stacked input norm.
     """
-    w = weights or Weights()
+    w = (weights or Weights()).resolve(FormationConfig())  # Q, R, W left open: the paper's, the env's defaults
     graph = graph or PAPER_GRAPH
     if not 0.0 < r < rho_max:
         raise ValueError(f"r: expected 0 < r < rho_max = {rho_max}, got {r}")
