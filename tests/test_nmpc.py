@@ -136,8 +136,16 @@ def test_solver_failures_fall_back_and_never_raise(monkeypatch):
         raise RuntimeError("solver exploded")
 
     for r in policy.robots:
+        monkeypatch.setattr(r.problem, "fast", broken)  # the SQP raises: IPOPT rescues every update
+    obs, _ = env.reset(seed=0)
+    policy.reset(seed=0)
+    while env.agents:
+        obs, *_ = env.step(policy.act(obs))
+    assert all(s["failures"] == 0 and s["rescues"] == 20 for s in policy.stats.values())
+    for r in policy.robots:  # every solver raises: the shifted plan (or terminal controller) drives
+        monkeypatch.setattr(r.problem, "rescue", broken)
         monkeypatch.setattr(r.problem, "solver", broken)
-        monkeypatch.setattr(r.problem, "fast", broken)
+    policy.clear_stats()
     obs, _ = env.reset(seed=0)
     policy.reset(seed=0)
     while env.agents:
@@ -256,3 +264,26 @@ def test_the_stage_cost_weights_come_from_the_env_unless_overridden():
     assert DistributedNMPC(env, weights=Weights(W=0.05)).weights.W == 0.05
     paper = DistributedNMPC(parallel_env()).weights
     assert paper.Q == (0.05, 0.05, 1e-4, 1e-4, 0.05) and paper.R == (1e-5, 1e-5, 1e-5, 5e-6) and paper.W == 0.05
+
+
+def test_the_cost_returned_with_a_solution_is_the_true_cost_at_it():
+    env = parallel_env(max_steps=5)
+    policy = DistributedNMPC(env)
+    obs, _ = env.reset(seed=0)
+    policy.reset(seed=0)
+    captured = []
+    for problem in {id(r.problem): r.problem for r in policy.robots}.values():  # robots of equal degree share one
+        solve = problem.solve
+
+        def spy(*args, _solve=solve, _problem=problem):
+            sol = _solve(*args)
+            captured.append((_problem, args[1], sol))
+            return sol
+
+        problem.solve = spy
+    policy.act(obs)
+    assert len(captured) == 3
+    for problem, params, sol in captured:
+        J, L0 = (float(v) for v in problem.cost_function(sol.w, params))
+        assert sol.success and sol.cost == pytest.approx(J, rel=1e-12) and sol.stage_cost == pytest.approx(L0, rel=1e-12)
+        assert 0 < sol.stage_cost < sol.cost

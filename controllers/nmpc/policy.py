@@ -193,21 +193,12 @@ class DistributedNMPC:
 
     def _record_costs(self, live: list[RobotState], solutions: dict[int, Solution | None],
                       requests: dict[int, tuple]) -> None:  # fmt: skip
-        """Each robot's optimal cost ``J_i*`` (nan where its solve failed), batched per shared problem."""
-        groups: dict[int, list[RobotState]] = {}
+        """Each robot's optimal cost ``J_i*`` and its first interval (nan where its solve failed)."""
         for r in live:
             sol = solutions[r.index]
-            if sol is not None and sol.success and sol.w is not None:
-                groups.setdefault(id(r.problem), []).append(r)
-            else:
-                r.costs.append(np.nan)
-                r.stage_costs.append(np.nan)
-        for members in groups.values():
-            J, L0 = members[0].problem.costs([solutions[r.index].w for r in members],
-                                             [requests[r.index][0][1] for r in members])  # fmt: skip
-            for r, j, l0 in zip(members, J, L0):
-                r.costs.append(float(j))
-                r.stage_costs.append(float(l0))
+            ok = sol is not None and sol.success
+            r.costs.append(sol.cost if ok else np.nan)
+            r.stage_costs.append(sol.stage_cost if ok else np.nan)
 
     def _solve(self, requests: dict[int, tuple]) -> dict[int, Solution | None]:
         """Every robot's solve, in worker processes if configured; ``None`` marks a solver exception."""

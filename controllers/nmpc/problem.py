@@ -155,7 +155,9 @@ class Solution:
     lam: tuple = field(default=(), repr=False)  # multipliers for the next warm start
     tail: tuple | None = field(default=None, repr=False)  # terminal-controller step beyond node H
     rescued: bool = False  # the fast solver failed and IPOPT solved instead
-    w: np.ndarray | None = field(default=None, repr=False)  # the solver's decision vector, for costs()
+    w: np.ndarray | None = field(default=None, repr=False)  # the solver's decision vector
+    cost: float = float("nan")  # J_i* of (11) at the solution: eq. (10) integrated plus (12), unscaled
+    stage_cost: float = float("nan")  # its first interval, dt L_i (Lemma 1)
 
 
 class LocalProblem:
@@ -257,6 +259,14 @@ class LocalProblem:
         cost += 0.5 * ca.bilin(Pm, zN[:5], zN[:5])  # eq. (12)
         res.append(np.sqrt(0.5 * np.asarray(weights.P)) * zN[:5])
         true_cost = cost  # J_i of (11), what Lemma 1 and Theorem 1 speak about
+        # J_i and its first interval, also as free rows of g: the solver returns them evaluated at
+        # its solution, which saves a CasADi call (~40 us of Python overhead) per robot and update.
+        # Not for HPIPM: a row that spans every stage breaks the block structure it needs
+        n_cost_rows = 0 if stagewise else 2
+        if n_cost_rows:
+            g.append(ca.vertcat(true_cost, first_stage))
+            lbg.append(np.full(2, -np.inf))
+            ubg.append(np.full(2, np.inf))
         kapN = curvature(zN[5], KL[:, H])
         n_nb = ca.fmax(ca.sum1(mask), 1.0)
         s_c = ca.sum1(mask * (S_nb[H, :].T - p_ij)) / n_nb  # where the neighbours' plans put robot i
@@ -271,7 +281,8 @@ class LocalProblem:
         self.n_w, self.n_p, self.n_g = w.numel(), p.numel(), g.numel()
         self._lbg, self._ubg = np.concatenate(lbg), np.concatenate(ubg)
         self._compat = np.array(compat_rows)
-        self._tail_rows = slice(self.n_g - NX, self.n_g)
+        self._tail_rows = slice(self.n_g - NX - n_cost_rows, self.n_g - n_cost_rows)
+        self._cost_rows = slice(self.n_g - 2, self.n_g) if n_cost_rows else None
         nlp = {"x": w, "p": p, "f": cost, "g": g}
         # the true cost and its first interval, evaluated once per update on the solution
         self.cost_function = ca.Function("true_cost", [w, p], [true_cost, first_stage], ["x", "p"], ["J", "L_0"])
@@ -303,7 +314,6 @@ class LocalProblem:
         # bounds prepared once: each solve only writes node 0 and the compatibility rows
         self._lbx, self._ubx = np.full(self.n_w, -np.inf), np.full(self.n_w, np.inf)
         self._zero_lam = (np.zeros(self.n_w), np.zeros(self.n_g))
-        self._cost_maps: dict[int, ca.Function] = {}
 
     @staticmethod
     def _options(max_iter: int, warm: bool = True) -> dict:
@@ -339,8 +349,15 @@ class LocalProblem:
         start = time.perf_counter()
         iterations, status, rescued = 0, "", False
         chain = (self.solver,) if self.fast is None else (self.fast, self.rescue)
+        out, stats = None, {}
         for solver in chain:
-            out = solver(x0=w0, p=params, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, lam_x0=lam_x, lam_g0=lam_g)
+            try:
+                out = solver(x0=w0, p=params, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, lam_x0=lam_x, lam_g0=lam_g)
+            except Exception:  # a CasADi error inside the SQP: IPOPT still gets its turn
+                if solver is chain[-1]:
+                    raise
+                rescued, lam_x, lam_g = True, *self._zero_lam
+                continue
             stats = solver.stats()
             iterations += int(stats.get("iter_count", 0))
             status = str(stats.get("return_status", ""))
@@ -356,18 +373,11 @@ class LocalProblem:
         converged = bool(stats.get("success", False))
         lam = (np.asarray(out["lam_x"]).ravel(), np.asarray(out["lam_g"]).ravel())
         ok = converged and bool(np.all(np.isfinite(w)) and np.all(np.isfinite(lam[0])) and np.all(np.isfinite(lam[1])))
-        z_next = np.asarray(out["g"]).ravel()[self._tail_rows]
+        g_out = np.asarray(out["g"]).ravel()
+        z_next = g_out[self._tail_rows]
         tail = (np.column_stack([z[:, -1], z_next]), terminal_control(z[:, -1], self.weights.K)[:, None])
-        return Solution(z, u, ok, iterations, seconds, status, lam, tail, rescued, w)
-
-    def costs(self, ws: list[np.ndarray], params: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        """``J_i*`` of (11) and its first interval ``dt L_i`` for several solutions in one call.
-
-        One mapped CasADi call for all robots sharing this problem, not one call per robot: the
-        Python overhead of a call (~40 us) is larger than the evaluation itself.
-        """
-        n = len(ws)
-        if n not in self._cost_maps:
-            self._cost_maps[n] = self.cost_function.map(n)
-        J, L0 = self._cost_maps[n](np.column_stack(ws), np.column_stack(params))
-        return np.asarray(J).ravel(), np.asarray(L0).ravel()
+        if self._cost_rows is not None:
+            cost, stage_cost = g_out[self._cost_rows]
+        else:
+            cost, stage_cost = (float(v) for v in self.cost_function(w, params))
+        return Solution(z, u, ok, iterations, seconds, status, lam, tail, rescued, w, float(cost), float(stage_cost))
