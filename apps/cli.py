@@ -1,4 +1,9 @@
-"""Command line: ``formation-env experiment`` (the paper's), ``demo``, ``train``, ``bench``, ``stability``."""
+"""Command line: ``formation-env experiment`` (the paper's), ``demo``, ``train``, ``bench``, ``stability``.
+
+Every option is checked before any work (argparse errors naming the option, exit code 2); an
+output folder is written whole or not at all; Ctrl-C exits with code 130 (``bench`` first writes
+the episodes finished, marked partial).
+"""
 
 from __future__ import annotations
 
@@ -6,6 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from apps import options as opt
 from formation_env.rollout import SETTLE_TIME
 from formation_env.scenarios import SCENARIOS
 
@@ -32,22 +38,77 @@ def _stability(args: argparse.Namespace) -> int:
     return 0
 
 
-def _train(args: argparse.Namespace) -> int:
-    from apps.train import TrainArgs, parse_overrides, train
+def _train_args(args: argparse.Namespace) -> object:
+    from apps.train import TrainArgs
 
-    train(TrainArgs(algo=args.algo, scenario=args.scenario, seed=args.seed, out=Path(args.out),
-                    config=Path(args.config) if args.config else None, overrides=parse_overrides(args.set),
-                    progress=not args.no_progress, export=Path(args.export) if args.export else None))  # fmt: skip
+    return TrainArgs(algo=args.algo, scenario=args.scenario, seed=args.seed, out=Path(args.out),
+                     config=Path(args.config) if args.config else None, overrides=dict(args.set),
+                     progress=not args.no_progress, export=Path(args.export) if args.export else None)  # fmt: skip
+
+
+def _train(args: argparse.Namespace) -> int:
+    from apps.train import train
+
+    train(_train_args(args))
     return 0
+
+
+def _bench_args(args: argparse.Namespace) -> object:
+    from apps.compare import BenchArgs
+
+    return BenchArgs(policies=args.policies or [], scenarios=args.scenarios, seeds=args.seeds, duration=args.duration,
+                     settle=args.settle, workers=args.workers, ray_address=args.ray_address, out=Path(args.out),
+                     quick=args.quick)  # fmt: skip
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from apps.compare import BenchArgs, bench
+    from apps.compare import bench
 
-    bench(BenchArgs(policies=args.policies or [], scenarios=args.scenarios or ["paper-triangle", "circle-square"],
-                    seeds=args.seeds, duration=args.duration, settle=args.settle, workers=args.workers,
-                    ray_address=args.ray_address, out=Path(args.out), quick=args.quick))  # fmt: skip
+    bench(_bench_args(args))
     return 0
+
+
+def _check(args: argparse.Namespace) -> None:
+    """Checks across options, before any work; ValueError naming the option."""
+    if args.command in ("experiment", "demo"):
+        if args.command == "experiment":
+            duration = args.duration
+        else:
+            from formation_env import make_config
+
+            cfg = make_config(args.scenario)
+            duration = (args.steps or cfg.max_steps) * cfg.dt
+        if args.settle is None:  # the default, or half of a shorter episode
+            args.settle = min(SETTLE_TIME, duration / 2)
+        if not args.settle < duration:
+            raise ValueError(f"--settle: expected less than the episode's {duration:g} s, got {args.settle:g}")
+    elif args.command == "bench":
+        from apps.compare import check_policies
+
+        try:
+            resolved = _bench_args(args).resolved()
+        except ValueError as exc:
+            raise ValueError(f"--{str(exc).replace('_', '-')}") from None
+        try:
+            check_policies(resolved)
+        except ValueError as exc:
+            raise ValueError(f"--policies: {str(exc).removeprefix('policies: ')}") from None
+    elif args.command == "train":
+        from apps.records import check_output_folder
+        from apps.train import load_config
+
+        train_args = _train_args(args)
+        try:
+            load_config(train_args)
+        except ValueError as exc:
+            msg = str(exc)
+            raise ValueError(msg if msg.startswith("--set") else f"--config: {msg.removeprefix('config: ')}") from None
+        check_output_folder(Path(args.out) / train_args.run_name())
+        if args.export:
+            check_output_folder(Path(args.export) / f"{args.algo}-{args.scenario}")
+
+
+SETTLE_HELP = f"[s] errors are summarised after this time (default: {SETTLE_TIME:g}, or half a shorter episode)"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -55,46 +116,47 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="run one episode with the feedback policy; print metrics, write figures")
     demo.add_argument("--scenario", default="paper-triangle", choices=sorted(SCENARIOS))
-    demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--steps", type=int, default=None, help="episode length (default: the scenario's max_steps)")
-    demo.add_argument("--settle", type=float, default=SETTLE_TIME, help="[s] errors are summarised after this time")
-    demo.add_argument("--out", default="runs/demo", help="output folder")
-    demo.set_defaults(func=_demo)
+    demo.add_argument("--seed", type=opt.nonneg_int, default=0)
+    demo.add_argument("--steps", type=opt.positive_int, default=None, help="episode length (default: the scenario's max_steps)")
+    demo.add_argument("--settle", type=opt.finite_nonneg_float, default=None, help=SETTLE_HELP)
+    demo.add_argument("--out", type=opt.output_folder, default="runs/demo", help="output folder (replaced whole)")
+    demo.set_defaults(func=_demo, parser=demo)
 
     exp = sub.add_parser("experiment", help="the paper's experiment with the distributed NMPC: metrics, Fig. 5-8, GIF")
     exp.add_argument("--scenario", default="paper-triangle", choices=sorted(SCENARIOS))
-    exp.add_argument("--horizon", type=int, default=3, help="prediction horizon in control periods (paper: 3)")
-    exp.add_argument("--duration", type=float, default=30.0, help="[s] simulated time")
+    exp.add_argument("--horizon", type=opt.positive_int, default=3, help="prediction horizon in control periods (paper: 3)")
+    exp.add_argument("--duration", type=opt.positive_float, default=30.0, help="[s] simulated time")
     exp.add_argument(
         "--solver",
         default="auto",
         choices=["auto", "gauss-newton", "ipopt"],
         help="auto: Gauss-Newton SQP for horizons up to 5, IPOPT beyond",
     )
-    exp.add_argument("--seed", type=int, default=0)
-    exp.add_argument("--settle", type=float, default=SETTLE_TIME, help="[s] errors are summarised after this time")
-    exp.add_argument("--out", default="runs/experiment", help="output folder")
+    exp.add_argument("--seed", type=opt.nonneg_int, default=0)
+    exp.add_argument("--settle", type=opt.finite_nonneg_float, default=None, help=SETTLE_HELP)
+    exp.add_argument("--out", type=opt.output_folder, default="runs/experiment", help="output folder (replaced whole)")
     exp.add_argument("--no-animation", action="store_true", help="skip the GIF (faster)")
-    exp.set_defaults(func=_experiment)
+    exp.set_defaults(func=_experiment, parser=exp)
 
     tr = sub.add_parser("train", help="train an RL or imitation baseline (needs the rl extra)")
     tr.add_argument("--algo", required=True, choices=["ppo", "sac", "ppo-central", "bc", "dagger"])
     tr.add_argument("--scenario", default="paper-triangle", choices=sorted(SCENARIOS))
-    tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument("--config", default=None, help="YAML config (default: apps/configs/<algo>.yaml)")
+    tr.add_argument("--seed", type=opt.nonneg_int, default=0)
+    tr.add_argument("--config", type=opt.yaml_file, default=None, help="YAML config (default: apps/configs/<algo>.yaml)")
     tr.add_argument(
         "--set",
+        type=opt.key_value,
         action="append",
         default=[],
         metavar="KEY=VALUE",
         help="override a config entry, e.g. --set total_timesteps=5000 --set hyperparams.n_steps=64",
     )
-    tr.add_argument("--out", default="runs/train", help="parent of the run folder")
+    tr.add_argument("--out", type=opt.parent_folder, default="runs/train", help="parent of the run folder")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
     tr.add_argument(
-        "--export", default=None, help="copy the trained model to <EXPORT>/<algo>-<scenario>/ (e.g. models)"
+        "--export", type=opt.parent_folder, default=None, help="copy the trained model to <EXPORT>/<algo>-<scenario>/ (e.g. models)"
     )
-    tr.set_defaults(func=_train)
+    tr.set_defaults(func=_train, parser=tr)
 
     be = sub.add_parser("bench", help="NMPC, feedback, random and learned policies on the same episodes")
     be.add_argument(
@@ -106,31 +168,44 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument(
         "--scenarios", nargs="+", default=None, choices=sorted(SCENARIOS), help="default: paper-triangle circle-square"
     )
-    be.add_argument("--seeds", type=int, default=5)
-    be.add_argument("--duration", type=float, default=30.0, help="[s] per episode")
-    be.add_argument("--settle", type=float, default=SETTLE_TIME, help="[s] errors are summarised after this time")
-    be.add_argument("--workers", type=int, default=0, help="worker processes (0: one per core)")
+    be.add_argument("--seeds", type=opt.positive_int, default=None, help="episodes per policy and scenario (default: 5)")
+    be.add_argument("--duration", type=opt.positive_float, default=None, help="[s] per episode (default: 30)")
+    be.add_argument("--settle", type=opt.finite_nonneg_float, default=None, help=SETTLE_HELP)
+    be.add_argument("--workers", type=opt.nonneg_int, default=0, help="worker processes (0: one per core, 1: in this process)")
     be.add_argument("--ray-address", default=None, help="run on this Ray cluster ('local' starts one here)")
-    be.add_argument("--out", default="runs/bench")
-    be.add_argument("--quick", action="store_true", help="2 seeds, 8 s episodes, paper scenario: about a minute")
-    be.set_defaults(func=_bench)
+    be.add_argument("--out", type=opt.output_folder, default="runs/bench", help="output folder (replaced whole)")
+    be.add_argument("--quick", action="store_true",
+                    help="defaults of 2 seeds, 8 s episodes (settle 4 s), paper scenario: about a minute")  # fmt: skip
+    be.set_defaults(func=_bench, parser=be)
 
     stab = sub.add_parser("stability", help="evaluate the paper's stability conditions (14), Assumption 4, eq. (20)")
-    stab.add_argument("--r", type=float, default=0.5)
-    stab.add_argument("--rho-max", type=float, default=1.0)
-    stab.add_argument("--lipschitz", type=float, default=1.0)
-    stab.add_argument("--u-max", type=float, default=3.8)
-    stab.set_defaults(func=_stability)
+    stab.add_argument("--r", type=opt.positive_float, default=0.5)
+    stab.add_argument("--rho-max", type=opt.positive_float, default=1.0)
+    stab.add_argument("--lipschitz", type=opt.positive_float, default=1.0)
+    stab.add_argument("--u-max", type=opt.positive_float, default=3.8)
+    stab.set_defaults(func=_stability, parser=stab)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    """Run the command line; returns the exit code (2: bad input, 130: interrupted)."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        try:
+            _check(args)
+        except ValueError as exc:
+            args.parser.error(str(exc))  # the subcommand's usage and one error line
+    except SystemExit as exc:  # argparse: usage and one error line
+        return int(exc.code or 0)
     try:
         return args.func(args)
     except ValueError as exc:  # configuration errors: one readable line, no traceback
         print(f"formation-env: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("formation-env: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

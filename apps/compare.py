@@ -4,13 +4,22 @@ Every (policy, scenario, seed) episode starts from ``env.reset(seed=seed)``, so 
 the same initial conditions. Episodes run in parallel worker processes (one thread each), or on a
 Ray cluster given its address. Results: one row per episode (``episodes.csv``), means with 95%
 confidence intervals over seeds (``summary.csv``, ``summary.md``, ``summary.json``) and bar plots.
+
+Model folders are checked whole before any episode runs. Ctrl-C stops the run within about a
+second (pending episodes cancelled, workers terminated); the episodes finished so far are
+written, marked partial, and the ``KeyboardInterrupt`` is raised again. The output folder is
+written whole (``apps.records.output_folder``).
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import json
+import math
 import os
+import signal
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -18,7 +27,9 @@ from typing import Any
 
 import numpy as np
 
+from apps.records import check_output_folder, output_folder, write_text
 from formation_env.rollout import SETTLE_TIME
+from formation_env.scenarios import SCENARIOS
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 BUILTIN = ("nmpc", "nmpc-ipopt", "feedback", "random")  # nmpc: solver="auto" (Gauss-Newton SQP at H = 3)
@@ -26,24 +37,50 @@ METRICS = ("return", "formation_error_rms", "formation_error_max", "cross_track_
            "wheel_saturation", "success", "act_ms")  # fmt: skip
 
 
+DEFAULTS = {"scenarios": ["paper-triangle", "circle-square"], "seeds": 5, "duration": 30.0, "settle": SETTLE_TIME}
+QUICK = {"scenarios": ["paper-triangle"], "seeds": 2, "duration": 8.0, "settle": 4.0}
+
+
 @dataclass
 class BenchArgs:
+    """Options of the benchmark; ``None`` takes the default (``QUICK``'s with ``quick``)."""
+
     policies: list[str] = field(default_factory=list)  # default: BUILTIN + every folder in models/
-    scenarios: list[str] = field(default_factory=lambda: ["paper-triangle", "circle-square"])
-    seeds: int = 5
-    duration: float = 30.0  # [s] per episode
-    settle: float = SETTLE_TIME  # [s] errors are summarised after this time
-    workers: int = 0  # processes; 0 = one per core
+    scenarios: list[str] | None = None  # default: paper-triangle circle-square
+    seeds: int | None = None  # episodes k = 0 .. seeds - 1 per policy and scenario; default 5
+    duration: float | None = None  # [s] per episode; default 30
+    settle: float | None = None  # [s] errors summarised after this; < duration; default SETTLE_TIME or duration / 2
+    workers: int = 0  # processes; 0 = one per core, 1 = in this process
     ray_address: str | None = None  # run on this Ray cluster instead ("local" starts one here)
     out: Path = Path("runs/bench")
     quick: bool = False  # 2 seeds, 8 s episodes, the paper scenario only: about a minute
 
     def resolved(self) -> BenchArgs:
+        """Defaults filled in and every field checked (ValueError naming it)."""
         a = BenchArgs(**asdict(self))
-        if a.quick:
-            a.seeds, a.duration, a.settle, a.scenarios = 2, 8.0, 4.0, ["paper-triangle"]
+        defaults = QUICK if a.quick else DEFAULTS
+        if a.settle is None and a.duration is not None:  # the default, or half of a shorter episode
+            a.settle = min(defaults["settle"], a.duration / 2) if a.duration > 0 else 0.0
+        for key, value in defaults.items():
+            if getattr(a, key) is None:
+                setattr(a, key, list(value) if isinstance(value, list) else value)
         if not a.policies:
             a.policies = [*BUILTIN, *shipped_models()]
+        if isinstance(a.seeds, bool) or not isinstance(a.seeds, (int, np.integer)) or a.seeds < 1:
+            raise ValueError(f"seeds: expected a positive integer, got {a.seeds!r}")
+        if isinstance(a.workers, bool) or not isinstance(a.workers, (int, np.integer)) or a.workers < 0:
+            raise ValueError(f"workers: expected an integer >= 0, got {a.workers!r}")
+        for name in ("duration", "settle"):
+            v = getattr(a, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"{name}: expected a finite number of seconds >= 0, got {v!r}")
+        if not a.duration > 0:
+            raise ValueError(f"duration: expected a positive number of seconds, got {a.duration!r}")
+        if not a.settle < a.duration:
+            raise ValueError(f"settle: expected less than duration = {a.duration:g} s, got {a.settle:g}")
+        for sc in a.scenarios:
+            if sc not in SCENARIOS:
+                raise ValueError(f"scenarios: {sc!r} is not one of {sorted(SCENARIOS)}")
         return a
 
 
@@ -88,9 +125,35 @@ def make_policy(name: str, env: Any) -> Any | None:
     if folder is None:
         raise ValueError(f"policies: {name!r} is neither one of {BUILTIN} nor a model folder (with model.zip)")
     policy = LearnedPolicy.load(folder, env.possible_agents)
-    space = policy.model.observation_space.shape[0]
-    need = env.observation_space(env.possible_agents[0]).shape[0] * (len(env.possible_agents) if policy.central else 1)
-    return policy if space == need else None
+    return policy if policy.fits(env.observation_space(env.possible_agents[0]).shape[0]) else None
+
+
+def check_policies(args: BenchArgs) -> None:
+    """Before any episode: every name is a policy, every model folder loads whole and fits a scenario.
+
+    A model that fits some of the scenarios (observation size) is skipped on the others.
+
+    Raises:
+        ValueError: naming the policy or the file and what is wrong.
+    """
+    from baselines.policies import LearnedPolicy
+    from formation_env import parallel_env
+
+    envs = None
+    for name in args.policies:
+        if name in BUILTIN:
+            continue
+        folder = model_folder(name)
+        if folder is None:
+            raise ValueError(f"policies: {name!r} is neither one of {BUILTIN} nor a model folder (with model.zip)")
+        envs = envs or {sc: parallel_env(scenario=sc) for sc in args.scenarios}
+        policy = LearnedPolicy.load(folder, envs[args.scenarios[0]].possible_agents)
+        sizes = {sc: env.observation_space(env.possible_agents[0]).shape[0] for sc, env in envs.items()}
+        if not any(LearnedPolicy(policy.model, env.possible_agents, policy.central).fits(sizes[sc])
+                   for sc, env in envs.items()):  # fmt: skip
+            raise ValueError(f"policies: {folder / 'model.zip'} takes observations of size {policy.observation_size}, "
+                             f"which fits none of the scenarios {', '.join(args.scenarios)} "
+                             f"(per-robot sizes {', '.join(str(n) for n in sizes.values())})")  # fmt: skip
 
 
 def run_task(policy_name: str, scenario: str, seed: int, duration: float, settle: float) -> dict[str, Any]:
@@ -114,6 +177,7 @@ def run_task(policy_name: str, scenario: str, seed: int, duration: float, settle
 
 
 def _init_worker() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent stops the workers
     os.environ["OMP_NUM_THREADS"] = "1"
     try:
         import torch
@@ -123,40 +187,86 @@ def _init_worker() -> None:
         pass
 
 
-def run_all(args: BenchArgs, progress: bool = True) -> list[dict[str, Any]]:
-    tasks = [(p, sc, seed, args.duration, args.settle) for sc in args.scenarios for p in args.policies
-             for seed in range(args.seeds)]  # fmt: skip
+def tasks_of(args: BenchArgs) -> list[tuple[str, str, int, float, float]]:
+    return [(p, sc, seed, args.duration, args.settle) for sc in args.scenarios for p in args.policies
+            for seed in range(args.seeds)]  # fmt: skip
+
+
+def run_all(args: BenchArgs, progress: bool = True) -> tuple[list[dict[str, Any]], BaseException | None]:
+    """Run every episode; returns the rows finished and what stopped the run early (None if nothing did).
+
+    On Ctrl-C or a failing episode, pending episodes are cancelled and the workers stopped at once.
+    """
+    tasks = tasks_of(args)
     rows: list[dict[str, Any]] = []
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=len(tasks), desc="bench episodes", unit="ep")
-    if args.ray_address:
-        import ray
 
-        ray.init(address=None if args.ray_address == "local" else args.ray_address, ignore_reinit_error=True,
-                 include_dashboard=False, log_to_driver=False)  # fmt: skip
-        remote = ray.remote(num_cpus=1)(run_task)
-        pending = [remote.remote(*t) for t in tasks]
+    def done(row: dict[str, Any]) -> None:
+        rows.append(row)
+        if bar is not None:
+            bar.update(1)
+
+    stopped = None
+    try:
+        if args.ray_address:
+            _run_ray(tasks, args.ray_address, done)
+        elif args.workers == 1:
+            for t in tasks:
+                done(run_task(*t))
+        else:
+            _run_pool(tasks, args.workers or os.cpu_count() or 1, done)
+    except BaseException as exc:  # Ctrl-C or an episode's error: keep what finished
+        stopped = exc
+    finally:
+        if bar is not None:
+            bar.close()
+    return sorted(rows, key=lambda r: (r["scenario"], r["policy"], r["seed"])), stopped
+
+
+def _run_pool(tasks: list[tuple], workers: int, done: Callable[[dict[str, Any]], None]) -> None:
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker)
+    futures = [pool.submit(run_task, *t) for t in tasks]
+    seen = set()
+    try:
+        for fut in as_completed(futures):
+            seen.add(fut)
+            done(fut.result())
+    except BaseException:
+        for fut in futures:  # episodes that finished meanwhile
+            if fut not in seen and fut.done() and not fut.cancelled() and fut.exception() is None:
+                done(fut.result())
+        processes = list((pool._processes or {}).values())  # no public handle: stop them rather than wait
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in processes:
+            proc.terminate()
+        for proc in processes:
+            proc.join(timeout=2.0)
+        raise
+    pool.shutdown()
+
+
+def _run_ray(tasks: list[tuple], address: str, done: Callable[[dict[str, Any]], None]) -> None:
+    import ray
+
+    ray.init(address=None if address == "local" else address, ignore_reinit_error=True,
+             include_dashboard=False, log_to_driver=False)  # fmt: skip
+    remote = ray.remote(num_cpus=1)(run_task)
+    pending = [remote.remote(*t) for t in tasks]
+    try:
         while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            rows.append(ray.get(done[0]))
-            if bar is not None:
-                bar.update(1)
-    else:
-        import multiprocessing as mp
-
-        workers = args.workers or os.cpu_count() or 1
-        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker) as pool:
-            for fut in as_completed([pool.submit(run_task, *t) for t in tasks]):
-                rows.append(fut.result())
-                if bar is not None:
-                    bar.update(1)
-    if bar is not None:
-        bar.close()
-    return sorted(rows, key=lambda r: (r["scenario"], r["policy"], r["seed"]))
+            ready, pending = ray.wait(pending, num_returns=1)
+            done(ray.get(ready[0]))
+    except BaseException:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise
 
 
 def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -214,29 +324,48 @@ def plot(summary: list[dict[str, Any]], path: Path) -> Path:
 
 
 def bench(args: BenchArgs, progress: bool = True) -> list[dict[str, Any]]:
-    """Run the benchmark and write its files; returns the summary."""
+    """Run the benchmark and write its files; returns the summary.
+
+    Raises:
+        ValueError: a bad option or model folder, before any episode runs.
+        KeyboardInterrupt: after writing the episodes finished so far, marked partial.
+    """
     args = args.resolved()
-    for name in args.policies:  # fail before any work on a name that cannot be a policy
-        if name not in BUILTIN and model_folder(name) is None:
-            raise ValueError(f"policies: {name!r} is neither one of {BUILTIN} nor a model folder (with model.zip)")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    rows = run_all(args, progress)
+    check_output_folder(args.out)
+    check_policies(args)  # fail before any work on a name that cannot be a policy or a broken model folder
+    rows, stopped = run_all(args, progress)
     summary = summarise(rows)
-    with (out / "episodes.csv").open("w", newline="") as f:
-        fields = ["policy", "scenario", "seed", "skipped", "steps", *METRICS]
-        w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
-        w.writeheader()
-        w.writerows(rows)
-    with (out / "summary.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(summary[0]))
-        w.writeheader()
-        w.writerows(summary)
+    planned = len(tasks_of(args))
+    status = {"partial": stopped is not None, "episodes_done": len(rows), "episodes_planned": planned}
+    if stopped is not None:
+        why = "interrupted (Ctrl-C)" if isinstance(stopped, KeyboardInterrupt) else f"{type(stopped).__name__}: {stopped}"
+        status["stopped_by"] = why
     table = markdown(summary, args)
-    (out / "summary.md").write_text(table)
-    (out / "summary.json").write_text(json.dumps({"args": {**asdict(args), "out": str(args.out)}, "summary": summary},
-                                                 indent=2))  # fmt: skip
-    plot(summary, out / "summary.png")
+    if status["partial"]:
+        table = f"**Partial**: {status['stopped_by']} after {len(rows)} of {planned} episodes.\n\n" + table
+    out = Path(args.out)
+    with output_folder(out) as staging:
+        fields = ["policy", "scenario", "seed", "skipped", "steps", *METRICS]
+        write_text(_csv(rows, fields), staging / "episodes.csv")
+        write_text(_csv(summary, ["scenario", "policy", "episodes", *(k for m in METRICS for k in (m, m + "_ci95"))]),
+                   staging / "summary.csv")  # fmt: skip
+        write_text(table, staging / "summary.md")
+        record = {**status, "args": {**asdict(args), "out": str(args.out)}, "summary": summary}
+        write_text(json.dumps(record, indent=2), staging / "summary.json")
+        names = ["episodes.csv", "summary.csv", "summary.md", "summary.json"]
+        if summary:
+            plot(summary, staging / "summary.png")
+            names.append("summary.png")
     print("\n" + table)
-    print(f"wrote {out}/episodes.csv, summary.csv, summary.md, summary.json, summary.png")
+    print(f"wrote {out}/" + ", ".join(names))
+    if isinstance(stopped, BaseException):
+        raise stopped
     return summary
+
+
+def _csv(rows: list[dict[str, Any]], fields: list[str]) -> str:
+    f = io.StringIO()
+    w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+    w.writeheader()
+    w.writerows(rows)
+    return f.getvalue()

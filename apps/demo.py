@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from apps.figures import overview_figure
-from apps.records import write_json, write_steps_csv
+from apps.records import check_output_folder, output_folder, write_json, write_steps_csv
 from controllers import FeedbackPolicy
 from formation_env.env import FormationParallelEnv
 from formation_env.rollout import SETTLE_TIME, run_episode
@@ -15,9 +15,13 @@ from formation_env.rollout import SETTLE_TIME, run_episode
 
 def run_demo(scenario: str = "paper-triangle", seed: int = 0, steps: int | None = None, settle: float = SETTLE_TIME,
              out: str | Path = "runs/demo") -> dict[str, Any]:  # fmt: skip
-    """Run the feedback policy on ``scenario``; return the summary written to ``metrics.json``."""
+    """Run the feedback policy on ``scenario``; return the summary written to ``metrics.json``.
+
+    The folder ``out`` is written whole: an interrupted run leaves the old one as it was.
+    """
     from tqdm import tqdm
 
+    check_output_folder(out)
     env = FormationParallelEnv(scenario=scenario, **({} if steps is None else {"max_steps": steps}))
     policy = FeedbackPolicy(env)
     out = Path(out)
@@ -25,14 +29,13 @@ def run_demo(scenario: str = "paper-triangle", seed: int = 0, steps: int | None 
         ep = run_episode(env, policy, seed=seed, progress=bar)
     summary = ep.summary(settle=settle)
     duration = len(ep.reward) * env.config.dt
-    out.mkdir(parents=True, exist_ok=True)
     record = {"scenario": scenario, "seed": seed, "policy": "feedback", "config": dataclasses.asdict(env.config),
               "summary": summary}  # fmt: skip
-    files = [
-        overview_figure(env.config, ep, [0.0, duration / 2, duration], out / "overview.png"),
-        write_steps_csv(ep, out / "steps.csv"),
-        write_json(record, out / "metrics.json"),
-    ]
+    with output_folder(out) as staging:
+        overview_figure(env.config, ep, [0.0, duration / 2, duration], staging / "overview.png")
+        write_steps_csv(ep, staging / "steps.csv")
+        write_json(record, staging / "metrics.json")
+    files = [out / "overview.png", out / "steps.csv", out / "metrics.json"]
     print(f"\n{scenario}, seed {seed}, {summary['steps']} steps ({duration:.1f} s), feedback policy")
     print(f"  formation reached (errors < 0.05 m) at: {summary['formation_time_s']} s")
     print(f"  after {settle:g} s   {'RMS':>10s} {'max':>10s}")

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from apps.figures import animation, overview_figure, paper_figures
-from apps.records import write_json, write_steps_csv
+from apps.records import output_folder, write_json, write_steps_csv
 from controllers.nmpc import DistributedNMPC, check_stability_conditions
 from formation_env.core.sim import compile_kernels
 from formation_env.env import FormationParallelEnv
@@ -25,18 +25,29 @@ def run_experiment(scenario: str = "paper-triangle", horizon: int = 3, duration:
                    progress: bool = True) -> dict[str, Any]:  # fmt: skip
     """Run the distributed NMPC on ``scenario`` for ``duration`` seconds; write figures and metrics.
 
+    The folder ``out`` is written whole: an interrupted run leaves the old one as it was.
+
     Returns:
         The summary written to ``metrics.json``.
     """
-    if not duration > 0:
-        raise ValueError(f"duration: expected a positive number of seconds, got {duration!r}")
+    if not (duration > 0 and np.isfinite(duration)):
+        raise ValueError(f"duration: expected a positive, finite number of seconds, got {duration!r}")
+    if not (0 <= settle < duration):
+        raise ValueError(f"settle: expected 0 <= settle < duration = {duration:g} s, got {settle!r}")
+    with output_folder(out) as staging:
+        record, files = _run(scenario, horizon, duration, solver, seed, staging, gif, settle, progress)
+    print("wrote " + ", ".join(str(Path(out) / f.name) for f in files))
+    return record
+
+
+def _run(scenario: str, horizon: int, duration: float, solver: str, seed: int, out: Path, gif: bool, settle: float,
+         progress: bool) -> tuple[dict[str, Any], list[Path]]:  # fmt: skip
+    """The experiment, writing into ``out`` (the staging folder); returns the record and the files."""
     compile_kernels()  # before the clock starts
     env = FormationParallelEnv(scenario=scenario)
     steps = max(int(round(duration / env.config.dt)), 1)
     env = FormationParallelEnv(scenario=scenario, max_steps=steps)
     policy = DistributedNMPC(env, horizon=horizon, solver=solver)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -81,8 +92,7 @@ def run_experiment(scenario: str = "paper-triangle", horizon: int = 3, duration:
     }
     files.append(write_json(record, out / "metrics.json"))
     _print_summary(record, settle)
-    print("wrote " + ", ".join(str(f) for f in files))
-    return record
+    return record, files
 
 
 def _inner_is_slowest(env: FormationParallelEnv, speeds: list[float]) -> bool:

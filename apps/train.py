@@ -3,13 +3,16 @@
 Hyperparameters live in ``apps/configs/<algo>.yaml`` (like rl-baselines3-zoo's); ``--set
 key=value`` overrides any entry (dotted keys reach into ``hyperparams``). Each run writes to
 ``<out>/<algo>-<scenario>-s<seed>/``: the config it used, TensorBoard logs, evaluations,
-checkpoints, ``model.zip`` (with ``vecnormalize.pkl`` when the config normalises) and
-``summary.json`` (an evaluation episode's metrics).
+checkpoints, ``model.zip`` (with ``normalization.npz``, the observation statistics as plain
+arrays, when the config normalises) and ``summary.json`` (an evaluation episode's metrics). The
+run folder is written whole: into a hidden sibling, moved into place when training has finished.
 """
 
 from __future__ import annotations
 
+import inspect
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,6 +21,12 @@ import yaml
 
 CONFIGS = Path(__file__).parent / "configs"
 ALGOS = ("ppo", "sac", "ppo-central", "bc", "dagger")
+_RL = {"algo": str, "env": str, "n_envs": int, "total_timesteps": int, "eval_freq": int, "n_eval_episodes": int,
+       "checkpoint_freq": int}  # fmt: skip
+_IMITATION = {"algo": str, "env": str, "expert_episodes": int, "epochs": int, "batch_size": int,
+              "learning_rate": float, "n_eval_episodes": int}  # fmt: skip
+REQUIRED = {"ppo": _RL, "sac": _RL, "ppo-central": _RL, "bc": _IMITATION,
+            "dagger": {**_IMITATION, "rounds": int, "episodes_per_round": int}}  # fmt: skip
 
 
 @dataclass
@@ -31,21 +40,93 @@ class TrainArgs:
     progress: bool = True
     export: Path | None = None  # also copy config, model and normalisation to <export>/<algo>-<scenario>/
 
+    def run_name(self) -> str:
+        return f"{self.algo}-{self.scenario}-s{self.seed}"
+
 
 def load_config(args: TrainArgs) -> dict[str, Any]:
+    """The YAML config with ``args.overrides`` applied, checked: keys used, their types, counts >= 1.
+
+    Raises:
+        ValueError: naming the file or the ``--set`` key and what is wrong.
+    """
     if args.algo not in ALGOS:
         raise ValueError(f"algo: expected one of {ALGOS}, got {args.algo!r}")
-    path = args.config or CONFIGS / f"{args.algo}.yaml"
-    if not Path(path).is_file():
+    path = Path(args.config or CONFIGS / f"{args.algo}.yaml")
+    if not path.is_file():
         raise ValueError(f"config: no such file {path}")
-    cfg = yaml.safe_load(Path(path).read_text())
+    try:
+        cfg = yaml.safe_load(path.read_text())
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        from apps.options import yaml_error
+
+        raise ValueError(f"config: {path} is not valid YAML ({yaml_error(exc)})") from None
+    if not isinstance(cfg, dict):
+        raise ValueError(f"config: {path}: expected a YAML mapping, got {type(cfg).__name__}")
+    for key, kind in REQUIRED[args.algo].items():
+        if key not in cfg:
+            raise ValueError(f"config: {path} has no {key!r} (needed by {args.algo})")
+        cfg[key] = _typed(f"config: {path}: {key}", cfg[key], kind)
+    if not isinstance(cfg.get("hyperparams", {}), dict):
+        raise ValueError(f"config: {path}: hyperparams: expected a mapping")
     for key, value in args.overrides.items():
-        node, *rest = key.split(".")
+        *parents, leaf = key.split(".")
         target = cfg
-        for part in [node, *rest][:-1]:
+        for i, part in enumerate(parents):
             target = target.setdefault(part, {})
-        target[[node, *rest][-1]] = value
+            if not isinstance(target, dict):
+                raise ValueError(f"--set {key}: {'.'.join(parents[: i + 1])} is not a mapping in the config")
+        if leaf in target and target[leaf] is not None:
+            value = _typed(f"--set {key}", value, type(target[leaf]))
+        elif not parents:
+            raise ValueError(f"--set {key}: not an entry of the config (entries: {', '.join(cfg)})")
+        elif parents == ["hyperparams"]:
+            _check_hyperparam(key, leaf, cfg)
+        target[leaf] = value
+    for key, kind in REQUIRED[args.algo].items():
+        if kind is int and cfg[key] < 1:
+            where = f"--set {key}" if key in args.overrides else f"config: {path}: {key}"
+            raise ValueError(f"{where}: expected a positive integer, got {cfg[key]!r}")
+    if cfg["env"] not in ("shared", "central"):
+        raise ValueError(f"env: expected 'shared' or 'central' in the config, got {cfg['env']!r}")
     return cfg
+
+
+def _typed(name: str, value: Any, kind: type) -> Any:
+    """``value`` as the config's type ``kind`` (numbers from YAML strings like ``1e6``); else ValueError."""
+    if kind in (int, float) and isinstance(value, str):
+        try:
+            value = float(value)
+        except ValueError:
+            pass
+    ok = True
+    if kind is bool or isinstance(value, bool):
+        ok = isinstance(value, bool) and kind is bool
+    elif kind is int:
+        ok = isinstance(value, int) or (isinstance(value, float) and value.is_integer())
+        value = int(value) if ok else value
+    elif kind is float:
+        ok = isinstance(value, (int, float)) and math.isfinite(value)
+        value = float(value) if ok else value
+    else:
+        ok = isinstance(value, kind)
+    if not ok:
+        label = {bool: "true or false", int: "an integer", float: "a finite number", str: "a string",
+                 list: "a list", dict: "a mapping"}.get(kind, kind.__name__)  # fmt: skip
+        raise ValueError(f"{name}: expected {label} (as in the config), got {value!r}")
+    return value
+
+
+def _check_hyperparam(key: str, leaf: str, cfg: dict[str, Any]) -> None:
+    """An added ``hyperparams`` entry must be a keyword argument of the SB3 algorithm."""
+    try:
+        from stable_baselines3 import PPO, SAC
+    except ImportError:
+        return
+    algo = SAC if cfg.get("algo") == "sac" else PPO
+    names = set(inspect.signature(algo.__init__).parameters) - {"self", "policy", "env"}
+    if leaf not in names:
+        raise ValueError(f"--set {key}: not a keyword argument of stable_baselines3.{algo.__name__}")
 
 
 def make_vec(cfg: dict[str, Any], scenario: str, n_envs: int, seed: int) -> Any:
@@ -65,21 +146,44 @@ def make_vec(cfg: dict[str, Any], scenario: str, n_envs: int, seed: int) -> Any:
 
 
 def train(args: TrainArgs) -> Path:
-    """Train one model; returns its run folder."""
+    """Train one model; returns its run folder (written whole: an interrupted run leaves the old one as it was)."""
+    from apps.records import check_output_folder, output_folder
+
+    cfg = load_config(args)
+    final = Path(args.out) / args.run_name()
+    if args.export is not None:
+        check_output_folder(Path(args.export) / f"{args.algo}-{args.scenario}")
+    with output_folder(final) as run:
+        result = _train(args, cfg, run)
+    if args.export is not None:
+        import shutil
+
+        dest = Path(args.export) / f"{args.algo}-{args.scenario}"
+        with output_folder(dest) as staging:
+            for name in ("config.yaml", "model.zip", "normalization.npz", "summary.json"):
+                if (final / name).is_file():
+                    shutil.copy2(final / name, staging / name)
+        print(f"exported {dest}")
+    ev = result["evaluation"]
+    print(f"{args.algo} on {args.scenario} (seed {args.seed}): evaluation return {ev['return']:.4f}, "
+          f"formation error RMS after 10 s {ev['formation_error_rms']:.4f} m, terminated {ev['terminated']}")  # fmt: skip
+    print(f"wrote {final}")
+    return final
+
+
+def _train(args: TrainArgs, cfg: dict[str, Any], run: Path) -> dict[str, Any]:
+    """Train into the (staging) folder ``run``; returns the summary written there."""
     import torch
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
     from stable_baselines3.common.vec_env import VecNormalize
 
     from baselines import imitation
-    from baselines.policies import LearnedPolicy
+    from baselines.policies import LearnedPolicy, save_normalization
     from controllers import DistributedNMPC
     from formation_env import parallel_env
     from formation_env.rollout import run_episode
 
-    cfg = load_config(args)
-    run = Path(args.out) / f"{args.algo}-{args.scenario}-s{args.seed}"
-    run.mkdir(parents=True, exist_ok=True)
     (run / "config.yaml").write_text(yaml.safe_dump({"algo": args.algo, "scenario": args.scenario,
                                                      "seed": args.seed, **cfg}, sort_keys=False))  # fmt: skip
     torch.manual_seed(args.seed)  # training scripts seed globally; SB3's seed= covers the rest
@@ -110,34 +214,27 @@ def train(args: TrainArgs) -> Path:
         ])  # fmt: skip
         model.learn(total_timesteps=int(cfg["total_timesteps"]), callback=callbacks, progress_bar=args.progress)
     model.save(run / "model.zip")
-    if isinstance(model.get_env(), VecNormalize):
-        model.get_env().save(str(run / "vecnormalize.pkl"))
+    vec = model.get_env()
+    if isinstance(vec, VecNormalize) and vec.norm_obs:  # plain arrays, not a pickle (baselines/policies.py)
+        save_normalization(run / "normalization.npz", vec.obs_rms.mean, vec.obs_rms.var, vec.clip_obs, vec.epsilon)
     env = parallel_env(scenario=args.scenario)
     policy = LearnedPolicy.load(run, env.possible_agents)
     result["evaluation"] = run_episode(env, policy, seed=args.seed + 20_000).summary()
     (run / "summary.json").write_text(json.dumps(result, indent=2, default=float))
-    if args.export is not None:
-        import shutil
-
-        dest = Path(args.export) / f"{args.algo}-{args.scenario}"
-        dest.mkdir(parents=True, exist_ok=True)
-        for name in ("config.yaml", "model.zip", "vecnormalize.pkl", "summary.json"):
-            if (run / name).is_file():
-                shutil.copy2(run / name, dest / name)
-        print(f"exported {dest}")
-    ev = result["evaluation"]
-    print(f"{args.algo} on {args.scenario} (seed {args.seed}): evaluation return {ev['return']:.4f}, "
-          f"formation error RMS after 10 s {ev['formation_error_rms']:.4f} m, terminated {ev['terminated']}")  # fmt: skip
-    print(f"wrote {run}")
-    return run
+    return result
 
 
 def parse_overrides(items: list[str]) -> dict[str, Any]:
     """``["a.b=3", "c=[1, 2]"]`` -> ``{"a.b": 3, "c": [1, 2]}`` (values parsed as YAML)."""
+    import argparse
+
+    from apps.options import key_value
+
     out = {}
     for item in items:
-        if "=" not in item:
-            raise ValueError(f"--set: expected key=value, got {item!r}")
-        key, value = item.split("=", 1)
-        out[key.strip()] = yaml.safe_load(value)
+        try:
+            key, value = key_value(item)
+        except argparse.ArgumentTypeError as exc:
+            raise ValueError(f"--set: {exc}") from None
+        out[key] = value
     return out

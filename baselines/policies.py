@@ -1,11 +1,129 @@
-"""Learned SB3 models as policies over the env's own dicts (``reset`` / ``act``), like the controllers."""
+"""Learned SB3 models as policies over the env's own dicts (``reset`` / ``act``), like the controllers.
+
+A model folder (what ``formation-env train`` writes) holds ``config.yaml`` (``algo``, ``env``,
+``normalize``), ``model.zip`` (SB3) and, when the config normalises, ``normalization.npz``: the
+observation statistics as plain arrays (``mean``, ``var``, ``clip_obs``, ``epsilon``, ``shape``),
+read without pickle. A model folder is trusted input all the same: loading ``model.zip``, like
+any SB3 zip, can run code.
+"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+NORMALIZATION = "normalization.npz"
+ALGOS = ("ppo", "sac")  # config.yaml "algo": the SB3 class of model.zip
+ENVS = ("shared", "central")  # config.yaml "env": one policy per robot, or the joint gymnasium view
+
+
+@dataclass(frozen=True)
+class ObsNormalization:
+    """VecNormalize's observation statistics: ``clip((obs - mean) / sqrt(var + epsilon), +-clip_obs)``."""
+
+    mean: np.ndarray  # (obs_size,)
+    var: np.ndarray  # (obs_size,), >= 0
+    clip_obs: float  # > 0
+    epsilon: float  # > 0
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        z = (obs - self.mean) / np.sqrt(self.var + self.epsilon)
+        return np.clip(z, -self.clip_obs, self.clip_obs).astype(np.float32)
+
+
+def save_normalization(path: str | Path, mean: Any, var: Any, clip_obs: float, epsilon: float) -> Path:
+    """Write observation statistics as plain arrays (``.npz``, no pickle)."""
+    mean, var = np.asarray(mean, dtype=np.float64), np.asarray(var, dtype=np.float64)
+    with Path(path).open("wb") as f:
+        np.savez(f, mean=mean, var=var, clip_obs=np.float64(clip_obs), epsilon=np.float64(epsilon),
+                 shape=np.asarray(mean.shape, dtype=np.int64))  # fmt: skip
+    return Path(path)
+
+
+def load_normalization(path: str | Path, size: int | None = None) -> ObsNormalization:
+    """Read and check ``normalization.npz`` (``size``: the model's observation size).
+
+    Raises:
+        ValueError: naming the file and what is wrong.
+    """
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in ("mean", "var", "clip_obs", "epsilon", "shape") if k in data}
+    except Exception as exc:  # a truncated or foreign file: zipfile, OSError, ValueError, EOFError ...
+        raise ValueError(f"{path}: not a readable .npz of normalisation statistics ({type(exc).__name__}: "
+                         f"{' '.join(str(exc).split())[:160]})") from None  # fmt: skip
+    missing = {"mean", "var", "clip_obs", "epsilon", "shape"} - set(arrays)
+    if missing:
+        raise ValueError(f"{path}: missing {', '.join(sorted(missing))}")
+    shape = tuple(int(n) for n in np.atleast_1d(arrays["shape"]))
+    mean, var = arrays["mean"], arrays["var"]
+    if mean.shape != shape or var.shape != shape or len(shape) != 1:
+        raise ValueError(f"{path}: mean {mean.shape} and var {var.shape} must both have the stored shape {shape} "
+                         f"(one axis)")  # fmt: skip
+    if size is not None and shape != (size,):
+        raise ValueError(f"{path}: statistics for observations of size {shape[0]}, but model.zip takes {size}")
+    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(var)) and np.all(var >= 0)):
+        raise ValueError(f"{path}: mean and var must be finite, var >= 0")
+    clip_obs, epsilon = float(arrays["clip_obs"]), float(arrays["epsilon"])
+    if not (clip_obs > 0 and np.isfinite(clip_obs) and epsilon > 0 and np.isfinite(epsilon)):
+        raise ValueError(f"{path}: clip_obs and epsilon must be positive numbers, got {clip_obs}, {epsilon}")
+    return ObsNormalization(mean.astype(np.float64), var.astype(np.float64), clip_obs, epsilon)
+
+
+def check_model_folder(run: str | Path) -> tuple[dict[str, Any], Any, ObsNormalization | None]:
+    """Load and check a whole model folder: config, model and normalisation.
+
+    Returns:
+        ``(config, model, normalization or None)``.
+
+    Raises:
+        ValueError: naming the file and what is wrong (one line), before any episode runs.
+    """
+    import yaml
+
+    run = Path(run)
+    if not run.is_dir():
+        raise ValueError(f"{run}: no such model folder")
+    path = run / "config.yaml"
+    try:
+        cfg = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        raise ValueError(f"{path}: not valid YAML ({getattr(exc, 'problem', None) or exc}{where})") from None
+    if not isinstance(cfg, dict):
+        raise ValueError(f"{path}: expected a mapping with algo and env, got {type(cfg).__name__}")
+    algo = "ppo" if cfg.get("algo") in ("bc", "dagger") else cfg.get("algo")  # imitation students are PPO models
+    if algo not in ALGOS:
+        raise ValueError(f"{path}: algo: expected one of {ALGOS + ('bc', 'dagger')}, got {cfg.get('algo')!r}")
+    if cfg.get("env") not in ENVS:
+        raise ValueError(f"{path}: env: expected one of {ENVS}, got {cfg.get('env')!r}")
+    from stable_baselines3 import PPO, SAC
+
+    path = run / "model.zip"
+    if not path.is_file():
+        raise ValueError(f"{path}: missing")
+    try:
+        model = (SAC if algo == "sac" else PPO).load(path, device="cpu")
+    except Exception as exc:  # a corrupt zip: BadZipFile, KeyError, RuntimeError, pickle errors ...
+        raise ValueError(f"{path}: cannot be loaded as an SB3 {algo.upper()} model ({type(exc).__name__}: "
+                         f"{' '.join(str(exc).split())[:160]})") from None  # fmt: skip
+    space = model.observation_space
+    if space is None or len(space.shape) != 1:
+        raise ValueError(f"{path}: expected a flat (1-D) observation space, got {space}")
+    norm = None
+    path = run / NORMALIZATION
+    if path.is_file():
+        norm = load_normalization(path, size=space.shape[0])
+    elif cfg.get("normalize"):
+        old = " (vecnormalize.pkl, a pickle, is no longer read: retrain)" if (run / "vecnormalize.pkl").exists() else ""
+        raise ValueError(f"{path}: missing, but config.yaml says normalize: true{old}")
+    return cfg, model, norm
 
 
 class LearnedPolicy:
@@ -16,34 +134,49 @@ class LearnedPolicy:
         agents: the env's agent names, in order.
         central: the model was trained on the gymnasium view (joint observation and action);
             otherwise it is a shared per-robot policy.
+        normalizer: the observation statistics the model was trained with, if any.
     """
 
-    def __init__(self, model: Any, agents: list[str], central: bool = False, normalizer: Any = None):
+    def __init__(self, model: Any, agents: list[str], central: bool = False, normalizer: ObsNormalization | None = None):
         self.model, self.agents, self.central = model, list(agents), central
-        self.normalizer = normalizer  # a saved SB3 VecNormalize, for its observation statistics
+        self.normalizer = normalizer
 
     @classmethod
-    def load(cls, run: str | Path, agents: list[str]) -> LearnedPolicy:
-        """The model of a ``formation-env train`` run folder (with its observation normalisation)."""
-        import pickle
+    def load(cls, run: str | Path, agents: list[str], observation_size: int | None = None) -> LearnedPolicy:
+        """The model of a ``formation-env train`` folder, checked whole first (see ``check_model_folder``).
 
-        import yaml
-        from stable_baselines3 import PPO, SAC
+        Args:
+            run: the model folder (trusted input: loading ``model.zip`` can run code).
+            agents: the env's agent names, in order.
+            observation_size: one robot's observation size in the env, if it is to be checked.
 
-        run = Path(run)
-        cfg = yaml.safe_load((run / "config.yaml").read_text())
-        model = (SAC if cfg["algo"] == "sac" else PPO).load(run / "model.zip", device="cpu")
-        normalizer = None
-        if (run / "vecnormalize.pkl").is_file():
-            with (run / "vecnormalize.pkl").open("rb") as f:
-                normalizer = pickle.load(f)  # only its obs_rms and clip_obs are used
-        return cls(model, agents, central=cfg["env"] == "central", normalizer=normalizer)
+        Raises:
+            ValueError: naming the file and what is wrong, or the size mismatch.
+        """
+        cfg, model, norm = check_model_folder(run)
+        policy = cls(model, agents, central=cfg["env"] == "central", normalizer=norm)
+        if observation_size is not None and not policy.fits(observation_size):
+            raise ValueError(f"{Path(run) / 'model.zip'}: takes observations of size {policy.observation_size}, "
+                             f"the env gives {policy.expected_size(observation_size)}")  # fmt: skip
+        return policy
+
+    @property
+    def observation_size(self) -> int:
+        return int(self.model.observation_space.shape[0])
+
+    def expected_size(self, observation_size: int) -> int:
+        """The model's input size for one robot's ``observation_size`` (joint for a central model)."""
+        return observation_size * (len(self.agents) if self.central else 1)
+
+    def fits(self, observation_size: int) -> bool:
+        """Whether the model takes this env's observations and gives 4 wheel speeds per robot."""
+        actions = 4 * (len(self.agents) if self.central else 1)
+        shape = getattr(self.model.action_space, "shape", None)
+        return self.observation_size == self.expected_size(observation_size) and shape == (actions,)
 
     def _predict(self, obs: np.ndarray) -> np.ndarray:
-        if self.normalizer is not None and self.normalizer.norm_obs:
-            rms = self.normalizer.obs_rms
-            obs = np.clip((obs - rms.mean) / np.sqrt(rms.var + self.normalizer.epsilon),
-                          -self.normalizer.clip_obs, self.normalizer.clip_obs).astype(np.float32)  # fmt: skip
+        if self.normalizer is not None:
+            obs = self.normalizer(obs)
         action, _ = self.model.predict(obs, deterministic=True)
         return np.asarray(action, dtype=np.float32)
 

@@ -24,7 +24,9 @@ def test_demo_writes_figure_csv_and_json(tmp_path, capsys):
 
 def test_bad_cli_input_is_one_readable_line(tmp_path, capsys):
     assert main(["demo", "--steps", "0", "--out", str(tmp_path)]) == 2
-    assert "max_steps: expected a positive integer" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert err.strip().splitlines()[-1] == "formation-env demo: error: argument --steps: expected a positive integer, got '0'"
+    assert "Traceback" not in err
 
 
 def test_ci_runs_the_readme_test_command_verbatim():

@@ -25,6 +25,13 @@ TINY = {
 }  # fmt: skip
 
 
+def model_obs_shape(run):
+    import yaml
+
+    algo = SAC if yaml.safe_load((run / "config.yaml").read_text())["algo"] == "sac" else PPO
+    return algo.load(run / "model.zip", device="cpu").observation_space.shape
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", sorted(TINY))
 def test_train_save_reload_act(algo, tmp_path):
@@ -32,7 +39,10 @@ def test_train_save_reload_act(algo, tmp_path):
     exported = tmp_path / "models" / f"{algo}-paper-triangle"
     assert (exported / "model.zip").is_file() and (exported / "config.yaml").is_file()
     if algo in ("ppo", "sac", "ppo-central"):
-        assert (exported / "vecnormalize.pkl").is_file()  # the configs normalise
+        assert (exported / "normalization.npz").is_file()  # the configs normalise: plain arrays, no pickle
+        assert not list(exported.glob("*.pkl")) and not list(run.glob("*.pkl"))
+        with np.load(exported / "normalization.npz", allow_pickle=False) as data:
+            assert data["mean"].shape == tuple(data["shape"]) == model_obs_shape(run)
     assert (run / "config.yaml").is_file() and (run / "model.zip").is_file()
     summary = json.loads((run / "summary.json").read_text())
     assert summary["evaluation"]["steps"] >= 1
@@ -55,5 +65,5 @@ def test_config_errors_and_overrides(tmp_path):
         load_config(TrainArgs(algo="ppo", config=tmp_path / "missing.yaml"))
     cfg = load_config(TrainArgs(algo="ppo", overrides=parse_overrides(["hyperparams.n_steps=64", "n_envs=2"])))
     assert cfg["hyperparams"]["n_steps"] == 64 and cfg["n_envs"] == 2
-    with pytest.raises(ValueError, match="key=value"):
+    with pytest.raises(ValueError, match="KEY=VALUE"):
         parse_overrides(["n_envs"])
