@@ -307,16 +307,21 @@ def test_sigint_stops_the_bench_subprocess_quickly_with_partial_files(tmp_path):
     cmd = [sys.executable, "-m", "apps.cli", "bench", "--quick", "--policies", "nmpc", "--seeds", "12", "--duration",
            "20", "--workers", "2", "--out", str(out)]  # fmt: skip
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True, cwd=ROOT)
-    os.set_blocking(proc.stderr.fileno(), False)
-    err, deadline = "", time.monotonic() + 120
-    while " 1/12 " not in err and time.monotonic() < deadline and proc.poll() is None:
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=ROOT)
+    fd = proc.stderr.fileno()
+    os.set_blocking(fd, False)
+    err, deadline = b"", time.monotonic() + 120
+    while b" 1/12 " not in err and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.05)
-        err += proc.stderr.read() or ""
-    assert " 1/12 " in err, err
+        try:
+            err += os.read(fd, 1 << 16)
+        except BlockingIOError:
+            pass
+    assert b" 1/12 " in err, err.decode()
     sent = time.monotonic()
     proc.send_signal(signal.SIGINT)
-    stdout, rest = proc.communicate(timeout=30)
+    os.set_blocking(fd, True)
+    stdout, rest = (b.decode() for b in proc.communicate(timeout=30))
     took = time.monotonic() - sent
     assert proc.returncode == 130, rest
     assert took < 8, f"{took:.1f} s from SIGINT to exit"

@@ -2,7 +2,7 @@
 algo: ppo
 env: shared            # shared: SharedPolicyVecEnv over the parallel env; central: the gymnasium view
 n_envs: 8              # env copies (x3 robots = 24 slots on the paper scenario)
-normalize: true       # VecNormalize observations and rewards (saved as vecnormalize.pkl)
+normalize: true       # VecNormalize observations and rewards (observation statistics saved as normalization.npz)
 total_timesteps: 1000000
 eval_freq: 20000       # [slot steps] between evaluations
 n_eval_episodes: 5

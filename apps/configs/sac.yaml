@@ -2,7 +2,7 @@
 algo: sac
 env: shared
 n_envs: 4
-normalize: true       # VecNormalize observations and rewards (saved as vecnormalize.pkl)
+normalize: true       # VecNormalize observations and rewards (observation statistics saved as normalization.npz)
 total_timesteps: 300000
 eval_freq: 20000
 n_eval_episodes: 5
