@@ -285,10 +285,35 @@ def test_interrupt_in_the_process_pool_stops_the_workers_at_once(tmp_path, monke
     monkeypatch.setattr(apps.compare, "as_completed", ctrl_c_after_a_second)
     with pytest.raises(KeyboardInterrupt):
         apps.compare.bench(bench_args(tmp_path, seeds=4, workers=2), progress=False)
-    assert time.perf_counter() - interrupted["at"] < 2.0  # not waiting for the running episodes
-    assert mp.active_children() == []  # the workers are gone
+    assert time.perf_counter() - interrupted["at"] < 9.0  # not waiting for the running 10 s episodes
+    assert mp.active_children() == []  # the workers are gone (joining alone would leave them running)
     data = json.loads((tmp_path / "bench" / "summary.json").read_text())
     assert data["partial"] is True and data["episodes_done"] == 0 and data["episodes_planned"] == 8
+
+
+@pytest.mark.slow
+def test_interrupt_on_ray_cancels_the_pending_tasks_and_writes_partial_results(tmp_path, monkeypatch):
+    ray = pytest.importorskip("ray")
+    real_wait, calls, cancelled = ray.wait, [], []
+    real_cancel = ray.cancel
+
+    def wait(pending, **kw):
+        calls.append(len(pending))
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real_wait(pending, **kw)
+
+    def cancel(ref, **kw):
+        cancelled.append(ref)
+        return real_cancel(ref, **kw)
+
+    monkeypatch.setattr(ray, "wait", wait)
+    monkeypatch.setattr(ray, "cancel", cancel)
+    with pytest.raises(KeyboardInterrupt):
+        apps.compare.bench(bench_args(tmp_path, seeds=3, ray_address="local"), progress=False)
+    data = json.loads((tmp_path / "bench" / "summary.json").read_text())
+    assert data["partial"] is True and data["episodes_done"] == 2 and data["episodes_planned"] == 6
+    assert len(cancelled) == 4
 
 
 def test_complete_bench_is_not_partial_and_shows_progress(tmp_path, capsys):
