@@ -93,6 +93,11 @@ def _check(args: argparse.Namespace) -> None:
             check_policies(resolved)
         except ValueError as exc:
             raise ValueError(f"--policies: {str(exc).removeprefix('policies: ')}") from None
+    elif args.command == "stability":
+        if not args.r < args.rho_max:
+            raise ValueError(f"--r: expected less than --rho-max = {args.rho_max:g} (Theorem 1), got {args.r:g}")
+        if args.lipschitz < 1:
+            raise ValueError(f"--lipschitz: expected K >= 1 (Assumption 3b), got {args.lipschitz:g}")
     elif args.command == "train":
         from apps.records import check_output_folder
         from apps.train import load_config

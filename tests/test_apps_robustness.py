@@ -18,7 +18,7 @@ import apps.experiment
 import apps.train
 from apps.cli import main
 from apps.records import check_output_folder, output_folder
-from formation_env.env import FormationParallelEnv
+from formation_env import FormationParallelEnv
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -73,6 +73,8 @@ BAD = [
     (["train", "--algo", "ppo", "--set", "hyperparams.n_stepz=5"], "--set hyperparams.n_stepz", "keyword argument"),
     (["train", "--algo", "ppo", "--set", "n_envs.x=5"], "--set n_envs.x", "not a mapping"),
     (["stability", "--r", "nan"], "--r", "finite"),
+    (["stability", "--r", "2"], "--r", "less than --rho-max"),
+    (["stability", "--lipschitz", "0.5"], "--lipschitz", ">= 1"),
 ]  # fmt: skip
 
 
