@@ -439,7 +439,8 @@ BAD_WEIGHTS = st.one_of(
     *[st.tuples(st.just(f), st.one_of(st.text(max_size=5), st.lists(st.floats(0, 1), max_size=7).filter(lambda v, n=n: len(v) != n),
                                       st.lists(BAD_NUMBER, min_size=n, max_size=n)))
       for f, n in (("Q", 5), ("R", 4), ("P", 5), ("K", 4))],
-    *[st.tuples(st.just(f), st.one_of(BAD_NUMBER, st.floats(1e6, 1e300, exclude_min=True)))
+    *[st.tuples(st.just(f), st.one_of(BAD_NUMBER.filter(lambda v, f=f: v is not None or f != "W"),  # W=None: the env's
+                                      st.floats(1e6, 1e300, exclude_min=True)))
       for f in ("W", "kappa", "terminal_region_weight")],
 )  # fmt: skip
 
