@@ -164,7 +164,10 @@ def test_network_delay_loss_and_alignment():
     assert net.inbox(1) == {}
     net.deliver(now=6)
     msg = net.inbox(1)[0]
-    np.testing.assert_allclose(align(msg, now=6, horizon=3, step=0.05), [1.1, 1.2, 1.3, 1.4])
+    # beyond its end a message is extended at the reference speed (step per period), not its last rate
+    np.testing.assert_allclose(align(msg, now=6, horizon=3, step=0.05), [1.1, 1.2, 1.3, 1.35])
+    # a message staler than its length: the gap is extrapolated too, not held at its last sample
+    np.testing.assert_allclose(align(msg, now=10, horizon=3, step=0.05), [1.4, 1.45, 1.5, 1.55])
     lossy = Network([[1], [0]], loss=0.5, seed=3)
     for k in range(200):
         lossy.send(Message(0, k, np.zeros(2)), now=k)

@@ -88,13 +88,21 @@ class Network:
 def align(message: Message, now: int, horizon: int, step: float) -> np.ndarray:
     """The part of ``message`` from step ``now`` on, ``horizon + 1`` samples.
 
-    A stale message is extended at its last rate (or ``step`` [m per period] if it has one sample).
+    Where the message runs out (a stale message: delayed or the newest after losses), the
+    neighbour's last planned arc length is extrapolated at the reference speed, ``step`` [m per
+    period] = ``u_o dt``: the virtual vehicles move at ``s_dot ~ u_o`` along the path once the
+    formation is reached, so this is what the receiver knows of where the neighbour is now. The
+    gap between the message's last sample and ``now`` is extrapolated too (the neighbour is not
+    held where its message ended).
     """
     shift = now - message.start
     s = message.s_hat
-    out = s[shift : shift + horizon + 1] if shift < len(s) else s[-1:]
+    if shift < 0:  # a message from the future cannot be received; treat it as starting now
+        shift = 0
+    out = s[shift : shift + horizon + 1]
     if len(out) < horizon + 1:
-        rate = (s[-1] - s[-2]) if len(s) > 1 else step
-        extra = out[-1] + rate * np.arange(1, horizon + 2 - len(out))
+        last = len(s) - 1  # index of the last sample, taken at step message.start + last
+        first = max(shift, last + 1) if len(out) == 0 else last + 1
+        extra = s[-1] + step * (np.arange(first, shift + horizon + 1) - last)
         out = np.concatenate([out, extra])
     return out
