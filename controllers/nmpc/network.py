@@ -1,19 +1,24 @@
 """The communication network of Algorithm 1, step 1c: robots exchange assumed trajectories.
 
 A separate, seeded component so that communication effects live here and not in the solver. By
-default delivery is perfect and immediate, as in the paper; ``delay`` (whole control periods)
-and ``loss`` (probability per message) model the paper's future work. A receiver always gets
-the newest message that has arrived, stamped with the step it starts at, so a stale trajectory
-can be shifted onto the current time grid (:func:`align`).
+default delivery is perfect and immediate, as in the paper. The paper's future work, all off by
+default: ``delay`` (whole control periods), independent ``loss`` (probability per message),
+bursts of loss (a Gilbert-Elliott channel, :class:`~controllers.nmpc.faults.BurstChannel`) and
+a time-varying topology (:class:`~controllers.nmpc.faults.SwitchingTopology`). A receiver always
+gets the newest message that has arrived, stamped with the step it starts at, so a stale
+trajectory can be shifted onto the current time grid and extended at the reference speed
+(:func:`align`, :meth:`Network.received`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from controllers.nmpc.checks import check_network
+from controllers.nmpc.faults import BurstChannel, SwitchingTopology
 from formation_env.core import checks as formation_checks
 
 
@@ -32,39 +37,79 @@ class Network:
     Args:
         neighbours: ``neighbours[i]`` lists robot ``i``'s neighbours.
         delay: control periods between sending and delivery.
-        loss: probability that a message is dropped.
-        seed: seed of the loss process. An explicit seed wins: every :meth:`reset` (and so every
-            ``DistributedNMPC.reset(seed)``) then restarts the same loss sequence; with ``None``
-            the seed passed to :meth:`reset` (the episode's) is used.
+        loss: probability that a message is dropped, independently of all others.
+        burst_loss: long-run share of time a link spends in a burst of loss (every message
+            dropped), in ``[0, burst_length / (1 + burst_length)]``; see :class:`BurstChannel`.
+        burst_length: mean length of a burst [messages], at least 1.
+        edge_down: per-period probability that an edge of the graph is down (messages dropped
+            both ways), with the rule of :class:`SwitchingTopology` that keeps the union graph of
+            every ``max_down + 1`` periods connected.
+        max_down: longest run of periods an edge stays down.
+        seed: seed of the loss, burst and topology processes. An explicit seed wins: every
+            :meth:`reset` (and so every ``DistributedNMPC.reset(seed)``) then restarts the same
+            sequences; with ``None`` the seed passed to :meth:`reset` (the episode's) is used.
+
+    Counters (since the last :meth:`reset`, all in :attr:`counters`): ``sent`` (messages, one per
+    neighbour), ``dropped`` (all causes), ``dropped_loss``, ``dropped_burst``, ``dropped_topology``,
+    ``bursts`` (good-to-bad transitions of the links), ``edges_down`` (edge-periods down),
+    ``stale_uses`` (a neighbour's trajectory used older than one period, so partly extrapolated)
+    and ``missing_uses`` (a neighbour with no message at all yet).
     """
 
-    def __init__(self, neighbours: list[list[int]] | tuple, delay: int = 0, loss: float = 0.0, seed: int | None = None):
+    def __init__(self, neighbours: list[list[int]] | tuple, delay: int = 0, loss: float = 0.0,
+                 burst_loss: float = 0.0, burst_length: float = 1.0, edge_down: float = 0.0, max_down: int = 5,
+                 seed: int | None = None):  # fmt: skip
         neighbours, delay, loss = check_network(neighbours, delay, loss)
         self.seed = formation_checks.seed("seed", seed)
-        if not (isinstance(delay, int) and delay >= 0):
-            raise ValueError(f"delay: expected a non-negative integer number of control periods, got {delay!r}")
-        if not 0.0 <= loss < 1.0:
-            raise ValueError(f"loss: expected a probability in [0, 1), got {loss!r}")
         self.neighbours = [list(n) for n in neighbours]
         self.delay, self.loss = delay, loss
+        self.bursts_model = BurstChannel(burst_loss, burst_length)
+        self.topology = SwitchingTopology(self.neighbours, edge_down, max_down)
         self.reset(seed)
 
+    @property
+    def burst_loss(self) -> float:
+        return self.bursts_model.burst_loss
+
+    @property
+    def edge_down(self) -> float:
+        return self.topology.edge_down
+
     def reset(self, seed: int | None = None) -> None:
-        """Empty the network and restart the loss process (from the construction seed if one was given)."""
+        """Empty the network and restart its random processes (from the construction seed if one was given)."""
         episode = formation_checks.seed("seed", seed)
         seed = self.seed if self.seed is not None else episode
-        self._rng = np.random.default_rng(seed)
+        self._rng = np.random.default_rng(seed)  # independent loss (its stream alone, as before bursts existed)
+        burst, topo = np.random.SeedSequence(seed).spawn(2)
+        self.bursts_model.reset(np.random.default_rng(burst))
+        self.topology.reset(np.random.default_rng(topo))
         self._in_flight: list[tuple[int, int, Message]] = []  # (deliver_at, receiver, message)
         self._inbox: list[dict[int, Message]] = [{} for _ in self.neighbours]
-        self.sent = 0
-        self.dropped = 0
+        self.sent = self.dropped = self.dropped_loss = self.dropped_burst = self.dropped_topology = 0
+        self.stale_uses = self.missing_uses = 0
+
+    @property
+    def counters(self) -> dict[str, int]:
+        return {"sent": self.sent, "dropped": self.dropped, "dropped_loss": self.dropped_loss,
+                "dropped_burst": self.dropped_burst, "dropped_topology": self.dropped_topology,
+                "bursts": self.bursts_model.bursts, "edges_down": self.topology.edges_down,
+                "stale_uses": self.stale_uses, "missing_uses": self.missing_uses}  # fmt: skip
 
     def send(self, message: Message, now: int) -> None:
         """Broadcast ``message`` from its sender to each of its neighbours."""
-        for j in self.neighbours[message.sender]:
+        self.topology.advance(now)
+        i = message.sender
+        for j in self.neighbours[i]:
             self.sent += 1
-            if self.loss and self._rng.random() < self.loss:
+            # every process is stepped for every message, so one fault does not shift another's sequence
+            lost = bool(self.loss) and self._rng.random() < self.loss
+            burst = self.bursts_model.drops(i, j)
+            cut = self.topology.is_down(i, j)
+            if lost or burst or cut:
                 self.dropped += 1
+                self.dropped_loss += lost
+                self.dropped_burst += burst and not lost
+                self.dropped_topology += cut and not (lost or burst)
                 continue
             self._in_flight.append((now + self.delay, j, message))
 
@@ -83,6 +128,25 @@ class Network:
     def inbox(self, receiver: int) -> dict[int, Message]:
         """The newest message received from each neighbour so far."""
         return self._inbox[receiver]
+
+    def received(self, receiver: int, now: int, horizon: int, step: float) -> dict[int, np.ndarray]:
+        """Each neighbour's assumed trajectory on the grid of step ``now`` (``horizon + 1`` samples),
+        extended at ``step`` [m per period] where stale (:func:`align`); counts stale and missing uses."""
+        inbox, out = self._inbox[receiver], {}
+        for j in self.neighbours[receiver]:
+            msg = inbox.get(j)
+            if msg is None:
+                self.missing_uses += 1
+                continue
+            self.stale_uses += now > msg.start
+            out[j] = align(msg, now, horizon, step)
+        return out
+
+    def describe(self) -> dict[str, Any]:
+        """The fault settings, by name."""
+        return {"delay": self.delay, "loss": self.loss, "burst_loss": self.burst_loss,
+                "burst_length": self.bursts_model.burst_length, "edge_down": self.edge_down,
+                "max_down": self.topology.max_down, "seed": self.seed}  # fmt: skip
 
 
 def align(message: Message, now: int, horizon: int, step: float) -> np.ndarray:

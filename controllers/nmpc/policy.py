@@ -17,11 +17,14 @@ import numpy as np
 
 from controllers.base import env_config
 from controllers.nmpc.checks import check_policy_options
+from controllers.nmpc.faults import UpdateSchedule
 from controllers.nmpc.model import NU, NX, terminal_control
 from controllers.nmpc.network import Message, Network, align
 from controllers.nmpc.problem import LocalProblem, Solution, SqpOptions, Weights
 from controllers.nmpc.stability import check_stability_conditions
 from controllers.nmpc.workers import SolverPool
+from formation_env.core import checks as formation_checks
+from formation_env.core.faults import REST_ACTION
 from formation_env.core.kinematics import WheelGeometry, wrap_angle
 
 SOLVER_NAMES = ("auto", "gauss-newton", "ipopt")
@@ -47,6 +50,15 @@ class RobotState:
     failures: int = 0
     rescues: int = 0  # fast-solver failures that IPOPT recovered
     saturations: int = 0
+    # faults, each falling back to the shifted plan (or the terminal controller, or rest)
+    nonfinite_observations: int = 0  # NaN or inf in its observation (or one of the wrong shape)
+    solver_exceptions: int = 0  # a solve raised (any exception)
+    worker_failures: int = 0  # its worker was dead, restarting or missed the deadline
+    exceptions: int = 0  # anything else raised while computing its action
+    nonfinite_actions: int = 0  # a non-finite action was replaced
+    idle: int = 0  # periods between its own updates (UpdateSchedule.update_every)
+    skipped: int = 0  # due updates skipped (UpdateSchedule.skip)
+    last_z: np.ndarray | None = None  # the previous measurement (for the jitter model)
 
 
 class DistributedNMPC:
@@ -66,6 +78,17 @@ class DistributedNMPC:
         workers: solve the robots' problems in this many processes, in parallel as on separate
             robots (0: one after another in this process). Call :meth:`close` when done.
         sqp: options of the Gauss-Newton SQP and its QP solver.
+        schedule: asynchronous updates (own periods, skipped updates, clock jitter), see
+            :class:`~controllers.nmpc.faults.UpdateSchedule` (default: every robot every period).
+        deadline: [s] the longest an update waits for the worker processes; a worker that misses
+            it is killed and replaced, and its robots fall back for that update.
+
+    It never raises and never returns a non-finite action once running: a robot whose
+    observation is not finite, whose solve raises or fails, or whose worker died or stalled
+    applies its previous plan shifted by one period (its assumed trajectory), else the terminal
+    controller, else rest (wheels and virtual vehicle stopped); each case is counted in
+    :attr:`stats`. Communication faults are counted in ``network.counters``; :attr:`fault_stats`
+    sums everything.
 
     Besides actions it records, per update, each robot's optimal cost ``J_i*`` of (11) and their
     sum ``J_Sigma*`` of eq. (16) (:attr:`j_sigma`), which Lemma 1 bounds (:meth:`lemma1`).
@@ -73,11 +96,20 @@ class DistributedNMPC:
 
     def __init__(self, env: Any, horizon: int = 3, solver: str = "auto", weights: Weights | None = None,
                  network: Network | None = None, max_iter: int = 50, rk4_steps: int = 1, workers: int = 0,
-                 sqp: SqpOptions | None = None):  # fmt: skip
+                 sqp: SqpOptions | None = None, schedule: UpdateSchedule | None = None,
+                 deadline: float = 1.0):  # fmt: skip
         cfg = env_config(env)
         horizon, max_iter, rk4_steps, workers = check_policy_options(cfg, horizon, solver, weights, network, max_iter,
                                                                      rk4_steps, workers)  # fmt: skip
         solver = "gauss-newton" if solver == "auto" else solver
+        self.deadline = formation_checks.real("deadline", deadline, 0.0, 3600.0, open="lo", unit="s")
+        if schedule is not None and not isinstance(schedule, UpdateSchedule):
+            raise ValueError(f"schedule: expected a controllers.nmpc.faults.UpdateSchedule or None, got "
+                             f"{type(schedule).__name__}")  # fmt: skip
+        self.schedule = schedule or UpdateSchedule()
+        if isinstance(self.schedule.update_every, tuple) and len(self.schedule.update_every) != cfg.n_robots:
+            raise ValueError(f"schedule.update_every: expected one period per robot ({cfg.n_robots}), got "
+                             f"{len(self.schedule.update_every)}")  # fmt: skip
         self.solver = solver
         self.config, self.path = cfg, cfg.resolved_path
         self.weights = weights or Weights()
@@ -113,8 +145,9 @@ class DistributedNMPC:
     def reset(self, seed: int | None = None) -> None:
         """Forget plans and messages (statistics are kept; see :meth:`clear_stats`)."""
         self.network.reset(seed)
+        self.schedule.reset(seed)
         for r in self.robots:
-            r.plan, r.plan_step, r.own, r.tail = None, -1, None, None
+            r.plan, r.plan_step, r.own, r.tail, r.last_z = None, -1, None, None, None
         self._step = 0
         self._last_act = None
 
@@ -125,6 +158,8 @@ class DistributedNMPC:
             r.costs.clear()
             r.stage_costs.clear()
             r.failures = r.rescues = r.saturations = 0
+            r.nonfinite_observations = r.solver_exceptions = r.worker_failures = r.exceptions = 0
+            r.nonfinite_actions = r.idle = r.skipped = 0
         self._act_s.clear()
         self._loop_s.clear()
         self._last_act = None
@@ -141,29 +176,86 @@ class DistributedNMPC:
     def _act(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         k = self._step
         live = [r for r in self.robots if self.agents[r.index] in observations]
-        z0 = {r.index: self._measure(observations[self.agents[r.index]]) for r in live}
+        z0 = {r.index: self._observe(r, observations[self.agents[r.index]], k) for r in live}
         if k == 0:  # initialisation: assumed trajectories from the terminal controller, sent before solving
             for r in live:
-                guess_z, _ = self._terminal_rollout(z0[r.index], r.q)
-                r.own = Message(r.index, 0, guess_z[5].copy())
-                self.network.send(r.own, now=0)
+                if z0[r.index] is not None:
+                    guess_z, _ = self._terminal_rollout(z0[r.index], r.q)
+                    r.own = Message(r.index, 0, guess_z[5].copy())
+                    self.network.send(r.own, now=0)
         self.network.deliver(now=k)
-        requests = {r.index: self._request(r, z0[r.index], k) for r in live}  # 2a: measure, prepare
+        mode = {}
+        for r in live:  # asynchronous updates: who solves this period
+            mode[r.index] = self.schedule.updates(r.index, k)
+            r.idle += mode[r.index] == "idle"
+            r.skipped += mode[r.index] == "skip"
+        solving = [r for r in live if mode[r.index] == "update" and z0[r.index] is not None and r.last_z is not None]
+        requests = {}
+        for r in solving:  # 2a: measure, prepare
+            try:
+                requests[r.index] = self._request(r, z0[r.index], k)
+            except Exception:
+                r.exceptions += 1
         solutions = self._solve({i: req[0] for i, req in requests.items()})  # 2b: solve (11)
-        self._record_costs(live, solutions, requests)
+        self._record_costs([r for r in solving if r.index in requests], solutions, requests)
         actions, outgoing = {}, []
         for r in live:
-            plan = self._accept(r, z0[r.index], k, solutions[r.index], *requests[r.index][1])
-            actions[self.agents[r.index]] = self._action(r, plan)
-            # Algorithm 1, 1b: the remaining plan, extended by the terminal controller (kept: it is
-            # also the tail of the next warm start)
-            r.tail = plan.tail if plan.tail is not None else self._terminal_rollout(plan.z[:, -1], r.q, steps=1)
-            r.own = Message(r.index, k + 1, np.concatenate([plan.z[5, 1:], r.tail[0][5, 1:]]))
-            outgoing.append(r.own)
+            i = r.index
+            try:
+                if z0[i] is None:  # nothing known: no measurement and no plan
+                    actions[self.agents[i]] = REST_ACTION.astype(np.float32)
+                    continue
+                if i in requests:
+                    plan = self._accept(r, z0[i], k, solutions.get(i), *requests[i][1])
+                else:  # not updating (idle, skipped, blind or failed to prepare): the shifted plan
+                    guess_z, guess_u = self._warm_start(r, z0[i], k)
+                    plan = Solution(guess_z, guess_u, False, 0, 0.0, "not updated")
+                    r.plan, r.plan_step = plan, k
+                actions[self.agents[i]] = self._safe_action(r, plan, z0[i])
+                # Algorithm 1, 1b: the remaining plan, extended by the terminal controller (kept: it is
+                # also the tail of the next warm start)
+                r.tail = plan.tail if plan.tail is not None else self._terminal_rollout(plan.z[:, -1], r.q, steps=1)
+                if i in requests:  # only an update sends; between updates neighbours extrapolate
+                    r.own = Message(i, k + 1, np.concatenate([plan.z[5, 1:], r.tail[0][5, 1:]]))
+                    outgoing.append(r.own)
+            except Exception:  # never raise inside an episode
+                r.exceptions += 1
+                r.plan, r.plan_step, r.tail = None, -1, None
+                actions[self.agents[i]] = REST_ACTION.astype(np.float32)
         for msg in outgoing:  # 1c: transmit after every robot has solved (all use the same round)
             self.network.send(msg, now=k)
         self._step += 1
         return actions
+
+    def _observe(self, r: RobotState, obs: Any, k: int) -> np.ndarray | None:
+        """Robot ``r``'s state now: its measurement (aged by the schedule's jitter), or, if that is not
+        finite, the node of its shifted last plan (counted), or ``None`` if it has no plan either."""
+        try:
+            z = self._measure(obs)
+        except Exception:  # wrong shape or type: as good as no measurement
+            z = np.full(NX, np.nan)
+        age = self.schedule.age()  # drawn every period, so a fault does not shift the sequence
+        if not np.all(np.isfinite(z)):
+            r.nonfinite_observations += 1
+            r.last_z = None  # the next finite measurement starts afresh (no interpolation, no solve now)
+            if r.plan is None or not 0 < k - r.plan_step <= self.horizon:
+                return None
+            return r.plan.z[:, k - r.plan_step].copy()
+        measured, last = z.copy(), r.last_z
+        r.last_z = measured
+        if age and last is not None:  # measured `age` periods before t_k: between the last two observations
+            dz = z - last
+            dz[2:4] = wrap_angle(dz[2:4])
+            if self.path.closed:
+                dz[5] = self.path.wrap_difference(np.asarray(dz[5]))
+            z = z - age * dz
+            if self.schedule.compensate and r.plan is not None and k - r.plan_step == 1:
+                # the measurement is time-stamped and the robot knows what it applied: predict it
+                # forward by its age along the last plan's first interval (latency compensation)
+                step = r.plan.z[:, 1] - r.plan.z[:, 0]
+                step[2:4] = wrap_angle(step[2:4])
+                z = z + age * step
+        return z
 
     # ------------------------------------------------------------------ one robot's update
     def _measure(self, obs: np.ndarray) -> np.ndarray:
@@ -177,11 +269,11 @@ class DistributedNMPC:
         guess_z, guess_u = self._warm_start(r, z0, k)
         # neighbours' assumed trajectories, on this step's grid and unwrapped next to s_i
         mask, p_ij, s_nb = np.zeros(prob.n_slots), np.zeros(prob.n_slots), np.zeros((H + 1, prob.n_slots))
-        inbox = self.network.inbox(r.index)
+        # stale messages extended at the reference speed u_o: the virtual vehicles' s_dot ~ u_o
+        received = self.network.received(r.index, k, H, self.config.speed * self.dt)
         for slot, (j, pij) in enumerate(zip(r.neighbours, r.spacing)):
-            if j in inbox:
-                s_j = align(inbox[j], k, H, self.config.speed * self.dt)
-                mask[slot], p_ij[slot], s_nb[:, slot] = 1.0, pij, self._unwrap(s_j, z0[5])
+            if j in received:
+                mask[slot], p_ij[slot], s_nb[:, slot] = 1.0, pij, self._unwrap(received[j], z0[5])
         s_own = self._unwrap(align(r.own, k, H, self.config.speed * self.dt), z0[5]) if r.own else guess_z[5]
         params = prob.parameters(r.q, self.config.speed, self._kappa_lin(guess_z[5]), s_own, mask, p_ij, s_nb)
         compat = self.dt**2 * self.weights.kappa if k > 0 else np.inf  # from the second update on
@@ -202,21 +294,37 @@ class DistributedNMPC:
                 r.costs.append(np.nan)
                 r.stage_costs.append(np.nan)
         for members in groups.values():
-            J, L0 = members[0].problem.costs([solutions[r.index].w for r in members],
-                                             [requests[r.index][0][1] for r in members])  # fmt: skip
+            try:
+                J, L0 = members[0].problem.costs([solutions[r.index].w for r in members],
+                                                 [requests[r.index][0][1] for r in members])  # fmt: skip
+            except Exception:  # statistics only: never stop the loop for them
+                J = L0 = [np.nan] * len(members)
             for r, j, l0 in zip(members, J, L0):
                 r.costs.append(float(j))
                 r.stage_costs.append(float(l0))
 
     def _solve(self, requests: dict[int, tuple]) -> dict[int, Solution | None]:
-        """Every robot's solve, in worker processes if configured; ``None`` marks a solver exception."""
-        if self._pool is not None:
-            return self._pool.solve(requests)
+        """Every robot's solve, in worker processes if configured; ``None`` marks a solver exception
+        or a worker that was dead, restarting or late (counted per robot)."""
+        if not requests:
+            return {}
         out: dict[int, Solution | None] = {}
+        if self._pool is not None:
+            try:
+                out, lost = self._pool.solve(requests, self.deadline)
+            except Exception:  # the pool itself broke: every robot falls back this update
+                out, lost = {}, set(requests)
+            for i in requests:
+                if i in lost:
+                    self.robots[i].worker_failures += 1
+                elif out.get(i) is None:
+                    self.robots[i].solver_exceptions += 1
+            return out
         for i, args in requests.items():
             try:
                 out[i] = self.robots[i].problem.solve(*args)
-            except RuntimeError:  # CasADi errors: never raise inside an episode
+            except Exception:  # CasADi or any other error: never raise inside an episode
+                self.robots[i].solver_exceptions += 1
                 out[i] = None
         return out
 
@@ -312,12 +420,32 @@ class DistributedNMPC:
         dx, dy = (p1[:2] - p0[:2]) / (shrink * self.dt)
         twist = np.array([c * dx + s * dy, -s * dx + c * dy, dth / self.dt])
         wheels = self.geometry.wheels_from_twist(twist)
+        if not np.all(np.isfinite(wheels)):
+            raise FloatingPointError("non-finite wheel speeds")
         if np.max(np.abs(wheels)) > self.config.wheel_speed_limit:
             r.saturations += 1
             wheels = self.geometry.saturate(wheels)
         s_dot = (plan.z[5, 1] - plan.z[5, 0]) / self.dt
         a_s = 2.0 * s_dot / self.config.virtual_speed_limit - 1.0
         return np.clip(np.concatenate([wheels / self.config.wheel_speed_limit, [a_s]]), -1.0, 1.0).astype(np.float32)
+
+    def _safe_action(self, r: RobotState, plan: Solution, z0: np.ndarray) -> np.ndarray:
+        """:meth:`_action`, or if that is not finite the terminal controller's, or rest (counted)."""
+        try:
+            a = self._action(r, plan)
+            if np.all(np.isfinite(a)):
+                return a
+        except Exception:
+            pass
+        r.nonfinite_actions += 1
+        try:
+            z, u = self._terminal_rollout(z0, r.q, steps=1)
+            a = self._action(r, Solution(z, u, False, 0, 0.0, "terminal"))
+            if np.all(np.isfinite(a)):
+                return a
+        except Exception:
+            pass
+        return REST_ACTION.astype(np.float32)
 
     # ------------------------------------------------------------------ statistics
     @property
@@ -340,7 +468,26 @@ class DistributedNMPC:
                 "failures": r.failures,
                 "rescues": r.rescues,
                 "wheel_saturations": r.saturations,
+                "nonfinite_observations": r.nonfinite_observations,
+                "solver_exceptions": r.solver_exceptions,
+                "worker_failures": r.worker_failures,
+                "exceptions": r.exceptions,
+                "nonfinite_actions": r.nonfinite_actions,
+                "idle_periods": r.idle,
+                "skipped_updates": r.skipped,
             }
+        return out
+
+    @property
+    def fault_stats(self) -> dict[str, int]:
+        """Every fault counted since the last reset (network) or :meth:`clear_stats` (robots, pool)."""
+        keys = ("failures", "nonfinite_observations", "solver_exceptions", "worker_failures", "exceptions",
+                "nonfinite_actions", "idle", "skipped")  # fmt: skip
+        out = {k: sum(getattr(r, k) for r in self.robots) for k in keys}
+        out |= {f"network_{k}": v for k, v in self.network.counters.items()}
+        if self._pool is not None:
+            out |= {"worker_deaths": self._pool.deaths, "worker_timeouts": self._pool.timeouts,
+                    "worker_restarts": self._pool.restarts}  # fmt: skip
         return out
 
     @property
