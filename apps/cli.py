@@ -115,6 +115,25 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--quick", action="store_true", help="2 seeds, 8 s episodes, paper scenario: about a minute")
     be.set_defaults(func=_bench)
 
+    fa = sub.add_parser("faults", help="NMPC and learned policies under loss, delay, asynchrony and sensing faults")
+    fa.add_argument("--policies", nargs="+", default=None, help="nmpc and/or model folders (default: nmpc + models/)")
+    fa.add_argument("--seeds", type=int, default=3, help="seeds 1..SEEDS")
+    fa.add_argument("--duration", type=float, default=30.0, help="[s] per episode")
+    fa.add_argument("--settle", type=float, default=10.0, help="[s] the formation RMS is taken after this time")
+    fa.add_argument("--scenario", default="paper-triangle", choices=sorted(SCENARIOS))
+    fa.add_argument("--workers", type=int, default=0, help="worker processes (0: one per core)")
+    fa.add_argument("--out", default="runs/faults")
+    fa.add_argument("--quick", action="store_true", help="1 seed, 6 s episodes, a corner of each sweep")
+    def _faults(args: argparse.Namespace) -> int:  # here, so the faults command is one hunk of this file
+        from apps.faults import FaultArgs, run_faults
+
+        run_faults(FaultArgs(policies=args.policies or [], seeds=args.seeds, duration=args.duration,
+                             settle=args.settle, scenario=args.scenario, workers=args.workers, out=Path(args.out),
+                             quick=args.quick))  # fmt: skip
+        return 0
+
+    fa.set_defaults(func=_faults)
+
     stab = sub.add_parser("stability", help="evaluate the paper's stability conditions (14), Assumption 4, eq. (20)")
     stab.add_argument("--r", type=float, default=0.5)
     stab.add_argument("--rho-max", type=float, default=1.0)
