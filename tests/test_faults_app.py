@@ -1,0 +1,64 @@
+"""``formation-env faults``: the sweep's bookkeeping, its files and its command line."""
+
+import json
+
+import pytest
+
+from apps.cli import main
+from apps.faults import FaultArgs, cases, markdown, summarise, targets
+
+
+def rows():
+    out = []
+    for seed, base in ((1, 0.010), (2, 0.020)):
+        out.append({"policy": "nmpc", "family": "none", "fault": "fault-free", "seed": seed, "skipped": False,
+                    "formation_rms": base})
+        out.append({"policy": "nmpc", "family": "loss x delay", "fault": "loss 0.5 delay 5", "seed": seed,
+                    "skipped": False, "formation_rms": base * (1.5 if seed == 1 else 3.5)})
+        out.append({"policy": "nmpc", "family": "loss x delay", "fault": "loss 0.3 delay 2", "seed": seed,
+                    "skipped": False, "formation_rms": base * 1.2})
+    return out
+
+
+def test_ratios_are_per_seed_against_the_fault_free_run_and_targets_are_judged():
+    summary = summarise(rows())
+    by = {e["fault"]: e for e in summary}
+    assert by["fault-free"]["ratio"] == pytest.approx(1.0)
+    assert by["loss 0.5 delay 5"]["ratio"] == pytest.approx(2.5)  # mean of 1.5 and 3.5, not a ratio of means
+    assert (by["loss 0.5 delay 5"]["ratio_min"], by["loss 0.5 delay 5"]["ratio_max"]) == pytest.approx((1.5, 3.5))
+    goals = {g["case"]: g for g in targets(summary)}
+    assert not goals["loss 0.5 delay 5"]["met"] and goals["loss 0.3 delay 2"]["met"]
+    assert not goals["jitter 0.5"]["met"]  # not run is not met
+    table = markdown(summary, targets(summary), FaultArgs())
+    assert "| 50% loss, 5-update delay | 2x | 2.50x | NO |" in table and "not run" in table
+
+
+def test_learned_policies_get_only_the_env_faults():
+    args = FaultArgs(policies=["nmpc", "ppo-paper-triangle"]).resolved()
+    got = cases(args)
+    learned = {c["family"] for c in got if c["policy"] != "nmpc"}
+    assert learned == {"none", "env"}
+    nmpc = [c for c in got if c["policy"] == "nmpc"]
+    grid = [c for c in nmpc if c["family"] == "loss x delay"]
+    assert len(grid) == 35 and {c["family"] for c in nmpc} >= {"asynchrony", "bursts", "topology", "env"}
+
+
+@pytest.mark.slow
+def test_the_quick_command_writes_the_table_and_figures(tmp_path, capsys):
+    out = tmp_path / "faults"
+    assert main(["faults", "--quick", "--policies", "nmpc", "ppo-paper-triangle", "--out", str(out)]) == 0
+    for name in ("episodes.csv", "summary.csv", "summary.md", "summary.json", "loss_delay.png", "env_faults.png"):
+        assert (out / name).stat().st_size > 0
+    data = json.loads((out / "summary.json").read_text())
+    assert {g["case"] for g in data["targets"]} == {"loss 0.5 delay 5", "loss 0.3 delay 2", "jitter 0.5"}
+    policies = {e["policy"] for e in data["summary"]}
+    assert policies == {"nmpc", "ppo-paper-triangle"}
+    assert "only the env faults apply" in capsys.readouterr().out
+    assert not list(out.glob(".*tmp")) and not list(out.glob(".*.png"))  # no temporary files left
+
+
+def test_bad_options_name_the_option(capsys):
+    assert main(["faults", "--seeds", "0", "--out", "/tmp/never"]) == 2
+    assert "--seeds" in capsys.readouterr().err
+    assert main(["faults", "--policies", "nope", "--out", "/tmp/never"]) == 2
+    assert "--policies" in capsys.readouterr().err
