@@ -22,6 +22,7 @@ from controllers.nmpc.model import NU, NX, terminal_control
 from controllers.nmpc.network import Message, Network, align
 from controllers.nmpc.problem import LocalProblem, Solution, SqpOptions, Weights
 from controllers.nmpc.stability import check_stability_conditions
+from controllers.nmpc.statistics import PolicyStatistics
 from controllers.nmpc.workers import SolverPool
 from formation_env.core import checks as formation_checks
 from formation_env.core.faults import REST_ACTION
@@ -61,7 +62,7 @@ class RobotState:
     last_z: np.ndarray | None = None  # the previous measurement (for the jitter model)
 
 
-class DistributedNMPC:
+class DistributedNMPC(PolicyStatistics):
     """Distributed NMPC (Kanjanawanishkul and Zell, Sec. III, Algorithm 1).
 
     Args:
@@ -446,97 +447,3 @@ class DistributedNMPC:
         except Exception:
             pass
         return REST_ACTION.astype(np.float32)
-
-    # ------------------------------------------------------------------ statistics
-    @property
-    def stats(self) -> dict[str, dict[str, Any]]:
-        """Per robot: update time [ms] (mean, median, p95, p99, max), iterations, convergence of the
-        first solver, hand-offs to IPOPT (``rescues``), failures, solves, wheel saturations."""
-        out = {}
-        for r in self.robots:
-            t = np.asarray(r.solve_ms) if r.solve_ms else np.zeros(1)
-            it = np.asarray(r.iterations) if r.iterations else np.zeros(1)
-            n = len(r.solve_ms)
-            out[self.agents[r.index]] = {
-                "solves": n,
-                "solve_ms": {"mean": float(t.mean()), "median": float(np.median(t)),
-                             "p95": float(np.percentile(t, 95)), "p99": float(np.percentile(t, 99)),
-                             "max": float(t.max())},  # fmt: skip
-                "iterations": {"mean": float(it.mean()), "median": float(np.median(it)), "max": int(it.max())},
-                # the first solver (the SQP, or IPOPT alone) converged: neither handed off nor failed
-                "converged": (n - r.rescues - r.failures) / n if n else float("nan"),
-                "failures": r.failures,
-                "rescues": r.rescues,
-                "wheel_saturations": r.saturations,
-                "nonfinite_observations": r.nonfinite_observations,
-                "solver_exceptions": r.solver_exceptions,
-                "worker_failures": r.worker_failures,
-                "exceptions": r.exceptions,
-                "nonfinite_actions": r.nonfinite_actions,
-                "idle_periods": r.idle,
-                "skipped_updates": r.skipped,
-            }
-        return out
-
-    @property
-    def fault_stats(self) -> dict[str, int]:
-        """Every fault counted since the last reset (network) or :meth:`clear_stats` (robots, pool)."""
-        keys = ("failures", "nonfinite_observations", "solver_exceptions", "worker_failures", "exceptions",
-                "nonfinite_actions", "idle", "skipped")  # fmt: skip
-        out = {k: sum(getattr(r, k) for r in self.robots) for k in keys}
-        out |= {f"network_{k}": v for k, v in self.network.counters.items()}
-        if self._pool is not None:
-            out |= {"worker_deaths": self._pool.deaths, "worker_timeouts": self._pool.timeouts,
-                    "worker_restarts": self._pool.restarts}  # fmt: skip
-        return out
-
-    @property
-    def loop_stats(self) -> dict[str, float]:
-        """The closed loop as the policy sees it: its period (one ``act`` start to the next, so env
-        step and recording included), the share spent inside the solvers, the real-time factor."""
-        loop = np.asarray(self._loop_s)
-        n = len(loop)
-        act = np.asarray(self._act_s[:n]) if n else np.zeros(0)
-        # the solves of the updates whose loop period is known (all but the last act)
-        solves = sum(sum(r.solve_ms[:n]) for r in self.robots) / 1e3
-        total = float(loop.sum())
-        return {
-            "periods": n,
-            "loop_ms_mean": 1e3 * total / n if n else float("nan"),
-            "act_ms_mean": 1e3 * float(act.mean()) if n else float("nan"),
-            "real_time_factor": self.dt * n / total if total > 0 else float("nan"),
-            "outside_solvers": 1.0 - solves / total if total > 0 else float("nan"),
-        }
-
-    @property
-    def j_sigma(self) -> np.ndarray:
-        """``J_Sigma*`` of eq. (16) at each update: the sum of the robots' optimal costs of (11),
-        eq. (10) integrated plus (12), unscaled and without the soft terminal-region penalty
-        (nan where a robot's solve failed), shaped ``(updates,)``."""
-        n = min((len(r.costs) for r in self.robots), default=0)
-        return np.sum([r.costs[:n] for r in self.robots], axis=0) if n else np.zeros(0)
-
-    def lemma1(self) -> dict[str, float]:
-        """Lemma 1 along the recorded closed loop, from the second update on (k >= 1).
-
-        ``rise = J_Sigma*(t_{k+1}) - J_Sigma*(t_k)`` is checked against ``delta^2 xi`` (the bound as
-        the issue states it) and against the lemma's sharper ``-sum_i dt L_i + delta^2 xi``, with the
-        first interval's stage cost of the optimal plan at ``t_k`` (rectangle rule, as in (11)).
-        """
-        j = self.j_sigma
-        n = len(j)
-        stage = np.sum([r.stage_costs[:n] for r in self.robots], axis=0) if n else np.zeros(0)
-        bound = self.dt**2 * self.xi
-        rise = np.diff(j[1:]) if n > 2 else np.zeros(0)
-        sharp = -stage[1:-1] + bound if n > 2 else np.zeros(0)
-        ok = np.isfinite(rise)
-        excess = rise[ok] - bound
-        return {
-            "bound": bound,
-            "updates_checked": int(ok.sum()),
-            "rises": int(np.sum(rise[ok] > 0)),
-            "violations": int(np.sum(excess > 0)),
-            "max_excess": float(excess.max()) if excess.size else 0.0,
-            "max_rise": float(rise[ok].max()) if ok.any() else 0.0,
-            "violations_sharp": int(np.sum(rise[ok] > sharp[ok])),
-        }
