@@ -3,7 +3,9 @@
 PettingZoo's factories are here and in :mod:`formation_env.omni_formation_v0`:
 ``formation_env.parallel_env(**kwargs)`` makes the parallel env, ``formation_env.env(**kwargs)``
 the (wrapped) AEC env and ``formation_env.raw_env(**kwargs)`` the unwrapped AEC env. Importing the
-package registers ``formation_env/OmniFormation-v0`` with PettingZoo (both forms) and Gymnasium.
+package registers ``formation_env/OmniFormation-v0`` with PettingZoo (both forms) and Gymnasium,
+whose ``gymnasium.make_vec(ENV_ID, num_envs=...)`` serves the copies from the batched simulator
+(:class:`formation_env.vector.FormationVectorEnv`).
 """
 
 from __future__ import annotations
@@ -36,7 +38,8 @@ __all__ = [
 ]
 
 if ENV_ID not in gymnasium.registry:
-    gymnasium.register(id=ENV_ID, entry_point="formation_env.gym_env:FormationGymEnv")
+    gymnasium.register(id=ENV_ID, entry_point="formation_env.gym_env:FormationGymEnv",
+                       vector_entry_point="formation_env.vector:FormationVectorEnv")  # fmt: skip
 if ENV_ID not in pettingzoo.parallel_registry:
     pettingzoo.register("parallel", id=ENV_ID, entry_point="formation_env.omni_formation_v0:parallel_env")
 if ENV_ID not in pettingzoo.aec_registry:

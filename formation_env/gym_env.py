@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from formation_env.parallel import ACTION_DIM, FormationParallelEnv
+from formation_env.parallel import ACTION_DIM, INFO_KEYS, FormationParallelEnv
 
 __all__ = ["FormationGymEnv"]
 
@@ -20,9 +20,13 @@ class FormationGymEnv(gym.Env):
     - Action: the robots' actions concatenated, ``Box(-1, 1, (N * 4,), float32)``.
     - Reward: the sum of the robots' rewards. ``terminated``/``truncated`` are the robots' (they
       end together).
-    - Info: ``{"robots": per-robot infos of the parallel env}``.
+    - Info: the parallel env's flat keys (``formation_env.parallel.INFO_KEYS``), each an array over
+      the robots: ``(N,)`` for a scalar (``info["formation_error"][i]`` is robot ``i``'s), ``(N, 3)``
+      for ``wheel_speeds`` and ``pose``. The same keys at reset and every step, so Gymnasium's vector
+      envs stack them into ``(num_envs, N, ...)`` arrays.
 
-    Takes the same keyword arguments as the parallel env.
+    Takes the same keyword arguments as the parallel env. ``gymnasium.make_vec(ENV_ID, num_envs=...)``
+    serves many copies from the batched simulator (:class:`formation_env.vector.FormationVectorEnv`).
     """
 
     metadata = FormationParallelEnv.metadata
@@ -40,10 +44,14 @@ class FormationGymEnv(gym.Env):
     def _join(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         return np.concatenate([obs[a] for a in self._agents])
 
+    def _info(self, infos: dict[str, dict[str, Any]]) -> dict[str, np.ndarray]:
+        rows = [infos[a] for a in self._agents]
+        return {k: np.array([r[k] for r in rows], dtype=np.float64) for k in INFO_KEYS}
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         obs, infos = self.parallel.reset(seed=seed, options=options)  # validates both before using either
         super().reset(seed=None if seed is None else int(seed))  # gymnasium refuses numpy integers
-        return self._join(obs), {"robots": infos}
+        return self._join(obs), self._info(infos)
 
     def step(self, action: np.ndarray):
         a = np.asarray(action, dtype=np.float64)
@@ -52,7 +60,7 @@ class FormationGymEnv(gym.Env):
         rows = a.reshape(len(self._agents), ACTION_DIM)
         obs, rew, term, trunc, infos = self.parallel.step(dict(zip(self._agents, rows)))
         reward = float(sum(rew.values()))
-        return self._join(obs), reward, any(term.values()), any(trunc.values()), {"robots": infos}
+        return self._join(obs), reward, any(term.values()), any(trunc.values()), self._info(infos)
 
     def render(self):
         return self.parallel.render()

@@ -20,7 +20,7 @@ from formation_env.core.kinematics import WheelGeometry, reference_pose, wrap_an
 from formation_env.core.layout import N_METRIC, N_STATE, N_TERM, ObservationLayout
 from formation_env.core.path_tables import PathTables
 from formation_env.core.physics import Actuation, State, advance
-from formation_env.core.task import Outputs, Task, observe
+from formation_env.core.task import Outputs, Task, observe, observe_reset
 
 FloatArray = NDArray[np.float64]
 StepOutput = Outputs  # what :meth:`FormationSim.step` and :meth:`FormationSim.reset` return
@@ -67,6 +67,12 @@ def _split_step_kernel(first, second, fraction, *args):
 def _reset_kernel(*args):
     state, _, path, task, out = _unpack(args)
     observe(state, path, task, out, True)
+
+
+@jit
+def _reset_some_kernel(copies, *args):
+    state, _, path, task, out = _unpack(args)
+    observe_reset(state, path, task, out, copies)
 
 
 class FormationSim:
@@ -122,19 +128,34 @@ class FormationSim:
         poses[:, 2] = wrap_angle(poses[:, 2])
         return {"poses": poses, "s": s}
 
-    def reset(self, states: list[dict[str, Any]], out: StepOutput | None = None) -> StepOutput:
-        """Reset every copy from ``states[b]`` (keys ``poses`` (N, 3), ``s`` (N,), optional ``twists``).
+    def reset(self, states: list[dict[str, Any]], out: StepOutput | None = None,
+              copies: Any = None) -> StepOutput:  # fmt: skip
+        """Reset copies from ``states`` (keys ``poses`` (N, 3), ``s`` (N,), optional ``twists``).
 
-        ``out``: arrays to write into (from :meth:`new_output`) instead of fresh ones.
+        Args:
+            states: one per copy reset.
+            out: arrays to write into (from :meth:`new_output`) instead of fresh ones.
+            copies: indices ``(K,)`` of the copies reset, ``states[k]`` for copy ``copies[k]``; the
+                others keep their state and outputs. Default: every copy, in order.
         """
-        for b, st in enumerate(states):
+        idx = np.arange(self.batch) if copies is None else np.asarray(copies, dtype=np.int64).reshape(-1)
+        if len(states) != len(idx):
+            raise ValueError(f"states: expected one per copy reset ({len(idx)}), got {len(states)}")
+        for b, st in zip(idx.tolist(), states):
             self.pose[b] = st["poses"]
             self.s[b] = self.path.wrap(st["s"])
             self.twist[b] = st.get("twists", 0.0)
-        self.wheels[:] = self.geometry.wheels_from_twist(self.twist)
-        self.s_dot[:] = 0.0
+        if copies is None:
+            self.wheels[:] = self.geometry.wheels_from_twist(self.twist)
+            self.s_dot[:] = 0.0
+        else:
+            self.wheels[idx] = self.geometry.wheels_from_twist(self.twist[idx])
+            self.s_dot[idx] = 0.0
         out = self.new_output() if out is None else out
-        _reset_kernel(*self._kernel_args(out))
+        if copies is None:
+            _reset_kernel(*self._kernel_args(out))
+        elif len(idx):
+            _reset_some_kernel(idx, *self._kernel_args(out))
         return out
 
     # ------------------------------------------------------------------ step

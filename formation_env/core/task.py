@@ -151,6 +151,47 @@ def geometric_metrics(state: State, path: PathTables, task: Task, b: int, i: int
     m[SPEED] = u_f
 
 
+@inline
+def observe_copy(state: State, path: PathTables, task: Task, out: Outputs, first: bool, b: int) -> None:
+    """:func:`observe` for copy ``b``."""
+    n_ahead = task.lookahead.shape[0]
+    out.terminated[b] = False
+    project(state, path, b, first)
+    for i in range(state.pose.shape[1]):
+        x, y, th = state.pose[b, i, 0], state.pose[b, i, 1], state.pose[b, i, 2]
+        u, v, omega = state.twist[b, i, 0], state.twist[b, i, 1], state.twist[b, i, 2]
+        qi = task.q[i]
+        xp, yp, thp, kp = lookup(path, state.s[b, i])
+        x_e, y_e, phi_e, theta_e, u_f, phi, dx, dy = error_state(x, y, th, u, v, xp, yp, thp, qi)
+        scale = 1.0 - kp * qi  # eq. (4): dl/ds
+        u_r = task.speed * scale  # eq. (2)
+        eta = u_f - u_r
+        o = out.obs[b, i]
+        o[X_E], o[Y_E], o[PHI_E], o[THETA_E], o[ETA] = x_e, y_e, phi_e, theta_e, eta
+        o[U_R], o[S_DOT], o[KAPPA] = u_r, state.s_dot[b, i], kp
+        o[PROGRESS] = wrap_s(path.length, path.closed, state.s[b, i]) / path.length
+        for k in range(n_ahead):
+            o[N_OWN + k] = lookup(path, state.s[b, i] + task.lookahead[k])[3]
+        if first:
+            u1 = u2 = u3 = u4 = 0.0
+        else:
+            u1, u2, u3, u4 = realised_inputs(
+                u_f, phi_e, phi, state.phi[b, i], omega, eta, state.eta[b, i], kp, scale, state.s_dot[b, i], task.dt
+            )
+        form_cost, form_metric = neighbour_slots(state, path, task, b, i, o, N_OWN + n_ahead)
+        terms = out.reward_terms[b, i]
+        terms[TERM_STATE] = task.dt * quadratic(task.state_w, x_e, y_e, phi_e, theta_e, eta)  # eq. (10)
+        terms[TERM_INPUT] = task.dt * quadratic(task.input_w, u1, u2, u3, u4, 0.0)
+        terms[TERM_FORMATION] = task.dt * task.formation_w * form_cost
+        out.reward[b, i] = -(terms[TERM_STATE] + terms[TERM_INPUT] + terms[TERM_FORMATION])
+        out.metrics[b, i, FORMATION_ERROR] = form_metric
+        geometric_metrics(state, path, task, b, i, u_f, out.metrics[b, i])
+        state.phi[b, i] = phi
+        state.eta[b, i] = eta
+        if dx * dx + dy * dy > task.max_error * task.max_error:
+            out.terminated[b] = True
+
+
 @jit
 def observe(state: State, path: PathTables, task: Task, out: Outputs, first: bool) -> None:
     """Observation, stage-cost terms (eq. (10)) and reward, metrics and termination of every copy, in place.
@@ -158,40 +199,12 @@ def observe(state: State, path: PathTables, task: Task, out: Outputs, first: boo
     ``first``: a reset (no previous step: no realised inputs, and a global projection). Each robot's
     previous ``phi`` and ``eta`` are read before they are overwritten.
     """
-    n_ahead = task.lookahead.shape[0]
     for b in range(state.pose.shape[0]):
-        out.terminated[b] = False
-        project(state, path, b, first)
-        for i in range(state.pose.shape[1]):
-            x, y, th = state.pose[b, i, 0], state.pose[b, i, 1], state.pose[b, i, 2]
-            u, v, omega = state.twist[b, i, 0], state.twist[b, i, 1], state.twist[b, i, 2]
-            qi = task.q[i]
-            xp, yp, thp, kp = lookup(path, state.s[b, i])
-            x_e, y_e, phi_e, theta_e, u_f, phi, dx, dy = error_state(x, y, th, u, v, xp, yp, thp, qi)
-            scale = 1.0 - kp * qi  # eq. (4): dl/ds
-            u_r = task.speed * scale  # eq. (2)
-            eta = u_f - u_r
-            o = out.obs[b, i]
-            o[X_E], o[Y_E], o[PHI_E], o[THETA_E], o[ETA] = x_e, y_e, phi_e, theta_e, eta
-            o[U_R], o[S_DOT], o[KAPPA] = u_r, state.s_dot[b, i], kp
-            o[PROGRESS] = wrap_s(path.length, path.closed, state.s[b, i]) / path.length
-            for k in range(n_ahead):
-                o[N_OWN + k] = lookup(path, state.s[b, i] + task.lookahead[k])[3]
-            if first:
-                u1 = u2 = u3 = u4 = 0.0
-            else:
-                u1, u2, u3, u4 = realised_inputs(
-                    u_f, phi_e, phi, state.phi[b, i], omega, eta, state.eta[b, i], kp, scale, state.s_dot[b, i], task.dt
-                )
-            form_cost, form_metric = neighbour_slots(state, path, task, b, i, o, N_OWN + n_ahead)
-            terms = out.reward_terms[b, i]
-            terms[TERM_STATE] = task.dt * quadratic(task.state_w, x_e, y_e, phi_e, theta_e, eta)  # eq. (10)
-            terms[TERM_INPUT] = task.dt * quadratic(task.input_w, u1, u2, u3, u4, 0.0)
-            terms[TERM_FORMATION] = task.dt * task.formation_w * form_cost
-            out.reward[b, i] = -(terms[TERM_STATE] + terms[TERM_INPUT] + terms[TERM_FORMATION])
-            out.metrics[b, i, FORMATION_ERROR] = form_metric
-            geometric_metrics(state, path, task, b, i, u_f, out.metrics[b, i])
-            state.phi[b, i] = phi
-            state.eta[b, i] = eta
-            if dx * dx + dy * dy > task.max_error * task.max_error:
-                out.terminated[b] = True
+        observe_copy(state, path, task, out, first, b)
+
+
+@jit
+def observe_reset(state: State, path: PathTables, task: Task, out: Outputs, copies: np.ndarray) -> None:
+    """:func:`observe` after a reset of the copies ``copies`` (K,) only; the others' outputs stay."""
+    for b in copies:
+        observe_copy(state, path, task, out, True, b)
