@@ -1,23 +1,26 @@
-"""An SB3 ``VecEnv`` over the formation ParallelEnv with parameter sharing.
+"""An SB3 ``VecEnv`` over the batched formation simulator with parameter sharing.
 
 Every robot of every env copy is one slot, so one SB3 policy acts for all robots (the
-MAPPO/IPPO-style shared-parameter baseline). Written here rather than taken from SuperSuit: with
-gymnasium 1.x, pettingzoo 1.27 and SB3 2.x, SuperSuit's VecEnv has no working ``seed`` (so
-``PPO(seed=...)`` crashes), its copies start from the same state after a pre-reset, and it never
-sets ``TimeLimit.truncated`` (VecMonitor and VecNormalize do work with it).
+MAPPO/IPPO-style shared-parameter baseline). All copies step in one compiled call
+(:class:`formation_env.batch.FormationBatch`); finished copies are reset alone. Written here rather
+than taken from SuperSuit: with gymnasium 1.x, pettingzoo 1.27 and SB3 2.x, SuperSuit's VecEnv has no
+working ``seed`` (so ``PPO(seed=...)`` crashes), its copies start from the same state after a
+pre-reset, and it never sets ``TimeLimit.truncated`` (VecMonitor and VecNormalize do work with it).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from copy import deepcopy
+from types import SimpleNamespace
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
-from formation_env.parallel import FormationParallelEnv
+from formation_env.batch import FormationBatch
+from formation_env.parallel import ACTION_DIM, FormationParallelEnv, _info_dict
 
 
 class SharedPolicyVecEnv(VecEnv):
@@ -25,8 +28,13 @@ class SharedPolicyVecEnv(VecEnv):
 
     Slot ``e * n_robots + i`` is robot ``i`` of copy ``e``. Copies are seeded ``seed + e * n_robots``
     (distinct) at the first reset after :meth:`seed`; later resets continue each copy's own
-    generator. When a copy's episode ends, all its slots report ``done``, carry
-    ``terminal_observation`` and ``TimeLimit.truncated`` in their infos, and the copy is reset.
+    generator, so copy ``e`` runs exactly as ``env_fn()`` seeded alike. When a copy's episode ends, all
+    its slots report ``done``, carry ``terminal_observation`` and ``TimeLimit.truncated`` in their
+    infos, and the copy is reset.
+
+    The copies share one config: ``env_fn()`` is called once, and that env (``self.env``, never stepped)
+    answers ``get_attr``, ``set_attr`` and ``env_method`` for every slot; the copies' state lives in
+    ``self.batch``.
 
     Args:
         env_fn: makes one parallel env (for example ``lambda: formation_env.parallel_env()``).
@@ -36,28 +44,30 @@ class SharedPolicyVecEnv(VecEnv):
     def __init__(self, env_fn: Callable[[], FormationParallelEnv], n_envs: int = 1):
         if not (isinstance(n_envs, int) and n_envs >= 1):
             raise ValueError(f"n_envs: expected a positive integer, got {n_envs!r}")
-        self.envs = [env_fn() for _ in range(n_envs)]
-        self.agents = list(self.envs[0].possible_agents)
+        self.env = env_fn()
+        self.n_copies = n_envs
+        self.batch = FormationBatch(self.env.config, n_envs)
+        self.agents = list(self.env.possible_agents)
         self.n_agents = len(self.agents)
         first = self.agents[0]
-        super().__init__(
-            n_envs * self.n_agents, self.envs[0].observation_space(first), self.envs[0].action_space(first)
-        )
-        self._obs = np.zeros((self.num_envs, *self.observation_space.shape), dtype=np.float32)
+        super().__init__(n_envs * self.n_agents, self.env.observation_space(first), self.env.action_space(first))
         self._actions: np.ndarray | None = None
+        self._renderer: Any = None
 
     # ------------------------------------------------------------------ stepping
     def reset(self) -> np.ndarray:
-        for e, env in enumerate(self.envs):
-            seed = self._seeds[e * self.n_agents]
-            options = self._options[e * self.n_agents] or None
-            obs, infos = env.reset(seed=seed, options=options)
-            self._write(e, obs)
-            for i, a in enumerate(self.agents):
-                self.reset_infos[e * self.n_agents + i] = infos[a]
+        n = self.n_agents
+        seeds = [self._seeds[e * n] for e in range(self.n_copies)]
+        options = [self._options[e * n] or None for e in range(self.n_copies)]
+        if all(o is None for o in options):
+            self.batch.reset(None, seeds)
+        else:  # options differ between slots: reset copy by copy
+            for e in range(self.n_copies):
+                self.batch.reset([e], [seeds[e]], options[e])
+        self._store_reset_infos(np.arange(self.n_copies))
         self._reset_seeds()
         self._reset_options()
-        return self._obs.copy()
+        return self._observations()
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions)
@@ -65,53 +75,75 @@ class SharedPolicyVecEnv(VecEnv):
     def step_wait(self) -> VecEnvStepReturn:
         if self._actions is None:
             raise RuntimeError("step_wait() called before step_async()")
-        actions = self._actions.reshape(len(self.envs), self.n_agents, -1)
-        rewards = np.zeros(self.num_envs, dtype=np.float32)
-        dones = np.zeros(self.num_envs, dtype=bool)
-        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        for e, env in enumerate(self.envs):
-            obs, rew, term, trunc, info = env.step(dict(zip(self.agents, actions[e])))
-            done = not env.agents
-            for i, a in enumerate(self.agents):
-                k = e * self.n_agents + i
-                rewards[k] = rew[a]
-                dones[k] = done
-                infos[k] = dict(info[a])
-                if done:
-                    infos[k]["TimeLimit.truncated"] = bool(trunc[a] and not term[a])
-                    infos[k]["terminal_observation"] = obs[a]
-            if done:
-                obs, reset_infos = env.reset()
-                for i, a in enumerate(self.agents):
-                    self.reset_infos[e * self.n_agents + i] = reset_infos[a]
-            self._write(e, obs)
+        batch = self.batch
+        batch.step(self._actions.reshape(self.n_copies, self.n_agents, ACTION_DIM))
         self._actions = None
-        return self._obs.copy(), rewards, dones, infos
+        done = batch.terminated | batch.truncated
+        rewards = batch.reward.reshape(-1).astype(np.float32)
+        dones = np.repeat(done, self.n_agents)
+        infos = self._infos()
+        ended = np.flatnonzero(done)
+        if len(ended):
+            limit = (batch.truncated & ~batch.terminated).tolist()
+            for e in ended.tolist():
+                for i in range(self.n_agents):
+                    info = infos[e * self.n_agents + i]
+                    info["TimeLimit.truncated"] = limit[e]
+                    info["terminal_observation"] = batch.obs[e, i].copy()
+            batch.reset(ended)
+            self._store_reset_infos(ended)
+        return self._observations(), rewards, dones, infos
 
-    def _write(self, e: int, obs: dict[str, np.ndarray]) -> None:
-        self._obs[e * self.n_agents : (e + 1) * self.n_agents] = [obs[a] for a in self.agents]
+    def _observations(self) -> np.ndarray:
+        return self.batch.obs.reshape(self.num_envs, -1).copy()
+
+    def _infos(self, copies: np.ndarray | None = None) -> list[dict[str, Any]]:
+        """Each slot's flat info (``formation_env.parallel.INFO_KEYS``) for ``copies`` (default all), slot order."""
+        b = self.batch
+        idx = slice(None) if copies is None else copies
+        terms = b.out.reward_terms[idx].reshape(-1, b.out.reward_terms.shape[-1]).tolist()
+        metrics = b.out.metrics[idx].reshape(-1, b.out.metrics.shape[-1]).tolist()
+        wheels = b.sim.wheels[idx].reshape(-1, 3).copy()
+        pose = b.sim.pose[idx].reshape(-1, 3).copy()
+        penalty = np.repeat(b.penalty[idx], self.n_agents).tolist()
+        return [_info_dict(*row) for row in zip(terms, metrics, wheels, pose, penalty)]
+
+    def _store_reset_infos(self, copies: np.ndarray) -> None:
+        for k, info in zip(self._slots(copies), self._infos(copies)):
+            self.reset_infos[k] = info
+
+    def _slots(self, copies: np.ndarray) -> list[int]:
+        return (np.asarray(copies)[:, None] * self.n_agents + np.arange(self.n_agents)).reshape(-1).tolist()
 
     def close(self) -> None:
-        for env in self.envs:
-            env.close()
+        self.env.close()
+        if self._renderer is not None:
+            self._renderer.close()
 
     # ------------------------------------------------------------------ attribute access (per slot)
-    def _copies(self, indices: VecEnvIndices) -> list[FormationParallelEnv]:
-        return [self.envs[k // self.n_agents] for k in self._get_indices(indices)]
-
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        return [getattr(env, attr_name) for env in self._copies(indices)]
+        return [getattr(self.env, attr_name) for _ in self._get_indices(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        for env in self._copies(indices):
-            setattr(env, attr_name, deepcopy(value))
+        """Sets the attribute of the shared env (so of every copy: they share one config)."""
+        setattr(self.env, attr_name, deepcopy(value))
 
     def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None,
                    **method_kwargs: Any) -> list[Any]:  # fmt: skip
-        return [getattr(env, method_name)(*method_args, **method_kwargs) for env in self._copies(indices)]
+        method = getattr(self.env, method_name)
+        return [method(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
 
     def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
         return [False for _ in self._get_indices(indices)]  # the copies are plain ParallelEnvs
 
     def get_images(self) -> Sequence[np.ndarray | None]:
-        return [env.render() for env in self.envs]
+        """One frame per copy (``rgb_array``) when the env was made with ``render_mode="rgb_array"``."""
+        if self.env.render_mode != "rgb_array":
+            return [None] * self.n_copies
+        if self._renderer is None:
+            from formation_env.render import Renderer
+
+            self._renderer = Renderer(self.batch.config, human=False)
+        sim = self.batch.sim
+        return [self._renderer.draw(SimpleNamespace(pose=sim.pose[e : e + 1], s=sim.s[e : e + 1]), int(step))
+                for e, step in enumerate(self.batch.steps)]  # fmt: skip
