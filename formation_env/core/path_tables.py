@@ -55,6 +55,20 @@ def lookup(path: PathTables, s: float) -> tuple[float, float, float, float]:
     return t[i, 0] + f * d[i, 0], t[i, 1] + f * d[i, 1], t[i, 2] + f * d[i, 2], t[i, 3] + f * d[i, 3]
 
 
+@inline
+def _scan(search_idx: np.ndarray, search_xy: np.ndarray, px: float, py: float, lo: int, hi: int, best: float,
+          k: int) -> tuple[float, int]:  # fmt: skip
+    """The nearest of the search samples ``lo <= m < hi`` to ``(px, py)`` if nearer than ``best``: ``(d^2, row)``."""
+    for m in range(lo, hi):
+        dx = px - search_xy[0, m]
+        dy = py - search_xy[1, m]
+        d = dx * dx + dy * dy
+        if d < best:
+            best = d
+            k = search_idx[m]
+    return best, k
+
+
 @jit
 def closest(path: PathTables, px: float, py: float, s_prev: float = 0.0, window: float = -1.0) -> float:
     """Arc length of the point of the path closest to ``(px, py)``: scan, then one Newton step.
@@ -74,17 +88,17 @@ def closest(path: PathTables, px: float, py: float, s_prev: float = 0.0, window:
         first, last = 0, count
     best = np.inf
     k = 0
-    for m in range(first, last):
-        if path.closed:
-            m = m % count
-        elif m < 0 or m >= count:
-            continue
-        dx = px - search_xy[0, m]
-        dy = py - search_xy[1, m]
-        d = dx * dx + dy * dy
-        if d < best:
-            best = d
-            k = search_idx[m]
+    if not path.closed:
+        best, k = _scan(search_idx, search_xy, px, py, max(first, 0), min(last, count), best, k)
+    elif -count <= first and last <= 2 * count:
+        # the window in up to three contiguous runs, in the order of m (no modulo per sample: the scan
+        # is most of a step's cost)
+        best, k = _scan(search_idx, search_xy, px, py, first + count, min(count, last + count), best, k)
+        best, k = _scan(search_idx, search_xy, px, py, max(first, 0), min(last, count), best, k)
+        best, k = _scan(search_idx, search_xy, px, py, max(first - count, 0), last - count, best, k)
+    else:
+        for m in range(first, last):
+            best, k = _scan(search_idx, search_xy, px, py, m % count, m % count + 1, best, k)
     ex = px - table[k, 0]
     ey = py - table[k, 1]
     c = np.cos(table[k, 2])
