@@ -59,6 +59,7 @@ class FormationVectorEnv(VectorEnv):
         self.config = view.parallel.config
         self.num_envs = int(num_envs)
         self.render_mode = None
+        self.autoreset_mode = AutoresetMode.NEXT_STEP  # read by TorchRL's GymWrapper, as SyncVectorEnv has it
         self.single_observation_space = view.observation_space
         self.single_action_space = view.action_space
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
