@@ -62,7 +62,7 @@ class FormationTask(TaskClass):
         return False
 
     def has_state(self) -> bool:
-        return True
+        return False  # TorchRL's PettingZooWrapper reads no global state from a parallel env
 
     def has_render(self, env: EnvBase) -> bool:
         return False
@@ -71,10 +71,10 @@ class FormationTask(TaskClass):
         return int(formation_env.make_config(**self.config).max_steps)
 
     def group_map(self, env: EnvBase) -> dict[str, list[str]]:
-        return env.group_map
+        return {GROUP: [f"robot_{i}" for i in range(formation_env.make_config(**self.config).n_robots)]}
 
     def state_spec(self, env: EnvBase) -> Composite | None:
-        return Composite({"state": env.observation_spec["state"].clone()})
+        return None
 
     def action_mask_spec(self, env: EnvBase) -> Composite | None:
         return None
@@ -84,14 +84,12 @@ class FormationTask(TaskClass):
         for group in self.group_map(env):
             if "info" in spec[group].keys():
                 del spec[(group, "info")]
-        del spec["state"]
         return spec
 
     def info_spec(self, env: EnvBase) -> Composite | None:
         spec = env.observation_spec.clone()
         for group in self.group_map(env):
             del spec[(group, "observation")]
-        del spec["state"]
         return spec
 
     def action_spec(self, env: EnvBase) -> Composite:
