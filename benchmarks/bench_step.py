@@ -1,12 +1,16 @@
-"""Single-env steps per second with random actions: formation_env against MPE2, in one run.
+"""Steps per second with random actions: formation_env against MPE2 (single env) and VMAS (1,000 envs), in one run.
 
-    python benchmarks/bench_step.py [--steps 20000] [--repeats 3] [--out runs/bench_step.json]
+    python benchmarks/bench_step.py [--steps 20000] [--repeats 3] [--envs 1000] [--out runs/bench_step.json]
 
 Both envs get the same treatment: 3 agents, continuous actions drawn beforehand from a seeded
 generator (so sampling is not timed), a reset whenever the episode ends, a warm-up before the
 clock starts, and the best of ``--repeats`` runs. MPE2 is optional (``pip install mpe2``, part of
-the ``dev`` extra). Also prints the batched core's throughput (many copies in one array), the
-figure VMAS reports.
+the ``dev`` extra; ``simple_formation_v2`` in mpe2 1.2, ``simple_formation_v1`` before).
+
+Batched: ``--envs`` copies of the paper scenario through ``gymnasium.make_vec(...,
+vectorization_mode="vector_entry_point")`` (autoresets included) against VMAS's ``navigation`` with 3
+agents and as many envs on CPU with one torch thread (``pip install -e ".[bench]"``), timed in
+alternation so that both see the same machine load; best and mean of ``--repeats``.
 """
 
 from __future__ import annotations
@@ -56,10 +60,59 @@ def batched_steps_per_second(batch: int, steps: int) -> float:
     return batch * steps / (time.perf_counter() - start)
 
 
+def vector_rates(n_envs: int, steps: int, repeats: int) -> dict[str, list[float]]:
+    """Env-steps/s of ``make_vec`` (n_envs copies) and of VMAS navigation (n_envs envs), alternating."""
+    import gymnasium as gym
+
+    import formation_env
+
+    envs = gym.make_vec(formation_env.ENV_ID, num_envs=n_envs, vectorization_mode="vector_entry_point")
+    envs.reset(seed=0)
+    rng = np.random.default_rng(0)
+    ours_pool = rng.uniform(-1.0, 1.0, (8, *envs.action_space.shape)).astype(np.float32)
+
+    def ours(n: int) -> float:
+        start = time.perf_counter()
+        for k in range(n):
+            envs.step(ours_pool[k % 8])
+        return n_envs * n / (time.perf_counter() - start)
+
+    runs: dict[str, list[float]] = {"ours": []}
+    peer = None
+    try:
+        import torch
+        import vmas
+    except ImportError:
+        print("vmas is not installed (pip install -e '.[bench]'): skipping the batched side-by-side figure")
+    else:
+        torch.set_num_threads(1)
+        venv = vmas.make_env("navigation", num_envs=n_envs, device="cpu", continuous_actions=True, n_agents=3, seed=0)
+        venv.reset()
+        gen = torch.Generator().manual_seed(0)
+        vmas_pool = [[torch.rand(n_envs, 2, generator=gen) * 2 - 1 for _ in range(3)] for _ in range(8)]
+
+        def peer(n: int) -> float:
+            start = time.perf_counter()
+            for k in range(n):
+                venv.step(vmas_pool[k % 8])
+            return n_envs * n / (time.perf_counter() - start)
+
+        runs["vmas"] = []
+    ours(5)
+    if peer is not None:
+        peer(3)
+    for _ in range(repeats):
+        runs["ours"].append(ours(steps))
+        if peer is not None:
+            runs["vmas"].append(peer(steps))
+    return runs
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20_000, help="timed steps per repeat")
     parser.add_argument("--repeats", type=int, default=3, help="timed repeats (best is kept)")
+    parser.add_argument("--envs", type=int, default=1000, help="copies for the batched figures")
     parser.add_argument("--out", type=Path, default=None, help="write the figures to this JSON file")
     args = parser.parse_args()
 
@@ -68,22 +121,37 @@ def main() -> None:
 
     results: dict[str, float | str] = {"python": platform.python_version(), "machine": platform.machine()}
     results["formation_env"] = steps_per_second(formation_env.parallel_env(), args.steps, args.repeats)
-    try:
-        from mpe2 import simple_formation_v1
-    except ImportError:
-        print("mpe2 is not installed (pip install mpe2): skipping the side-by-side figure")
+    mpe_module = None
+    for name in ("simple_formation_v2", "simple_formation_v1"):  # mpe2 1.2 renamed v1 to v2
+        try:
+            mpe_module = __import__(f"mpe2.{name}", fromlist=[name])
+        except ImportError:
+            continue
+        mpe_name = f"mpe2_{name}"
+        break
+    if mpe_module is None:
+        print("mpe2 (simple_formation_v2 or _v1) is not installed (pip install mpe2): skipping the single-env figure")
     else:
-        mpe = simple_formation_v1.parallel_env(N=3, continuous_actions=True)
-        results["mpe2_simple_formation_v1"] = steps_per_second(mpe, args.steps, args.repeats)
-        results["ratio"] = results["formation_env"] / results["mpe2_simple_formation_v1"]
-    results["formation_env_batched_1000"] = batched_steps_per_second(1000, max(args.steps // 200, 20))
+        mpe = mpe_module.parallel_env(N=3, continuous_actions=True)
+        results[mpe_name] = steps_per_second(mpe, args.steps, args.repeats)
+        results["ratio_single"] = results["formation_env"] / results[mpe_name]
+    runs = vector_rates(args.envs, max(args.steps // 200, 20), args.repeats)
+    for key, values in runs.items():
+        results[f"{key}_vector_{args.envs}_best"] = max(values)
+        results[f"{key}_vector_{args.envs}_mean"] = float(np.mean(values))
+    if "vmas" in runs:
+        ratios = [a / b for a, b in zip(runs["ours"], runs["vmas"])]
+        results["ratio_vector_best"], results["ratio_vector_mean"] = max(ratios), float(np.mean(ratios))
 
-    print(f"{'env':38s} {'env-steps/s':>14s}")
-    for key in ("formation_env", "mpe2_simple_formation_v1", "formation_env_batched_1000"):
-        if key in results:
-            print(f"{key:38s} {results[key]:14,.0f}")
-    if "ratio" in results:
-        print(f"ratio formation_env / mpe2: {results['ratio']:.1f}x (target: at least 10x)")
+    print(f"{'env':44s} {'env-steps/s':>14s}")
+    for key, value in results.items():
+        if isinstance(value, float) and not key.startswith("ratio"):
+            print(f"{key:44s} {value:14,.0f}")
+    if "ratio_single" in results:
+        print(f"single env, formation_env / mpe2: {results['ratio_single']:.1f}x (target: at least 10x)")
+    if "ratio_vector_best" in results:
+        print(f"{args.envs} envs, make_vec / VMAS navigation: best {results['ratio_vector_best']:.2f}x, "
+              f"mean {results['ratio_vector_mean']:.2f}x (target: at least 10x)")  # fmt: skip
     if args.out:
         print(f"wrote {write_json(results, args.out)}")
 
