@@ -26,8 +26,16 @@ def _demo(args: argparse.Namespace) -> int:
 def _experiment(args: argparse.Namespace) -> int:
     from apps.experiment import run_experiment
 
-    run_experiment(scenario=args.scenario, horizon=args.horizon, duration=args.duration, solver=args.solver,
-                   seed=args.seed, out=args.out, gif=not args.no_animation, settle=args.settle)  # fmt: skip
+    run_experiment(
+        scenario=args.scenario,
+        horizon=args.horizon,
+        duration=args.duration,
+        solver=args.solver,
+        seed=args.seed,
+        out=args.out,
+        gif=not args.no_animation,
+        settle=args.settle,
+    )
     return 0
 
 
@@ -41,9 +49,16 @@ def _stability(args: argparse.Namespace) -> int:
 def _train_args(args: argparse.Namespace) -> object:
     from apps.train import TrainArgs
 
-    return TrainArgs(algo=args.algo, scenario=args.scenario, seed=args.seed, out=Path(args.out),
-                     config=Path(args.config) if args.config else None, overrides=dict(args.set),
-                     progress=not args.no_progress, export=Path(args.export) if args.export else None)  # fmt: skip
+    return TrainArgs(
+        algo=args.algo,
+        scenario=args.scenario,
+        seed=args.seed,
+        out=Path(args.out),
+        config=Path(args.config) if args.config else None,
+        overrides=dict(args.set),
+        progress=not args.no_progress,
+        export=Path(args.export) if args.export else None,
+    )
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -56,9 +71,17 @@ def _train(args: argparse.Namespace) -> int:
 def _bench_args(args: argparse.Namespace) -> object:
     from apps.compare import BenchArgs
 
-    return BenchArgs(policies=args.policies or [], scenarios=args.scenarios, seeds=args.seeds, duration=args.duration,
-                     settle=args.settle, workers=args.workers, ray_address=args.ray_address, out=Path(args.out),
-                     quick=args.quick)  # fmt: skip
+    return BenchArgs(
+        policies=args.policies or [],
+        scenarios=args.scenarios,
+        seeds=args.seeds,
+        duration=args.duration,
+        settle=args.settle,
+        workers=args.workers,
+        ray_address=args.ray_address,
+        out=Path(args.out),
+        quick=args.quick,
+    )
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -122,14 +145,18 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="run one episode with the feedback policy; print metrics, write figures")
     demo.add_argument("--scenario", default="paper-triangle", choices=sorted(SCENARIOS))
     demo.add_argument("--seed", type=opt.nonneg_int, default=0)
-    demo.add_argument("--steps", type=opt.positive_int, default=None, help="episode length (default: the scenario's max_steps)")
+    demo.add_argument(
+        "--steps", type=opt.positive_int, default=None, help="episode length (default: the scenario's max_steps)"
+    )
     demo.add_argument("--settle", type=opt.finite_nonneg_float, default=None, help=SETTLE_HELP)
     demo.add_argument("--out", type=opt.output_folder, default="runs/demo", help="output folder (replaced whole)")
     demo.set_defaults(func=_demo, parser=demo)
 
     exp = sub.add_parser("experiment", help="the paper's experiment with the distributed NMPC: metrics, Fig. 5-8, GIF")
     exp.add_argument("--scenario", default="paper-triangle", choices=sorted(SCENARIOS))
-    exp.add_argument("--horizon", type=opt.positive_int, default=3, help="prediction horizon in control periods (paper: 3)")
+    exp.add_argument(
+        "--horizon", type=opt.positive_int, default=3, help="prediction horizon in control periods (paper: 3)"
+    )
     exp.add_argument("--duration", type=opt.positive_float, default=30.0, help="[s] simulated time")
     exp.add_argument(
         "--solver",
@@ -147,7 +174,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--algo", required=True, choices=["ppo", "sac", "ppo-central", "bc", "dagger"])
     tr.add_argument("--scenario", default="paper-triangle", choices=sorted(SCENARIOS))
     tr.add_argument("--seed", type=opt.nonneg_int, default=0)
-    tr.add_argument("--config", type=opt.yaml_file, default=None, help="YAML config (default: apps/configs/<algo>.yaml)")
+    tr.add_argument(
+        "--config", type=opt.yaml_file, default=None, help="YAML config (default: apps/configs/<algo>.yaml)"
+    )
     tr.add_argument(
         "--set",
         type=opt.key_value,
@@ -159,7 +188,10 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", type=opt.parent_folder, default="runs/train", help="parent of the run folder")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
     tr.add_argument(
-        "--export", type=opt.parent_folder, default=None, help="copy the trained model to <EXPORT>/<algo>-<scenario>/ (e.g. models)"
+        "--export",
+        type=opt.parent_folder,
+        default=None,
+        help="copy the trained model to <EXPORT>/<algo>-<scenario>/ (e.g. models)",
     )
     tr.set_defaults(func=_train, parser=tr)
 
@@ -173,14 +205,21 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument(
         "--scenarios", nargs="+", default=None, choices=sorted(SCENARIOS), help="default: paper-triangle circle-square"
     )
-    be.add_argument("--seeds", type=opt.positive_int, default=None, help="episodes per policy and scenario (default: 5)")
+    be.add_argument(
+        "--seeds", type=opt.positive_int, default=None, help="episodes per policy and scenario (default: 5)"
+    )
     be.add_argument("--duration", type=opt.positive_float, default=None, help="[s] per episode (default: 30)")
     be.add_argument("--settle", type=opt.finite_nonneg_float, default=None, help=SETTLE_HELP)
-    be.add_argument("--workers", type=opt.nonneg_int, default=0, help="worker processes (0: one per core, 1: in this process)")
+    be.add_argument(
+        "--workers", type=opt.nonneg_int, default=0, help="worker processes (0: one per core, 1: in this process)"
+    )
     be.add_argument("--ray-address", default=None, help="run on this Ray cluster ('local' starts one here)")
     be.add_argument("--out", type=opt.output_folder, default="runs/bench", help="output folder (replaced whole)")
-    be.add_argument("--quick", action="store_true",
-                    help="defaults of 2 seeds, 8 s episodes (settle 4 s), paper scenario: about a minute")  # fmt: skip
+    be.add_argument(
+        "--quick",
+        action="store_true",
+        help="defaults of 2 seeds, 8 s episodes (settle 4 s), paper scenario: about a minute",
+    )
     be.set_defaults(func=_bench, parser=be)
 
     fa = sub.add_parser("faults", help="NMPC and learned policies under loss, delay, asynchrony and sensing faults")
@@ -192,12 +231,22 @@ def build_parser() -> argparse.ArgumentParser:
     fa.add_argument("--workers", type=int, default=0, help="worker processes (0: one per core)")
     fa.add_argument("--out", default="runs/faults")
     fa.add_argument("--quick", action="store_true", help="1 seed, 6 s episodes, a corner of each sweep")
+
     def _faults(args: argparse.Namespace) -> int:  # here, so the faults command is one hunk of this file
         from apps.faults import FaultArgs, run_faults
 
-        run_faults(FaultArgs(policies=args.policies or [], seeds=args.seeds, duration=args.duration,
-                             settle=args.settle, scenario=args.scenario, workers=args.workers, out=Path(args.out),
-                             quick=args.quick))  # fmt: skip
+        run_faults(
+            FaultArgs(
+                policies=args.policies or [],
+                seeds=args.seeds,
+                duration=args.duration,
+                settle=args.settle,
+                scenario=args.scenario,
+                workers=args.workers,
+                out=Path(args.out),
+                quick=args.quick,
+            )
+        )
         return 0
 
     fa.set_defaults(func=_faults)

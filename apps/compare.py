@@ -33,8 +33,16 @@ from formation_env.scenarios import SCENARIOS
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 BUILTIN = ("nmpc", "nmpc-ipopt", "feedback", "random")  # nmpc: solver="auto" (Gauss-Newton SQP at H = 3)
-METRICS = ("return", "formation_error_rms", "formation_error_max", "cross_track_error_rms", "cross_track_error_max",
-           "wheel_saturation", "success", "act_ms")  # fmt: skip
+METRICS = (
+    "return",
+    "formation_error_rms",
+    "formation_error_max",
+    "cross_track_error_rms",
+    "cross_track_error_max",
+    "wheel_saturation",
+    "success",
+    "act_ms",
+)
 
 
 DEFAULTS = {"scenarios": ["paper-triangle", "circle-square"], "seeds": 5, "duration": 30.0, "settle": SETTLE_TIME}
@@ -149,11 +157,14 @@ def check_policies(args: BenchArgs) -> None:
         envs = envs or {sc: parallel_env(scenario=sc) for sc in args.scenarios}
         policy = LearnedPolicy.load(folder, envs[args.scenarios[0]].possible_agents)
         sizes = {sc: env.observation_space(env.possible_agents[0]).shape[0] for sc, env in envs.items()}
-        if not any(LearnedPolicy(policy.model, env.possible_agents, policy.central).fits(sizes[sc])
-                   for sc, env in envs.items()):  # fmt: skip
-            raise ValueError(f"policies: {folder / 'model.zip'} takes observations of size {policy.observation_size}, "
-                             f"which fits none of the scenarios {', '.join(args.scenarios)} "
-                             f"(per-robot sizes {', '.join(str(n) for n in sizes.values())})")  # fmt: skip
+        if not any(
+            LearnedPolicy(policy.model, env.possible_agents, policy.central).fits(sizes[sc]) for sc, env in envs.items()
+        ):
+            raise ValueError(
+                f"policies: {folder / 'model.zip'} takes observations of size {policy.observation_size}, "
+                f"which fits none of the scenarios {', '.join(args.scenarios)} "
+                f"(per-robot sizes {', '.join(str(n) for n in sizes.values())})"
+            )
 
 
 def run_task(policy_name: str, scenario: str, seed: int, duration: float, settle: float) -> dict[str, Any]:
@@ -171,9 +182,15 @@ def run_task(policy_name: str, scenario: str, seed: int, duration: float, settle
     s = ep.summary(settle=settle)
     k = min(int(round(settle / env.config.dt)), len(ep.reward))
     success = (not s["terminated"]) and s["formation_error_max"] < 0.1 and s["cross_track_error_max"] < 0.1
-    return {**row, "skipped": False, "steps": s["steps"], "return": s["return"],
-            **{m: s[m] for m in METRICS[1:6]}, "success": float(success and k < len(ep.reward)),
-            "act_ms": float(np.median(ep.act_seconds) * 1e3)}  # fmt: skip
+    return {
+        **row,
+        "skipped": False,
+        "steps": s["steps"],
+        "return": s["return"],
+        **{m: s[m] for m in METRICS[1:6]},
+        "success": float(success and k < len(ep.reward)),
+        "act_ms": float(np.median(ep.act_seconds) * 1e3),
+    }
 
 
 def _init_worker() -> None:
@@ -188,8 +205,12 @@ def _init_worker() -> None:
 
 
 def tasks_of(args: BenchArgs) -> list[tuple[str, str, int, float, float]]:
-    return [(p, sc, seed, args.duration, args.settle) for sc in args.scenarios for p in args.policies
-            for seed in range(args.seeds)]  # fmt: skip
+    return [
+        (p, sc, seed, args.duration, args.settle)
+        for sc in args.scenarios
+        for p in args.policies
+        for seed in range(args.seeds)
+    ]
 
 
 def run_all(args: BenchArgs, progress: bool = True) -> tuple[list[dict[str, Any]], BaseException | None]:
@@ -255,8 +276,12 @@ def _run_pool(tasks: list[tuple], workers: int, done: Callable[[dict[str, Any]],
 def _run_ray(tasks: list[tuple], address: str, done: Callable[[dict[str, Any]], None]) -> None:
     import ray
 
-    ray.init(address=None if address == "local" else address, ignore_reinit_error=True,
-             include_dashboard=False, log_to_driver=False)  # fmt: skip
+    ray.init(
+        address=None if address == "local" else address,
+        ignore_reinit_error=True,
+        include_dashboard=False,
+        log_to_driver=False,
+    )
     remote = ray.remote(num_cpus=1)(run_task)
     pending = [remote.remote(*t) for t in tasks]
     try:
@@ -291,10 +316,13 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def markdown(summary: list[dict[str, Any]], args: BenchArgs) -> str:
-    lines = [f"Episodes of {args.duration:g} s, {args.seeds} seeds, errors after {args.settle:g} s; mean ± 95% CI.", "",
-             "| scenario | policy | return | formation RMS [m] | formation max [m] | cross-track RMS [m] | "
-             "cross-track max [m] | wheel saturation | success | ms per action |",
-             "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        f"Episodes of {args.duration:g} s, {args.seeds} seeds, errors after {args.settle:g} s; mean ± 95% CI.",
+        "",
+        "| scenario | policy | return | formation RMS [m] | formation max [m] | cross-track RMS [m] | "
+        "cross-track max [m] | wheel saturation | success | ms per action |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for e in summary:
         cells = [f"{e[m]:.4g} ± {e[m + '_ci95']:.2g}" for m in METRICS]
         lines.append(f"| {e['scenario']} | {e['policy']} | " + " | ".join(cells) + " |")
@@ -309,9 +337,14 @@ def plot(summary: list[dict[str, Any]], path: Path) -> Path:
     FigureCanvasAgg(fig)
     axes = fig.subplots(1, 3)
     labels = [f"{e['policy']}\n{e['scenario']}" for e in summary]
-    for ax, (m, title, log) in zip(axes, [("formation_error_rms", "formation error RMS [m]", True),
-                                           ("cross_track_error_rms", "cross-track error RMS [m]", True),
-                                           ("act_ms", "compute per action [ms]", True)]):  # fmt: skip
+    for ax, (m, title, log) in zip(
+        axes,
+        [
+            ("formation_error_rms", "formation error RMS [m]", True),
+            ("cross_track_error_rms", "cross-track error RMS [m]", True),
+            ("act_ms", "compute per action [ms]", True),
+        ],
+    ):
         vals = [e[m] for e in summary]
         err = [0.0 if np.isnan(e[m + "_ci95"]) else e[m + "_ci95"] for e in summary]
         ax.bar(range(len(vals)), vals, yerr=err, capsize=3, color="tab:blue")
@@ -338,7 +371,9 @@ def bench(args: BenchArgs, progress: bool = True) -> list[dict[str, Any]]:
     planned = len(tasks_of(args))
     status = {"partial": stopped is not None, "episodes_done": len(rows), "episodes_planned": planned}
     if stopped is not None:
-        why = "interrupted (Ctrl-C)" if isinstance(stopped, KeyboardInterrupt) else f"{type(stopped).__name__}: {stopped}"
+        why = (
+            "interrupted (Ctrl-C)" if isinstance(stopped, KeyboardInterrupt) else f"{type(stopped).__name__}: {stopped}"
+        )
         status["stopped_by"] = why
     table = markdown(summary, args)
     if status["partial"]:
@@ -347,8 +382,10 @@ def bench(args: BenchArgs, progress: bool = True) -> list[dict[str, Any]]:
     with output_folder(out) as staging:
         fields = ["policy", "scenario", "seed", "skipped", "steps", *METRICS]
         write_text(_csv(rows, fields), staging / "episodes.csv")
-        write_text(_csv(summary, ["scenario", "policy", "episodes", *(k for m in METRICS for k in (m, m + "_ci95"))]),
-                   staging / "summary.csv")  # fmt: skip
+        write_text(
+            _csv(summary, ["scenario", "policy", "episodes", *(k for m in METRICS for k in (m, m + "_ci95"))]),
+            staging / "summary.csv",
+        )
         write_text(table, staging / "summary.md")
         record = {**status, "args": {**asdict(args), "out": str(args.out)}, "summary": summary}
         write_text(json.dumps(record, indent=2), staging / "summary.json")

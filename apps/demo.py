@@ -13,8 +13,13 @@ from formation_env.parallel import FormationParallelEnv
 from formation_env.rollout import SETTLE_TIME, run_episode
 
 
-def run_demo(scenario: str = "paper-triangle", seed: int = 0, steps: int | None = None, settle: float = SETTLE_TIME,
-             out: str | Path = "runs/demo") -> dict[str, Any]:  # fmt: skip
+def run_demo(
+    scenario: str = "paper-triangle",
+    seed: int = 0,
+    steps: int | None = None,
+    settle: float = SETTLE_TIME,
+    out: str | Path = "runs/demo",
+) -> dict[str, Any]:
     """Run the feedback policy on ``scenario``; return the summary written to ``metrics.json``.
 
     The folder ``out`` is written whole: an interrupted run leaves the old one as it was.
@@ -29,8 +34,13 @@ def run_demo(scenario: str = "paper-triangle", seed: int = 0, steps: int | None 
         ep = run_episode(env, policy, seed=seed, progress=bar)
     summary = ep.summary(settle=settle)
     duration = len(ep.reward) * env.config.dt
-    record = {"scenario": scenario, "seed": seed, "policy": "feedback", "config": dataclasses.asdict(env.config),
-              "summary": summary}  # fmt: skip
+    record = {
+        "scenario": scenario,
+        "seed": seed,
+        "policy": "feedback",
+        "config": dataclasses.asdict(env.config),
+        "summary": summary,
+    }
     with output_folder(out) as staging:
         overview_figure(env.config, ep, [0.0, duration / 2, duration], staging / "overview.png")
         write_steps_csv(ep, staging / "steps.csv")

@@ -20,9 +20,17 @@ PAPER = {"formation_time_s": 8.4, "update_s": 0.12}  # Sec. IV: formation by ~8.
 SNAPSHOT_TIMES = (0.0, 8.4, 18.3)  # [s] the times of the paper's Fig. 5
 
 
-def run_experiment(scenario: str = "paper-triangle", horizon: int = 3, duration: float = 30.0, solver: str = "auto",
-                   seed: int = 0, out: str | Path = "runs/experiment", gif: bool = True, settle: float = SETTLE_TIME,
-                   progress: bool = True) -> dict[str, Any]:  # fmt: skip
+def run_experiment(
+    scenario: str = "paper-triangle",
+    horizon: int = 3,
+    duration: float = 30.0,
+    solver: str = "auto",
+    seed: int = 0,
+    out: str | Path = "runs/experiment",
+    gif: bool = True,
+    settle: float = SETTLE_TIME,
+    progress: bool = True,
+) -> dict[str, Any]:
     """Run the distributed NMPC on ``scenario`` for ``duration`` seconds; write figures and metrics.
 
     The folder ``out`` is written whole: an interrupted run leaves the old one as it was.
@@ -40,8 +48,17 @@ def run_experiment(scenario: str = "paper-triangle", horizon: int = 3, duration:
     return record
 
 
-def _run(scenario: str, horizon: int, duration: float, solver: str, seed: int, out: Path, gif: bool, settle: float,
-         progress: bool) -> tuple[dict[str, Any], list[Path]]:  # fmt: skip
+def _run(
+    scenario: str,
+    horizon: int,
+    duration: float,
+    solver: str,
+    seed: int,
+    out: Path,
+    gif: bool,
+    settle: float,
+    progress: bool,
+) -> tuple[dict[str, Any], list[Path]]:
     """The experiment, writing into ``out`` (the staging folder); returns the record and the files."""
     compile_kernels()  # before the clock starts
     env = FormationParallelEnv(scenario=scenario)
@@ -117,8 +134,10 @@ def _inner_is_slowest(env: FormationParallelEnv, speeds: list[float]) -> bool:
 
 def _print_summary(record: dict[str, Any], settle: float) -> None:
     s = record["summary"]
-    print(f"\n{record['scenario']}, seed {record['seed']}: {s['steps']} steps ({s['simulated_s']:.1f} s simulated) "
-          f"in {s['wall_s']:.1f} s, {s['real_time_factor']:.1f}x real time")  # fmt: skip
+    print(
+        f"\n{record['scenario']}, seed {record['seed']}: {s['steps']} steps ({s['simulated_s']:.1f} s simulated) "
+        f"in {s['wall_s']:.1f} s, {s['real_time_factor']:.1f}x real time"
+    )
     print(f"{'':38s} {'this run':>12s} {'paper':>10s}")
     formed = "never" if s["formation_time_s"] is None else f"{s['formation_time_s']:.2f} s"
     print(f"{'formation reached (errors < 0.05 m)':38s} {formed:>12s} {'~8.4 s':>10s}")
@@ -135,6 +154,8 @@ def _print_summary(record: dict[str, Any], settle: float) -> None:
         f"failures (fell back to the shifted plan): {s['solver_failures']}"
     )
     lem = record["lemma1"]
-    print(f"Lemma 1: J_Sigma* rose in {lem['rises']} of {lem['updates_checked']} updates, beyond delta^2 xi = "
-          f"{lem['bound']:.3g} in {lem['violations']} (largest rise {lem['max_rise']:.3g}; beyond the sharper "
-          f"-dt sum L_i + delta^2 xi in {lem['violations_sharp']})")  # fmt: skip
+    print(
+        f"Lemma 1: J_Sigma* rose in {lem['rises']} of {lem['updates_checked']} updates, beyond delta^2 xi = "
+        f"{lem['bound']:.3g} in {lem['violations']} (largest rise {lem['max_rise']:.3g}; beyond the sharper "
+        f"-dt sum L_i + delta^2 xi in {lem['violations_sharp']})"
+    )

@@ -92,15 +92,26 @@ class FaultArgs:
 def cases(args: FaultArgs) -> list[dict[str, Any]]:
     """Every (policy, fault) case: ``family``, ``label``, ``network``, ``schedule``, ``env`` kwargs."""
     out = []
-    grid = [(loss, delay) for loss in (LOSSES if not args.quick else (0.0, 0.5))
-            for delay in (DELAYS if not args.quick else (0, 5))]  # fmt: skip
+    grid = [
+        (loss, delay)
+        for loss in (LOSSES if not args.quick else (0.0, 0.5))
+        for delay in (DELAYS if not args.quick else (0, 5))
+    ]
     for policy in args.policies:
         out.append(dict(policy=policy, family="none", label="fault-free", network={}, schedule={}, env={}))
         if policy == "nmpc":
             for loss, delay in grid:
                 if loss or delay:
-                    out.append(dict(policy=policy, family="loss x delay", label=f"loss {loss:g} delay {delay}",
-                                    network={"loss": loss, "delay": delay}, schedule={}, env={}))  # fmt: skip
+                    out.append(
+                        dict(
+                            policy=policy,
+                            family="loss x delay",
+                            label=f"loss {loss:g} delay {delay}",
+                            network={"loss": loss, "delay": delay},
+                            schedule={},
+                            env={},
+                        )
+                    )
             extra = NMPC_CASES if not args.quick else NMPC_CASES[1:2]
             out += [dict(policy=policy, family=f, label=lab, network=n, schedule=s, env={}) for f, lab, n, s in extra]
         envs = ENV_CASES if not args.quick else ENV_CASES[::3]
@@ -120,8 +131,11 @@ def run_case(case: dict[str, Any], seed: int, scenario: str, duration: float, se
         from controllers.nmpc import DistributedNMPC, Network
         from controllers.nmpc.faults import UpdateSchedule
 
-        policy: Any = DistributedNMPC(env, network=Network(env.config.graph.neighbours, **case["network"]),
-                                      schedule=UpdateSchedule(**case["schedule"]))  # fmt: skip
+        policy: Any = DistributedNMPC(
+            env,
+            network=Network(env.config.graph.neighbours, **case["network"]),
+            schedule=UpdateSchedule(**case["schedule"]),
+        )
     else:
         from apps.compare import make_policy
 
@@ -130,8 +144,12 @@ def run_case(case: dict[str, Any], seed: int, scenario: str, duration: float, se
             return {**row, "skipped": True}
     ep = run_episode(env, policy, seed=seed)
     s = ep.summary(settle=settle)
-    row |= {"skipped": False, "steps": s["steps"], "formation_rms": s["formation_error_rms"],
-            "cross_track_rms": s["cross_track_error_rms"]}  # fmt: skip
+    row |= {
+        "skipped": False,
+        "steps": s["steps"],
+        "formation_rms": s["formation_error_rms"],
+        "cross_track_rms": s["cross_track_error_rms"],
+    }
     if case["policy"] == "nmpc":
         row |= {k: v for k, v in policy.fault_stats.items() if not k.startswith("worker_")}
     return row
@@ -152,19 +170,24 @@ def run_all(args: FaultArgs, progress: bool = True) -> list[dict[str, Any]]:
 
     from tqdm import tqdm
 
-    tasks = [(c, seed, args.scenario, args.duration, args.settle) for c in cases(args)
-             for seed in range(1, args.seeds + 1)]  # fmt: skip
+    tasks = [
+        (c, seed, args.scenario, args.duration, args.settle) for c in cases(args) for seed in range(1, args.seeds + 1)
+    ]
     rows = []
     ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-    with tqdm(total=len(tasks), desc="fault episodes", unit="ep", disable=not progress) as bar, \
-            ProcessPoolExecutor(max_workers=args.workers or os.cpu_count() or 1, mp_context=ctx,
-                                initializer=_init_worker) as pool:  # fmt: skip
+    with (
+        tqdm(total=len(tasks), desc="fault episodes", unit="ep", disable=not progress) as bar,
+        ProcessPoolExecutor(
+            max_workers=args.workers or os.cpu_count() or 1, mp_context=ctx, initializer=_init_worker
+        ) as pool,
+    ):
         for fut in as_completed([pool.submit(run_case, *t) for t in tasks]):
             rows.append(fut.result())
             bar.update(1)
     order = ["none", "loss x delay", "bursts", "topology", "asynchrony", "env"]
-    return sorted(rows, key=lambda r: (r["policy"] != "nmpc", r["policy"], order.index(r["family"]), r["fault"],
-                                       r["seed"]))  # fmt: skip
+    return sorted(
+        rows, key=lambda r: (r["policy"] != "nmpc", r["policy"], order.index(r["family"]), r["fault"], r["seed"])
+    )
 
 
 def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -175,15 +198,26 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         if (r["policy"], r["family"], r["fault"]) not in keys:
             keys.append((r["policy"], r["family"], r["fault"]))
     for policy, family, fault in keys:
-        group = [r for r in rows if (r["policy"], r["family"], r["fault"]) == (policy, family, fault)
-                 and not r["skipped"] and (policy, r["seed"]) in base]  # fmt: skip
+        group = [
+            r
+            for r in rows
+            if (r["policy"], r["family"], r["fault"]) == (policy, family, fault)
+            and not r["skipped"]
+            and (policy, r["seed"]) in base
+        ]
         if not group:
             continue
         ratios = [r["formation_rms"] / base[(policy, r["seed"])] for r in group]
-        entry = {"policy": policy, "family": family, "fault": fault, "episodes": len(group),
-                 "formation_rms": float(np.mean([r["formation_rms"] for r in group])),
-                 "ratio": float(np.mean(ratios)), "ratio_min": float(np.min(ratios)),
-                 "ratio_max": float(np.max(ratios))}  # fmt: skip
+        entry = {
+            "policy": policy,
+            "family": family,
+            "fault": fault,
+            "episodes": len(group),
+            "formation_rms": float(np.mean([r["formation_rms"] for r in group])),
+            "ratio": float(np.mean(ratios)),
+            "ratio_min": float(np.min(ratios)),
+            "ratio_max": float(np.max(ratios)),
+        }
         for k in ("network_dropped", "network_stale_uses", "failures", "skipped", "idle"):
             if k in group[0]:
                 entry[k] = float(np.mean([r[k] for r in group]))
@@ -197,27 +231,46 @@ def targets(summary: list[dict[str, Any]]) -> list[dict[str, Any]]:
     for label, fault, limit in TARGETS:
         e = by_fault.get(fault)
         ratio = e["ratio"] if e else float("nan")
-        out.append({"target": label, "case": fault, "limit": limit, "ratio": ratio,
-                    "met": bool(e is not None and ratio <= limit)})  # fmt: skip
+        out.append(
+            {
+                "target": label,
+                "case": fault,
+                "limit": limit,
+                "ratio": ratio,
+                "met": bool(e is not None and ratio <= limit),
+            }
+        )
     return out
 
 
 def markdown(summary: list[dict[str, Any]], goals: list[dict[str, Any]], args: FaultArgs) -> str:
-    lines = [f"Formation RMS after {args.settle:g} s of {args.duration:g} s episodes ({args.scenario}), seeds 1-"
-             f"{args.seeds}; ratio = mean over seeds of RMS / fault-free RMS of the same seed (min-max).", "",
-             "| policy | family | fault | formation RMS [mm] | ratio | range |", "|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        f"Formation RMS after {args.settle:g} s of {args.duration:g} s episodes ({args.scenario}), seeds 1-"
+        f"{args.seeds}; ratio = mean over seeds of RMS / fault-free RMS of the same seed (min-max).",
+        "",
+        "| policy | family | fault | formation RMS [mm] | ratio | range |",
+        "|---|---|---|---|---|---|",
+    ]
     families = [e["family"] for e in summary if e["policy"] == "nmpc"]
     for e in summary:
-        lines.append(f"| {e['policy']} | {e['family']} | {e['fault']} | {1e3 * e['formation_rms']:.2f} | "
-                     f"{e['ratio']:.2f}x | {e['ratio_min']:.2f}-{e['ratio_max']:.2f} |")  # fmt: skip
+        lines.append(
+            f"| {e['policy']} | {e['family']} | {e['fault']} | {1e3 * e['formation_rms']:.2f} | "
+            f"{e['ratio']:.2f}x | {e['ratio_min']:.2f}-{e['ratio_max']:.2f} |"
+        )
     learned = sorted({e["policy"] for e in summary} - {"nmpc"})
     if learned and families:
         na = sorted(set(families) - {"none", "env"})
-        lines += ["", f"Learned policies ({', '.join(learned)}) send no messages and have no update schedule: "
-                      f"the {', '.join(na)} faults are n/a for them; only the env faults apply."]  # fmt: skip
+        lines += [
+            "",
+            f"Learned policies ({', '.join(learned)}) send no messages and have no update schedule: "
+            f"the {', '.join(na)} faults are n/a for them; only the env faults apply.",
+        ]
     lines += ["", "| target (NMPC) | limit | measured | met |", "|---|---|---|---|"]
-    lines += [f"| {g['target']} | {g['limit']:g}x | " + (f"{g['ratio']:.2f}x | {'yes' if g['met'] else 'NO'} |"
-              if np.isfinite(g["ratio"]) else "not run | - |") for g in goals]  # fmt: skip
+    lines += [
+        f"| {g['target']} | {g['limit']:g}x | "
+        + (f"{g['ratio']:.2f}x | {'yes' if g['met'] else 'NO'} |" if np.isfinite(g["ratio"]) else "not run | - |")
+        for g in goals
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -239,12 +292,22 @@ def plot(summary: list[dict[str, Any]], out: Path) -> list[Path]:
     from matplotlib.figure import Figure
 
     paths = []
-    grid = {e["fault"]: e["ratio"] for e in summary if e["policy"] == "nmpc" and e["family"] in ("loss x delay", "none")}
+    grid = {
+        e["fault"]: e["ratio"] for e in summary if e["policy"] == "nmpc" and e["family"] in ("loss x delay", "none")
+    }
     losses = sorted({float(f.split()[1]) for f in grid if f.startswith("loss")} | {0.0})
     delays = sorted({int(f.split()[3]) for f in grid if f.startswith("loss")} | {0})
     if len(grid) > 1:
-        m = np.array([[grid.get(f"loss {lo:g} delay {d}", grid.get("fault-free") if not (lo or d) else np.nan)
-                       for d in delays] for lo in losses], dtype=float)  # fmt: skip
+        m = np.array(
+            [
+                [
+                    grid.get(f"loss {lo:g} delay {d}", grid.get("fault-free") if not (lo or d) else np.nan)
+                    for d in delays
+                ]
+                for lo in losses
+            ],
+            dtype=float,
+        )
         fig = Figure(figsize=(5.2, 4.2), dpi=110, layout="constrained")
         FigureCanvasAgg(fig)
         ax = fig.subplots()
@@ -304,8 +367,9 @@ def run_faults(args: FaultArgs, progress: bool = True) -> dict[str, Any]:
     write_text(_csv(rows), out / "episodes.csv")
     write_text(_csv(summary), out / "summary.csv")
     write_text(table, out / "summary.md")
-    write_json({"args": {**asdict(args), "out": str(args.out)}, "summary": summary, "targets": goals},
-               out / "summary.json")  # fmt: skip
+    write_json(
+        {"args": {**asdict(args), "out": str(args.out)}, "summary": summary, "targets": goals}, out / "summary.json"
+    )
     figures = plot(summary, out)
     print("\n" + table)
     print(f"wrote {out}/episodes.csv, summary.csv, summary.md, summary.json, " + ", ".join(p.name for p in figures))

@@ -34,8 +34,14 @@ def _draw_snapshots(ax: Any, config: FormationConfig, ep: Episode, times: Sequen
                 x, y, "o", color=COLORS[i % len(COLORS)], ms=7, mec="k", label=f"R{i + 1}" if when == times[0] else None
             )
             ax.plot([x, x + 0.25 * np.cos(th)], [y, y + 0.25 * np.sin(th)], "k-", lw=1)
-        ax.annotate(f"{t[k]:.1f} s", pose[:, :2].mean(axis=0), fontsize=8, ha="center",
-                    xytext=(0, 12), textcoords="offset points")  # fmt: skip
+        ax.annotate(
+            f"{t[k]:.1f} s",
+            pose[:, :2].mean(axis=0),
+            fontsize=8,
+            ha="center",
+            xytext=(0, 12),
+            textcoords="offset points",
+        )
     ax.legend(fontsize=7, loc="upper left")
 
 
@@ -61,8 +67,9 @@ def overview_figure(config: FormationConfig, ep: Episode, times: Sequence[float]
     return path
 
 
-def paper_figures(config: FormationConfig, ep: Episode, out: Path, times: Sequence[float],
-                  robots: Sequence[int] = (0, 1)) -> list[Path]:  # fmt: skip
+def paper_figures(
+    config: FormationConfig, ep: Episode, out: Path, times: Sequence[float], robots: Sequence[int] = (0, 1)
+) -> list[Path]:
     """Counterparts of the paper's Fig. 5-8: snapshots, pose errors, formation errors, velocities."""
     t = ep.time
     files = []
@@ -88,8 +95,13 @@ def paper_figures(config: FormationConfig, ep: Episode, out: Path, times: Sequen
     path = config.resolved_path
     for m, (i, j, p) in enumerate(config.edges):
         color = COLORS[m % len(COLORS)]
-        ax.plot(t, path.wrap_difference(ep.s[:, i] - ep.s[:, j] + p), "-", color=color,
-                label=f"e_{i + 1}{j + 1} = s_{i + 1} - s_{j + 1} + p_{i + 1}{j + 1}")  # fmt: skip
+        ax.plot(
+            t,
+            path.wrap_difference(ep.s[:, i] - ep.s[:, j] + p),
+            "-",
+            color=color,
+            label=f"e_{i + 1}{j + 1} = s_{i + 1} - s_{j + 1} + p_{i + 1}{j + 1}",
+        )
     ax.plot(t, ep.metrics["formation_error"].max(axis=1), ":", color="k", lw=1, label="largest geometric |e| (metric)")
     ax.axhline(0.0, color="0.5", lw=0.6)
     ax.set(xlabel="t [s]", ylabel="[m]", title="formation errors")

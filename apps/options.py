@@ -94,8 +94,9 @@ def yaml_file(text: str) -> Path:
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
         raise argparse.ArgumentTypeError(f"{text} is not valid YAML ({_first_line(exc)})") from None
     if not isinstance(data, dict):
-        raise argparse.ArgumentTypeError(f"{text}: expected a YAML mapping of config entries, "
-                                         f"got {type(data).__name__}")  # fmt: skip
+        raise argparse.ArgumentTypeError(
+            f"{text}: expected a YAML mapping of config entries, got {type(data).__name__}"
+        )
     return path
 
 
@@ -109,8 +110,9 @@ def key_value(text: str) -> tuple[str, Any]:
     try:
         return key.strip(), yaml.safe_load(value)
     except yaml.YAMLError as exc:
-        raise argparse.ArgumentTypeError(f"{key.strip()}: the value {value!r} does not parse "
-                                         f"({_first_line(exc)})") from None  # fmt: skip
+        raise argparse.ArgumentTypeError(
+            f"{key.strip()}: the value {value!r} does not parse ({_first_line(exc)})"
+        ) from None
 
 
 def _first_line(exc: BaseException) -> str:

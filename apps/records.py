@@ -61,8 +61,10 @@ def check_output_folder(path: str | Path) -> Path:
             e.name in OUTPUT_SUBFOLDERS or not e.is_dir() for e in entries
         )
         if entries and not ours:
-            raise ValueError(f"{path}: a non-empty folder that formation-env did not write (it would be replaced "
-                             f"whole); choose a new folder or empty it")  # fmt: skip
+            raise ValueError(
+                f"{path}: a non-empty folder that formation-env did not write (it would be replaced "
+                f"whole); choose a new folder or empty it"
+            )
     missing = []
     parent = target.parent
     while not parent.exists():
@@ -161,11 +163,21 @@ def write_steps_csv(ep: Episode, path: Path) -> Path:
     for k, t in enumerate(ep.time):
         for i in range(ep.pose.shape[1]):
             reward = ep.reward[k - 1, i] if k > 0 else 0.0
-            w.writerow([f"{t:.3f}", i, *np.round(ep.pose[k, i], 6), round(float(ep.s[k, i]), 6),
-                        *(round(float(ep.metrics[m][k, i]), 6) for m in METRICS), round(float(reward), 8)])  # fmt: skip
+            w.writerow(
+                [
+                    f"{t:.3f}",
+                    i,
+                    *np.round(ep.pose[k, i], 6),
+                    round(float(ep.s[k, i]), 6),
+                    *(round(float(ep.metrics[m][k, i]), 6) for m in METRICS),
+                    round(float(reward), 8),
+                ]
+            )
     return write_text(f.getvalue(), path)
 
 
 def write_json(data: Any, path: Path) -> Path:
     """Write ``data`` as indented JSON (numpy values as lists), creating the folder."""
-    return write_text(json.dumps(data, indent=2, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)), path)
+    return write_text(
+        json.dumps(data, indent=2, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)), path
+    )

@@ -21,12 +21,31 @@ import yaml
 
 CONFIGS = Path(__file__).parent / "configs"
 ALGOS = ("ppo", "sac", "ppo-central", "bc", "dagger")
-_RL = {"algo": str, "env": str, "n_envs": int, "total_timesteps": int, "eval_freq": int, "n_eval_episodes": int,
-       "checkpoint_freq": int}  # fmt: skip
-_IMITATION = {"algo": str, "env": str, "expert_episodes": int, "epochs": int, "batch_size": int,
-              "learning_rate": float, "n_eval_episodes": int}  # fmt: skip
-REQUIRED = {"ppo": _RL, "sac": _RL, "ppo-central": _RL, "bc": _IMITATION,
-            "dagger": {**_IMITATION, "rounds": int, "episodes_per_round": int}}  # fmt: skip
+_RL = {
+    "algo": str,
+    "env": str,
+    "n_envs": int,
+    "total_timesteps": int,
+    "eval_freq": int,
+    "n_eval_episodes": int,
+    "checkpoint_freq": int,
+}
+_IMITATION = {
+    "algo": str,
+    "env": str,
+    "expert_episodes": int,
+    "epochs": int,
+    "batch_size": int,
+    "learning_rate": float,
+    "n_eval_episodes": int,
+}
+REQUIRED = {
+    "ppo": _RL,
+    "sac": _RL,
+    "ppo-central": _RL,
+    "bc": _IMITATION,
+    "dagger": {**_IMITATION, "rounds": int, "episodes_per_round": int},
+}
 
 
 @dataclass
@@ -111,8 +130,14 @@ def _typed(name: str, value: Any, kind: type) -> Any:
     else:
         ok = isinstance(value, kind)
     if not ok:
-        label = {bool: "true or false", int: "an integer", float: "a finite number", str: "a string",
-                 list: "a list", dict: "a mapping"}.get(kind, kind.__name__)  # fmt: skip
+        label = {
+            bool: "true or false",
+            int: "an integer",
+            float: "a finite number",
+            str: "a string",
+            list: "a list",
+            dict: "a mapping",
+        }.get(kind, kind.__name__)
         raise ValueError(f"{name}: expected {label} (as in the config), got {value!r}")
     return value
 
@@ -165,8 +190,10 @@ def train(args: TrainArgs) -> Path:
                     shutil.copy2(final / name, staging / name)
         print(f"exported {dest}")
     ev = result["evaluation"]
-    print(f"{args.algo} on {args.scenario} (seed {args.seed}): evaluation return {ev['return']:.4f}, "
-          f"formation error RMS after 10 s {ev['formation_error_rms']:.4f} m, terminated {ev['terminated']}")  # fmt: skip
+    print(
+        f"{args.algo} on {args.scenario} (seed {args.seed}): evaluation return {ev['return']:.4f}, "
+        f"formation error RMS after 10 s {ev['formation_error_rms']:.4f} m, terminated {ev['terminated']}"
+    )
     print(f"wrote {final}")
     return final
 
@@ -184,8 +211,9 @@ def _train(args: TrainArgs, cfg: dict[str, Any], run: Path) -> dict[str, Any]:
     from formation_env import parallel_env
     from formation_env.rollout import run_episode
 
-    (run / "config.yaml").write_text(yaml.safe_dump({"algo": args.algo, "scenario": args.scenario,
-                                                     "seed": args.seed, **cfg}, sort_keys=False))  # fmt: skip
+    (run / "config.yaml").write_text(
+        yaml.safe_dump({"algo": args.algo, "scenario": args.scenario, "seed": args.seed, **cfg}, sort_keys=False)
+    )
     torch.manual_seed(args.seed)  # training scripts seed globally; SB3's seed= covers the rest
     hyper = dict(cfg.get("hyperparams", {}))
     result: dict[str, Any] = {}
@@ -205,13 +233,23 @@ def _train(args: TrainArgs, cfg: dict[str, Any], run: Path) -> dict[str, Any]:
         algo = PPO if cfg["algo"] == "ppo" else SAC
         model = algo("MlpPolicy", venv, seed=args.seed, device="cpu", tensorboard_log=str(run / "tb"), **hyper)
         per_call = venv.num_envs  # callbacks count calls of env.step; each call is num_envs slot steps
-        callbacks = CallbackList([
-            EvalCallback(eval_env, n_eval_episodes=int(cfg["n_eval_episodes"]),
-                         eval_freq=max(int(cfg["eval_freq"]) // per_call, 1), log_path=str(run / "eval"),
-                         best_model_save_path=str(run / "best"), verbose=0),
-            CheckpointCallback(save_freq=max(int(cfg["checkpoint_freq"]) // per_call, 1),
-                               save_path=str(run / "checkpoints"), name_prefix="model"),
-        ])  # fmt: skip
+        callbacks = CallbackList(
+            [
+                EvalCallback(
+                    eval_env,
+                    n_eval_episodes=int(cfg["n_eval_episodes"]),
+                    eval_freq=max(int(cfg["eval_freq"]) // per_call, 1),
+                    log_path=str(run / "eval"),
+                    best_model_save_path=str(run / "best"),
+                    verbose=0,
+                ),
+                CheckpointCallback(
+                    save_freq=max(int(cfg["checkpoint_freq"]) // per_call, 1),
+                    save_path=str(run / "checkpoints"),
+                    name_prefix="model",
+                ),
+            ]
+        )
         model.learn(total_timesteps=int(cfg["total_timesteps"]), callback=callbacks, progress_bar=args.progress)
     model.save(run / "model.zip")
     vec = model.get_env()

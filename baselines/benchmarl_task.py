@@ -46,8 +46,9 @@ class FormationTask(TaskClass):
         formation_env.parallel_env(**kwargs).close()  # an unknown keyword fails now, naming it
         return cls(name="omni_formation", config=dict(kwargs))
 
-    def get_env_fun(self, num_envs: int, continuous_actions: bool, seed: int | None,
-                    device: Any) -> Callable[[], EnvBase]:  # fmt: skip
+    def get_env_fun(
+        self, num_envs: int, continuous_actions: bool, seed: int | None, device: Any
+    ) -> Callable[[], EnvBase]:
         if not continuous_actions:
             raise ValueError("continuous_actions: the formation task has continuous actions only")
         config = copy.deepcopy(self.config)

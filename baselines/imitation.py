@@ -17,9 +17,16 @@ from baselines.policies import LearnedPolicy
 from formation_env.parallel import FormationParallelEnv
 
 
-def collect(env: FormationParallelEnv, expert: Any, episodes: int, seed: int,
-            learner: Callable[[dict], dict] | None = None, beta: float = 1.0,
-            rng: np.random.Generator | None = None, desc: str = "NMPC labelling") -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def collect(
+    env: FormationParallelEnv,
+    expert: Any,
+    episodes: int,
+    seed: int,
+    learner: Callable[[dict], dict] | None = None,
+    beta: float = 1.0,
+    rng: np.random.Generator | None = None,
+    desc: str = "NMPC labelling",
+) -> tuple[np.ndarray, np.ndarray]:
     """Observations and the expert's actions for them, one row per robot and step.
 
     With a ``learner``, each step is driven by the expert with probability ``beta`` and by the
@@ -41,8 +48,9 @@ def collect(env: FormationParallelEnv, expert: Any, episodes: int, seed: int,
     return np.asarray(obs_rows, dtype=np.float32), np.asarray(act_rows, dtype=np.float32)
 
 
-def fit(policy: Any, obs: np.ndarray, actions: np.ndarray, epochs: int, batch_size: int, learning_rate: float,
-        seed: int) -> list[float]:  # fmt: skip
+def fit(
+    policy: Any, obs: np.ndarray, actions: np.ndarray, epochs: int, batch_size: int, learning_rate: float, seed: int
+) -> list[float]:
     """Regress the policy's mean action onto the expert's (MSE), with Adam; returns the epoch losses."""
     gen = th.Generator().manual_seed(seed)
     x, y = th.as_tensor(obs, device=policy.device), th.as_tensor(actions, device=policy.device)
@@ -65,8 +73,14 @@ def fit(policy: Any, obs: np.ndarray, actions: np.ndarray, epochs: int, batch_si
     return losses
 
 
-def behaviour_cloning(model: Any, env: FormationParallelEnv, expert: Any, cfg: dict[str, Any], seed: int,
-                      log: Callable[[str], None] = print) -> dict[str, Any]:  # fmt: skip
+def behaviour_cloning(
+    model: Any,
+    env: FormationParallelEnv,
+    expert: Any,
+    cfg: dict[str, Any],
+    seed: int,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
     """Label ``expert_episodes`` NMPC episodes and fit the model's policy to them."""
     obs, act = collect(env, expert, cfg["expert_episodes"], seed)
     losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed)
@@ -74,8 +88,14 @@ def behaviour_cloning(model: Any, env: FormationParallelEnv, expert: Any, cfg: d
     return {"samples": len(obs), "loss_first": losses[0], "loss_last": losses[-1]}
 
 
-def dagger(model: Any, env: FormationParallelEnv, expert: Any, cfg: dict[str, Any], seed: int,
-           log: Callable[[str], None] = print) -> dict[str, Any]:  # fmt: skip
+def dagger(
+    model: Any,
+    env: FormationParallelEnv,
+    expert: Any,
+    cfg: dict[str, Any],
+    seed: int,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
     """DAgger: BC on expert episodes, then rounds in which the learner drives and the NMPC labels."""
     rng = np.random.default_rng(seed)
     obs, act = collect(env, expert, cfg["expert_episodes"], seed)

@@ -38,8 +38,14 @@ def save_normalization(path: str | Path, mean: Any, var: Any, clip_obs: float, e
     """Write observation statistics as plain arrays (``.npz``, no pickle)."""
     mean, var = np.asarray(mean, dtype=np.float64), np.asarray(var, dtype=np.float64)
     with Path(path).open("wb") as f:
-        np.savez(f, mean=mean, var=var, clip_obs=np.float64(clip_obs), epsilon=np.float64(epsilon),
-                 shape=np.asarray(mean.shape, dtype=np.int64))  # fmt: skip
+        np.savez(
+            f,
+            mean=mean,
+            var=var,
+            clip_obs=np.float64(clip_obs),
+            epsilon=np.float64(epsilon),
+            shape=np.asarray(mean.shape, dtype=np.int64),
+        )
     return Path(path)
 
 
@@ -53,16 +59,19 @@ def load_normalization(path: str | Path, size: int | None = None) -> ObsNormaliz
         with np.load(path, allow_pickle=False) as data:
             arrays = {k: data[k] for k in ("mean", "var", "clip_obs", "epsilon", "shape") if k in data}
     except Exception as exc:  # a truncated or foreign file: zipfile, OSError, ValueError, EOFError ...
-        raise ValueError(f"{path}: not a readable .npz of normalisation statistics ({type(exc).__name__}: "
-                         f"{' '.join(str(exc).split())[:160]})") from None  # fmt: skip
+        raise ValueError(
+            f"{path}: not a readable .npz of normalisation statistics ({type(exc).__name__}: "
+            f"{' '.join(str(exc).split())[:160]})"
+        ) from None
     missing = {"mean", "var", "clip_obs", "epsilon", "shape"} - set(arrays)
     if missing:
         raise ValueError(f"{path}: missing {', '.join(sorted(missing))}")
     shape = tuple(int(n) for n in np.atleast_1d(arrays["shape"]))
     mean, var = arrays["mean"], arrays["var"]
     if mean.shape != shape or var.shape != shape or len(shape) != 1:
-        raise ValueError(f"{path}: mean {mean.shape} and var {var.shape} must both have the stored shape {shape} "
-                         f"(one axis)")  # fmt: skip
+        raise ValueError(
+            f"{path}: mean {mean.shape} and var {var.shape} must both have the stored shape {shape} (one axis)"
+        )
     if size is not None and shape != (size,):
         raise ValueError(f"{path}: statistics for observations of size {shape[0]}, but model.zip takes {size}")
     if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(var)) and np.all(var >= 0)):
@@ -111,8 +120,10 @@ def check_model_folder(run: str | Path) -> tuple[dict[str, Any], Any, ObsNormali
     try:
         model = (SAC if algo == "sac" else PPO).load(path, device="cpu")
     except Exception as exc:  # a corrupt zip: BadZipFile, KeyError, RuntimeError, pickle errors ...
-        raise ValueError(f"{path}: cannot be loaded as an SB3 {algo.upper()} model ({type(exc).__name__}: "
-                         f"{' '.join(str(exc).split())[:160]})") from None  # fmt: skip
+        raise ValueError(
+            f"{path}: cannot be loaded as an SB3 {algo.upper()} model ({type(exc).__name__}: "
+            f"{' '.join(str(exc).split())[:160]})"
+        ) from None
     space = model.observation_space
     if space is None or len(space.shape) != 1:
         raise ValueError(f"{path}: expected a flat (1-D) observation space, got {space}")
@@ -137,7 +148,9 @@ class LearnedPolicy:
         normalizer: the observation statistics the model was trained with, if any.
     """
 
-    def __init__(self, model: Any, agents: list[str], central: bool = False, normalizer: ObsNormalization | None = None):
+    def __init__(
+        self, model: Any, agents: list[str], central: bool = False, normalizer: ObsNormalization | None = None
+    ):
         self.model, self.agents, self.central = model, list(agents), central
         self.normalizer = normalizer
 
@@ -156,8 +169,10 @@ class LearnedPolicy:
         cfg, model, norm = check_model_folder(run)
         policy = cls(model, agents, central=cfg["env"] == "central", normalizer=norm)
         if observation_size is not None and not policy.fits(observation_size):
-            raise ValueError(f"{Path(run) / 'model.zip'}: takes observations of size {policy.observation_size}, "
-                             f"the env gives {policy.expected_size(observation_size)}")  # fmt: skip
+            raise ValueError(
+                f"{Path(run) / 'model.zip'}: takes observations of size {policy.observation_size}, "
+                f"the env gives {policy.expected_size(observation_size)}"
+            )
         return policy
 
     @property

@@ -128,8 +128,9 @@ class SharedPolicyVecEnv(VecEnv):
         """Sets the attribute of the shared env (so of every copy: they share one config)."""
         setattr(self.env, attr_name, deepcopy(value))
 
-    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None,
-                   **method_kwargs: Any) -> list[Any]:  # fmt: skip
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
+    ) -> list[Any]:
         method = getattr(self.env, method_name)
         return [method(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
 
@@ -145,5 +146,7 @@ class SharedPolicyVecEnv(VecEnv):
 
             self._renderer = Renderer(self.batch.config, human=False)
         sim = self.batch.sim
-        return [self._renderer.draw(SimpleNamespace(pose=sim.pose[e : e + 1], s=sim.s[e : e + 1]), int(step))
-                for e, step in enumerate(self.batch.steps)]  # fmt: skip
+        return [
+            self._renderer.draw(SimpleNamespace(pose=sim.pose[e : e + 1], s=sim.s[e : e + 1]), int(step))
+            for e, step in enumerate(self.batch.steps)
+        ]

@@ -31,8 +31,10 @@ from formation_env.core.paths import Circle
 from formation_env.parallel import FormationParallelEnv
 from formation_env.rollout import run_episode
 
-TARGETS = ("targets (issue 8): N=3 mean <= 0.3 ms, p99 <= 1 ms; N=10, 20 mean <= 1 ms, converged >= 99%; "
-           "loop >= 100x real time, outside the solvers <= 20%; 100 robots within 1.5x of 3 per robot")  # fmt: skip
+TARGETS = (
+    "targets (issue 8): N=3 mean <= 0.3 ms, p99 <= 1 ms; N=10, 20 mean <= 1 ms, converged >= 99%; "
+    "loop >= 100x real time, outside the solvers <= 20%; 100 robots within 1.5x of 3 per robot"
+)
 
 
 def _warm(env: FormationParallelEnv) -> None:
@@ -82,13 +84,18 @@ def scale_env(n_robots: int, steps: int) -> FormationParallelEnv:
 
 
 def _table(rows: list[dict], key: str) -> None:
-    print(f"{key:>12s} {'N':>3s} {'mean':>7s} {'median':>7s} {'p99':>7s} {'max':>7s} {'conv %':>7s} "
-          f"{'rescues':>7s} {'fails':>6s} {'x real':>7s} {'outside':>8s} {'ms/robot/step':>14s}")  # fmt: skip
+    print(
+        f"{key:>12s} {'N':>3s} {'mean':>7s} {'median':>7s} {'p99':>7s} {'max':>7s} {'conv %':>7s} "
+        f"{'rescues':>7s} {'fails':>6s} {'x real':>7s} {'outside':>8s} {'ms/robot/step':>14s}"
+    )
     for r in rows:
-        print(f"{r[key]!s:>12s} {r['horizon']:3d} {r['solve_ms_mean']:7.3f} {r['solve_ms_median']:7.3f} "
-              f"{r['solve_ms_p99']:7.3f} {r['solve_ms_max']:7.2f} {100 * r['converged']:7.2f} {r['rescues']:7d} "
-              f"{r['failures']:6d} {r['real_time_factor']:7.1f} {100 * r['outside_solvers']:7.1f}% "
-              f"{r['ms_per_robot_step']:14.3f}", flush=True)  # fmt: skip
+        print(
+            f"{r[key]!s:>12s} {r['horizon']:3d} {r['solve_ms_mean']:7.3f} {r['solve_ms_median']:7.3f} "
+            f"{r['solve_ms_p99']:7.3f} {r['solve_ms_max']:7.2f} {100 * r['converged']:7.2f} {r['rescues']:7d} "
+            f"{r['failures']:6d} {r['real_time_factor']:7.1f} {100 * r['outside_solvers']:7.1f}% "
+            f"{r['ms_per_robot_step']:14.3f}",
+            flush=True,
+        )
 
 
 def main() -> None:
@@ -107,8 +114,10 @@ def main() -> None:
             rows.append(measure(scale_env(n, args.steps), args.horizons[0], args.solvers[0], args.seeds[0]))
         _table(rows, "robots")
         base = rows[0]["ms_per_robot_step"]
-        print("per-robot cost relative to the first row: "
-              + ", ".join(f"{r['robots']}: {r['ms_per_robot_step'] / base:.2f}x" for r in rows))  # fmt: skip
+        print(
+            "per-robot cost relative to the first row: "
+            + ", ".join(f"{r['robots']}: {r['ms_per_robot_step'] / base:.2f}x" for r in rows)
+        )
     else:
         for solver in args.solvers:
             for horizon in args.horizons:

@@ -150,8 +150,10 @@ def main() -> None:
     if "ratio_single" in results:
         print(f"single env, formation_env / mpe2: {results['ratio_single']:.1f}x (target: at least 10x)")
     if "ratio_vector_best" in results:
-        print(f"{args.envs} envs, make_vec / VMAS navigation: best {results['ratio_vector_best']:.2f}x, "
-              f"mean {results['ratio_vector_mean']:.2f}x (target: at least 10x)")  # fmt: skip
+        print(
+            f"{args.envs} envs, make_vec / VMAS navigation: best {results['ratio_vector_best']:.2f}x, "
+            f"mean {results['ratio_vector_mean']:.2f}x (target: at least 10x)"
+        )
     if args.out:
         print(f"wrote {write_json(results, args.out)}")
 

@@ -38,8 +38,11 @@ __all__ = [
 ]
 
 if ENV_ID not in gymnasium.registry:
-    gymnasium.register(id=ENV_ID, entry_point="formation_env.gym_env:FormationGymEnv",
-                       vector_entry_point="formation_env.vector:FormationVectorEnv")  # fmt: skip
+    gymnasium.register(
+        id=ENV_ID,
+        entry_point="formation_env.gym_env:FormationGymEnv",
+        vector_entry_point="formation_env.vector:FormationVectorEnv",
+    )
 if ENV_ID not in pettingzoo.parallel_registry:
     pettingzoo.register("parallel", id=ENV_ID, entry_point="formation_env.omni_formation_v0:parallel_env")
 if ENV_ID not in pettingzoo.aec_registry:

@@ -56,14 +56,21 @@ class FormationBatch:
         self.truncated = np.zeros(batch, dtype=np.bool_)
         self.penalty = np.zeros(batch)
         faults = config.faults
-        self._faults = ([FaultModel(faults, self.sim.layout, 1, self.n, config.wheel_speed_limit) for _ in range(batch)]
-                        if faults is not None and faults.active else None)  # fmt: skip
+        self._faults = (
+            [FaultModel(faults, self.sim.layout, 1, self.n, config.wheel_speed_limit) for _ in range(batch)]
+            if faults is not None and faults.active
+            else None
+        )
         path = self.sim.path
         # open paths: truncate once a virtual vehicle is within one step at s_dot_max of the end
         self._end = np.inf if path.closed else path.length - config.virtual_speed_limit * config.dt
 
-    def reset(self, copies: Sequence[int] | np.ndarray | None = None, seeds: Sequence[int | None] | None = None,
-              options: dict[str, Any] | None = None) -> np.ndarray:  # fmt: skip
+    def reset(
+        self,
+        copies: Sequence[int] | np.ndarray | None = None,
+        seeds: Sequence[int | None] | None = None,
+        options: dict[str, Any] | None = None,
+    ) -> np.ndarray:
         """Reset ``copies`` (default all), copy ``copies[k]`` seeded with ``seeds[k]`` (None: continue its generator).
 
         ``options`` as :meth:`formation_env.parallel.FormationParallelEnv.reset` takes them (the same for

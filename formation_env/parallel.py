@@ -162,8 +162,11 @@ class FormationParallelEnv(ParallelEnv):
         self.state_space = spaces.Box(-np.inf, np.inf, (config.n_robots * N_STATE,), dtype=np.float32)
         self._rng: np.random.Generator | None = None
         faults = config.faults
-        self._faults = (FaultModel(faults, self.layout, 1, config.n_robots, config.wheel_speed_limit)
-                        if faults is not None and faults.active else None)  # fmt: skip
+        self._faults = (
+            FaultModel(faults, self.layout, 1, config.n_robots, config.wheel_speed_limit)
+            if faults is not None and faults.active
+            else None
+        )
         self._steps = 0
         self._renderer: Any = None
 

@@ -29,8 +29,12 @@ def no_work(monkeypatch):
     def forbidden(*args, **kwargs):
         raise AssertionError("work started before the input was checked")
 
-    for module, name in [(apps.compare, "run_all"), (apps.experiment, "_run"), (apps.train, "_train"),
-                         (FormationParallelEnv, "step")]:  # fmt: skip
+    for module, name in [
+        (apps.compare, "run_all"),
+        (apps.experiment, "_run"),
+        (apps.train, "_train"),
+        (FormationParallelEnv, "step"),
+    ]:
         monkeypatch.setattr(module, name, forbidden)
 
 
@@ -66,8 +70,11 @@ BAD = [
     (["train", "--algo", "ppo", "--set", "total_timesteps"], "--set", "KEY=VALUE"),
     (["train", "--algo", "ppo", "--set", "normalize=3"], "--set normalize", "true or false"),
     (["train", "--algo", "ppo", "--set", "hyperparams.n_steps=1.5"], "--set hyperparams.n_steps", "an integer"),
-    (["train", "--algo", "ppo", "--set", "hyperparams.learning_rate=fast"], "--set hyperparams.learning_rate",
-     "finite number"),
+    (
+        ["train", "--algo", "ppo", "--set", "hyperparams.learning_rate=fast"],
+        "--set hyperparams.learning_rate",
+        "finite number",
+    ),
     (["train", "--algo", "ppo", "--set", "n_envs=0"], "--set n_envs", "positive integer"),
     (["train", "--algo", "ppo", "--set", "totl_timesteps=5"], "--set totl_timesteps", "not an entry"),
     (["train", "--algo", "ppo", "--set", "hyperparams.n_stepz=5"], "--set hyperparams.n_stepz", "keyword argument"),
@@ -75,7 +82,7 @@ BAD = [
     (["stability", "--r", "nan"], "--r", "finite"),
     (["stability", "--r", "2"], "--r", "less than --rho-max"),
     (["stability", "--lipschitz", "0.5"], "--lipschitz", ">= 1"),
-]  # fmt: skip
+]
 
 
 @pytest.mark.parametrize("argv, option, expected", BAD, ids=[" ".join(a) for a, _, _ in BAD])
@@ -93,10 +100,15 @@ def test_bad_option_is_an_argparse_error_naming_it(argv, option, expected, tmp_p
 
 def test_corrupt_config_yaml_is_named(tmp_path, capsys, monkeypatch):
     no_work(monkeypatch)
-    for text, expected in [("algo: [ppo\n", "not valid YAML"), ("- 1\n- 2\n", "mapping"),
-                           ("algo: ppo\nenv: shared\n", "has no 'n_envs'"),
-                           ((ROOT / "apps/configs/ppo.yaml").read_text().replace("n_envs: 8", "n_envs: many"),
-                            "n_envs: expected an integer")]:  # fmt: skip
+    for text, expected in [
+        ("algo: [ppo\n", "not valid YAML"),
+        ("- 1\n- 2\n", "mapping"),
+        ("algo: ppo\nenv: shared\n", "has no 'n_envs'"),
+        (
+            (ROOT / "apps/configs/ppo.yaml").read_text().replace("n_envs: 8", "n_envs: many"),
+            "n_envs: expected an integer",
+        ),
+    ]:
         path = tmp_path / "config.yaml"
         path.write_text(text)
         assert main(["train", "--algo", "ppo", "--config", str(path), "--out", str(tmp_path / "runs")]) == 2
@@ -211,8 +223,16 @@ def test_interrupted_training_leaves_no_run_folder(tmp_path, monkeypatch):
 
 
 def bench_args(tmp_path, **kw):
-    kw = {"policies": ["feedback", "random"], "scenarios": ["paper-triangle"], "seeds": 2, "duration": 1.2,
-          "settle": 0.6, "workers": 1, "out": tmp_path / "bench", **kw}  # fmt: skip
+    kw = {
+        "policies": ["feedback", "random"],
+        "scenarios": ["paper-triangle"],
+        "seeds": 2,
+        "duration": 1.2,
+        "settle": 0.6,
+        "workers": 1,
+        "out": tmp_path / "bench",
+        **kw,
+    }
     return apps.compare.BenchArgs(**kw)
 
 
@@ -247,8 +267,21 @@ def test_bench_interrupted_before_any_episode_writes_an_empty_partial_set(tmp_pa
 
 def test_bench_cli_exits_130_after_writing_partial_results(tmp_path, monkeypatch, capsys):
     StepBomb(monkeypatch, at=15)
-    argv = ["bench", "--policies", "feedback", "--scenarios", "paper-triangle", "--seeds", "3", "--duration", "1.2",
-            "--workers", "1", "--out", str(tmp_path / "b")]  # fmt: skip
+    argv = [
+        "bench",
+        "--policies",
+        "feedback",
+        "--scenarios",
+        "paper-triangle",
+        "--seeds",
+        "3",
+        "--duration",
+        "1.2",
+        "--workers",
+        "1",
+        "--out",
+        str(tmp_path / "b"),
+    ]
     assert main(argv) == 130
     captured = capsys.readouterr()
     assert "formation-env: interrupted" in captured.err and "Partial" in captured.out
@@ -331,8 +364,23 @@ def test_complete_bench_is_not_partial_and_shows_progress(tmp_path, capsys):
 @pytest.mark.slow
 def test_sigint_stops_the_bench_subprocess_quickly_with_partial_files(tmp_path):
     out = tmp_path / "b"
-    cmd = [sys.executable, "-m", "apps.cli", "bench", "--quick", "--policies", "nmpc", "--seeds", "12", "--duration",
-           "20", "--workers", "2", "--out", str(out)]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "apps.cli",
+        "bench",
+        "--quick",
+        "--policies",
+        "nmpc",
+        "--seeds",
+        "12",
+        "--duration",
+        "20",
+        "--workers",
+        "2",
+        "--out",
+        str(out),
+    ]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=ROOT)
     fd = proc.stderr.fileno()
@@ -391,7 +439,7 @@ CORRUPT = [
     ("model.zip", None, "missing"),
     ("normalization.npz", b"\x93NUMPY garbage", "not a readable .npz"),
     ("normalization.npz", None, "missing, but config.yaml says normalize: true"),
-]  # fmt: skip
+]
 
 
 @pytest.mark.parametrize("name, data, expected", CORRUPT, ids=[f"{n}-{e}" for n, _, e in CORRUPT])
@@ -410,8 +458,14 @@ def test_statistics_of_the_wrong_size_or_kind_are_refused(model):
     save_normalization(model / "normalization.npz", np.zeros(22), -np.ones(22), 10.0, 1e-8)
     with pytest.raises(ValueError, match="var >= 0"):
         check_model_folder(model)
-    np.savez(model / "normalization.npz", mean=np.array([{"code": 1}] * 22, dtype=object), var=np.ones(22),
-             clip_obs=10.0, epsilon=1e-8, shape=np.array([22]))  # fmt: skip
+    np.savez(
+        model / "normalization.npz",
+        mean=np.array([{"code": 1}] * 22, dtype=object),
+        var=np.ones(22),
+        clip_obs=10.0,
+        epsilon=1e-8,
+        shape=np.array([22]),
+    )
     with pytest.raises(ValueError, match="allow_pickle=False"):  # never unpickled
         check_model_folder(model)
 
@@ -444,8 +498,9 @@ def test_a_model_fitting_no_scenario_is_refused_up_front(tmp_path, monkeypatch):
         pytest.skip("no shipped central model")
     no_work(monkeypatch)
     with pytest.raises(ValueError, match="fits none of the scenarios circle-square"):
-        apps.compare.bench(bench_args(tmp_path, policies=["ppo-central-paper-triangle"], scenarios=["circle-square"]),
-                           progress=False)  # fmt: skip
+        apps.compare.bench(
+            bench_args(tmp_path, policies=["ppo-central-paper-triangle"], scenarios=["circle-square"]), progress=False
+        )
 
 
 def test_saved_statistics_normalise_exactly_as_vecnormalize():
@@ -457,8 +512,13 @@ def test_saved_statistics_normalise_exactly_as_vecnormalize():
     vn.reset()
     for _ in range(50):
         vn.step(np.array([vn.action_space.sample()]))
-    path = save_normalization(Path(os.environ.get("TMPDIR", "/tmp")) / f"norm-{os.getpid()}.npz", vn.obs_rms.mean,
-                              vn.obs_rms.var, vn.clip_obs, vn.epsilon)  # fmt: skip
+    path = save_normalization(
+        Path(os.environ.get("TMPDIR", "/tmp")) / f"norm-{os.getpid()}.npz",
+        vn.obs_rms.mean,
+        vn.obs_rms.var,
+        vn.clip_obs,
+        vn.epsilon,
+    )
     try:
         norm = load_normalization(path, size=3)
     finally:

@@ -11,8 +11,7 @@ from apps.compare import BenchArgs, bench, shipped_models  # noqa: E402
 
 def args(tmp_path, **kw):
     kw.setdefault("policies", ["nmpc", "feedback", "random"])
-    return BenchArgs(scenarios=["paper-triangle"], seeds=2, duration=8.0,
-                     settle=4.0, workers=2, out=tmp_path, **kw)  # fmt: skip
+    return BenchArgs(scenarios=["paper-triangle"], seeds=2, duration=8.0, settle=4.0, workers=2, out=tmp_path, **kw)
 
 
 @pytest.mark.slow
@@ -33,8 +32,10 @@ def test_quick_bench_in_processes_writes_tables_and_ranks_policies(tmp_path):
 def test_same_results_on_a_local_ray_instance(tmp_path):
     pytest.importorskip("ray")
     local = {e["policy"]: e for e in bench(args(tmp_path / "p", policies=["feedback", "random"]), progress=False)}
-    on_ray = {e["policy"]: e for e in bench(args(tmp_path / "r", policies=["feedback", "random"], ray_address="local"),
-                                            progress=False)}  # fmt: skip
+    on_ray = {
+        e["policy"]: e
+        for e in bench(args(tmp_path / "r", policies=["feedback", "random"], ray_address="local"), progress=False)
+    }
     for name in ("feedback", "random"):
         for m in ("return", "formation_error_rms", "cross_track_error_max", "success"):
             assert on_ray[name][m] == local[name][m]

@@ -25,7 +25,10 @@ def test_demo_writes_figure_csv_and_json(tmp_path, capsys):
 def test_bad_cli_input_is_one_readable_line(tmp_path, capsys):
     assert main(["demo", "--steps", "0", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
-    assert err.strip().splitlines()[-1] == "formation-env demo: error: argument --steps: expected a positive integer, got '0'"
+    assert (
+        err.strip().splitlines()[-1]
+        == "formation-env demo: error: argument --steps: expected a positive integer, got '0'"
+    )
     assert "Traceback" not in err
 
 
@@ -41,8 +44,14 @@ def test_experiment_writes_the_paper_figures_and_metrics(tmp_path, capsys):
     assert main(["experiment", "--duration", "3", "--out", str(tmp_path)]) == 0
     printed = capsys.readouterr().out
     assert "update time per robot" in printed and "~8.4 s" in printed
-    for name in ("fig5_snapshots.png", "fig6_pose_errors.png", "fig7_formation_errors.png", "fig8_velocities.png",
-                 "animation.gif", "steps.csv"):  # fmt: skip
+    for name in (
+        "fig5_snapshots.png",
+        "fig6_pose_errors.png",
+        "fig7_formation_errors.png",
+        "fig8_velocities.png",
+        "animation.gif",
+        "steps.csv",
+    ):
         assert (tmp_path / name).stat().st_size > 1000, name
     data = json.loads((tmp_path / "metrics.json").read_text())
     assert data["summary"]["steps"] == 25 and data["summary"]["solve_ms_median"] > 0

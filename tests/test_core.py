@@ -77,7 +77,10 @@ def test_the_layout_names_every_entry_once():
     layout = ObservationLayout.of(cfg.preview, cfg.graph.max_degree)
     labels = layout.labels(cfg.preview)
     assert len(labels) == layout.dim == N_OWN + 2 + N_SLOT * 2 == len(set(labels))
-    assert labels[: len(OWN_FIELDS)] == list(OWN_FIELDS) and labels[layout.preview] == ["kappa_ahead_0.5m", "kappa_ahead_1m"]
+    assert labels[: len(OWN_FIELDS)] == list(OWN_FIELDS) and labels[layout.preview] == [
+        "kappa_ahead_0.5m",
+        "kappa_ahead_1m",
+    ]
     assert [labels[k] for k in layout.slot_field("mask")] == ["neighbour_0.mask", "neighbour_1.mask"]
     assert labels[layout.slot(1)] == [f"neighbour_1.{f}" for f in SLOT_FIELDS]
     assert all(layout.field_of(k) == labels[k].split(".")[-1] for k in range(N_OWN))
@@ -110,6 +113,8 @@ def test_imports_only_point_down(layer):
     if layer == "formation_env":  # the core imports nothing of the adapters, gymnasium or pettingzoo
         for f in (ROOT / "formation_env" / "core").rglob("*.py"):
             modules = {n.module for n in ast.walk(ast.parse(f.read_text())) if isinstance(n, ast.ImportFrom)}
-            modules |= {a.name for n in ast.walk(ast.parse(f.read_text())) if isinstance(n, ast.Import) for a in n.names}
+            modules |= {
+                a.name for n in ast.walk(ast.parse(f.read_text())) if isinstance(n, ast.Import) for a in n.names
+            }
             outside = {m for m in modules if m and m.split(".")[0] in ("gymnasium", "pettingzoo", "formation_env")}
             assert all(m.startswith("formation_env.core") for m in outside), (f, outside)

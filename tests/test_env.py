@@ -83,8 +83,19 @@ def test_observation_matches_labels_bounds_and_reward_terms():
 
 def test_infos_are_flat_with_the_same_keys_and_shapes_every_step():
     env = parallel_env(max_steps=30)
-    expected = ["reward/state", "reward/input", "reward/formation", "reward/termination", "formation_error",
-                "cross_track_error", "heading_error", "speed_error", "speed", "wheel_speeds", "pose"]  # fmt: skip
+    expected = [
+        "reward/state",
+        "reward/input",
+        "reward/formation",
+        "reward/termination",
+        "formation_error",
+        "cross_track_error",
+        "heading_error",
+        "speed_error",
+        "speed",
+        "wheel_speeds",
+        "pose",
+    ]
     _, infos = env.reset(seed=0)
     rng = np.random.default_rng(0)
     seen, resets = [], 0

@@ -51,8 +51,10 @@ def test_neighbour_delay_and_noise():
     part = np.concatenate([np.arange(layout.slot(k).start, layout.slot(k).stop) for k in range(layout.n_slots)])
     delayed, *_ = run(steps=30, faults={"neighbour_delay": 3})
     np.testing.assert_array_equal(delayed[3:][..., part], true[:-3][..., part])
-    np.testing.assert_array_equal(delayed[:3][..., part], np.broadcast_to(true[0][..., part], (3,) + true.shape[1:2] + part.shape))
-    np.testing.assert_array_equal(delayed[..., :part[0]], true[..., :part[0]])  # the own part is current
+    np.testing.assert_array_equal(
+        delayed[:3][..., part], np.broadcast_to(true[0][..., part], (3,) + true.shape[1:2] + part.shape)
+    )
+    np.testing.assert_array_equal(delayed[..., : part[0]], true[..., : part[0]])  # the own part is current
     noisy, *_ = run(steps=30, faults={"neighbour_noise": 0.05})
     unused = layout.slot(1)  # robots 0 and 2 of the chain have one neighbour: their slot 1 stays empty
     assert np.all(noisy[:, [0, 2], unused.start : unused.stop] == 0.0)

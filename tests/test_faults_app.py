@@ -11,12 +11,36 @@ from apps.faults import FaultArgs, cases, markdown, summarise, targets
 def rows():
     out = []
     for seed, base in ((1, 0.010), (2, 0.020)):
-        out.append({"policy": "nmpc", "family": "none", "fault": "fault-free", "seed": seed, "skipped": False,
-                    "formation_rms": base})
-        out.append({"policy": "nmpc", "family": "loss x delay", "fault": "loss 0.5 delay 5", "seed": seed,
-                    "skipped": False, "formation_rms": base * (1.5 if seed == 1 else 3.5)})
-        out.append({"policy": "nmpc", "family": "loss x delay", "fault": "loss 0.3 delay 2", "seed": seed,
-                    "skipped": False, "formation_rms": base * 1.2})
+        out.append(
+            {
+                "policy": "nmpc",
+                "family": "none",
+                "fault": "fault-free",
+                "seed": seed,
+                "skipped": False,
+                "formation_rms": base,
+            }
+        )
+        out.append(
+            {
+                "policy": "nmpc",
+                "family": "loss x delay",
+                "fault": "loss 0.5 delay 5",
+                "seed": seed,
+                "skipped": False,
+                "formation_rms": base * (1.5 if seed == 1 else 3.5),
+            }
+        )
+        out.append(
+            {
+                "policy": "nmpc",
+                "family": "loss x delay",
+                "fault": "loss 0.3 delay 2",
+                "seed": seed,
+                "skipped": False,
+                "formation_rms": base * 1.2,
+            }
+        )
     return out
 
 

@@ -256,8 +256,15 @@ def test_sqp_options_pick_the_qp_solver_by_horizon_and_refuse_unknown_ones():
         DistributedNMPC(env, sqp=SqpOptions(qpsol="gurobi"))
     layout = ParameterLayout(horizon=3, n_slots=2)
     with pytest.raises(ValueError, match="s_nb needs 4x2"):
-        layout.pack(q=0, u_o=0.4, kappa_lin=np.zeros((3, 4)), s_own=np.zeros(4), mask=np.zeros(2),
-                    p_ij=np.zeros(2), s_nb=np.zeros(3))  # fmt: skip
+        layout.pack(
+            q=0,
+            u_o=0.4,
+            kappa_lin=np.zeros((3, 4)),
+            s_own=np.zeros(4),
+            mask=np.zeros(2),
+            p_ij=np.zeros(2),
+            s_nb=np.zeros(3),
+        )
 
 
 def test_the_stage_cost_weights_come_from_the_env_unless_overridden():
@@ -288,5 +295,7 @@ def test_the_cost_returned_with_a_solution_is_the_true_cost_at_it():
     assert len(captured) == 3
     for problem, params, sol in captured:
         J, L0 = (float(v) for v in problem.cost_function(sol.w, params))
-        assert sol.success and sol.cost == pytest.approx(J, rel=1e-12) and sol.stage_cost == pytest.approx(L0, rel=1e-12)
+        assert (
+            sol.success and sol.cost == pytest.approx(J, rel=1e-12) and sol.stage_cost == pytest.approx(L0, rel=1e-12)
+        )
         assert 0 < sol.stage_cost < sol.cost

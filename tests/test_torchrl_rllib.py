@@ -50,18 +50,27 @@ def test_torchrl_pettingzoo_wrapper_specs_and_a_mappo_loop():
     )
     loss = ClipPPOLoss(actor_network=policy, critic_network=critic, normalize_advantage=False)
     loss.set_keys(
-        reward=(group, "reward"), action=(group, "action"), sample_log_prob=(group, "sample_log_prob"),
-        value=(group, "state_value"), done=(group, "done"), terminated=(group, "terminated"),
-    )  # fmt: skip
+        reward=(group, "reward"),
+        action=(group, "action"),
+        sample_log_prob=(group, "sample_log_prob"),
+        value=(group, "state_value"),
+        done=(group, "done"),
+        terminated=(group, "terminated"),
+    )
     loss.make_value_estimator(ValueEstimators.GAE, gamma=0.99, lmbda=0.9)
     optim = torch.optim.Adam(loss.parameters(), lr=1e-3)
     collector = Collector(env, policy, frames_per_batch=100, total_frames=300)
     frames = 0
     for batch in collector:
         for key in ("done", "terminated"):  # per-robot copies of the env's flags, as the loss reads them
-            batch.set(("next", group, key), batch.get(("next", key)).unsqueeze(-1).expand(batch.get_item_shape(("next", group, "reward"))))
+            batch.set(
+                ("next", group, key),
+                batch.get(("next", key)).unsqueeze(-1).expand(batch.get_item_shape(("next", group, "reward"))),
+            )
         with torch.no_grad():
-            loss.value_estimator(batch, params=loss.critic_network_params, target_params=loss.target_critic_network_params)
+            loss.value_estimator(
+                batch, params=loss.critic_network_params, target_params=loss.target_critic_network_params
+            )
         losses = loss(batch)
         total = losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
         assert torch.isfinite(total)

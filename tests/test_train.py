@@ -14,15 +14,35 @@ from baselines.policies import LearnedPolicy  # noqa: E402
 from formation_env import parallel_env  # noqa: E402
 
 TINY = {
-    "ppo": {"total_timesteps": 1500, "n_envs": 1, "eval_freq": 600, "n_eval_episodes": 1, "checkpoint_freq": 600,
-            "hyperparams.n_steps": 64, "hyperparams.batch_size": 64},
-    "sac": {"total_timesteps": 1500, "n_envs": 1, "eval_freq": 600, "n_eval_episodes": 1, "checkpoint_freq": 600,
-            "hyperparams.learning_starts": 200},
-    "ppo-central": {"total_timesteps": 1500, "n_envs": 2, "eval_freq": 600, "n_eval_episodes": 1,
-                    "checkpoint_freq": 600, "hyperparams.n_steps": 64, "hyperparams.batch_size": 64},
+    "ppo": {
+        "total_timesteps": 1500,
+        "n_envs": 1,
+        "eval_freq": 600,
+        "n_eval_episodes": 1,
+        "checkpoint_freq": 600,
+        "hyperparams.n_steps": 64,
+        "hyperparams.batch_size": 64,
+    },
+    "sac": {
+        "total_timesteps": 1500,
+        "n_envs": 1,
+        "eval_freq": 600,
+        "n_eval_episodes": 1,
+        "checkpoint_freq": 600,
+        "hyperparams.learning_starts": 200,
+    },
+    "ppo-central": {
+        "total_timesteps": 1500,
+        "n_envs": 2,
+        "eval_freq": 600,
+        "n_eval_episodes": 1,
+        "checkpoint_freq": 600,
+        "hyperparams.n_steps": 64,
+        "hyperparams.batch_size": 64,
+    },
     "bc": {"expert_episodes": 1, "epochs": 5},
     "dagger": {"expert_episodes": 1, "rounds": 1, "episodes_per_round": 1, "epochs": 3},
-}  # fmt: skip
+}
 
 
 def model_obs_shape(run):

@@ -61,10 +61,15 @@ def test_bad_config_values_name_the_field(kwargs, match):
 
 def test_numpy_scalars_are_numbers_and_are_stored_as_python_numbers():
     cfg = make_config(
-        n_robots=np.int64(3), speed=np.float32(0.4), dt=np.float32(0.12), max_steps=np.int64(5),
-        wheel_alpha=np.float32(0.5), offsets=np.array([-0.4, 0.4, -0.4], dtype=np.float32),
-        edges=((np.int64(0), np.int32(1), np.float32(-0.4)), (1, 2, -0.4)), preview=[np.float32(0.3)],
-    )  # fmt: skip
+        n_robots=np.int64(3),
+        speed=np.float32(0.4),
+        dt=np.float32(0.12),
+        max_steps=np.int64(5),
+        wheel_alpha=np.float32(0.5),
+        offsets=np.array([-0.4, 0.4, -0.4], dtype=np.float32),
+        edges=((np.int64(0), np.int32(1), np.float32(-0.4)), (1, 2, -0.4)),
+        preview=[np.float32(0.3)],
+    )
     assert type(cfg.n_robots) is int and type(cfg.max_steps) is int
     assert type(cfg.speed) is float and type(cfg.dt) is float and type(cfg.wheel_alpha) is float
     assert all(type(v) is float for v in cfg.offsets + cfg.preview)
@@ -312,9 +317,15 @@ def test_the_policy_reset_keeps_an_explicit_network_seed():
 
 NAN_INF = st.sampled_from([math.nan, math.inf, -math.inf, np.float32("nan"), np.float64("inf")])
 NOT_A_NUMBER = st.one_of(
-    st.booleans(), st.text(max_size=4), st.none(), st.lists(st.floats(0, 1), max_size=3), st.complex_numbers(),
-    st.dictionaries(st.text(max_size=2), st.integers(), max_size=2), st.just(np.bool_(True)), NAN_INF,
-)  # fmt: skip
+    st.booleans(),
+    st.text(max_size=4),
+    st.none(),
+    st.lists(st.floats(0, 1), max_size=3),
+    st.complex_numbers(),
+    st.dictionaries(st.text(max_size=2), st.integers(), max_size=2),
+    st.just(np.bool_(True)),
+    NAN_INF,
+)
 
 
 def outside(lo, hi, lo_open=False, hi_open=False):
@@ -342,8 +353,12 @@ FLOAT_RANGES = {  # field: (lo, hi, lo_open, hi_open), the config's documented r
     "max_tracking_error": (0.0, 1e6, True, False),
     "start_s": (0.0, ELLIPSE_LENGTH, False, True),
 }
-SEQUENCES = {"offsets": (3, -1000.0, 1000.0), "state_weights": (5, 0.0, 1e6), "input_weights": (4, 0.0, 1e6),
-             "preview": (None, 0.0, 1000.0)}  # fmt: skip
+SEQUENCES = {
+    "offsets": (3, -1000.0, 1000.0),
+    "state_weights": (5, 0.0, 1e6),
+    "input_weights": (4, 0.0, 1e6),
+    "preview": (None, 0.0, 1000.0),
+}
 
 
 def bad_float(field):
@@ -353,8 +368,11 @@ def bad_float(field):
 
 
 def bad_int(lo, hi):
-    ints = st.integers(max_value=lo - 1) if hi is None else st.one_of(st.integers(max_value=lo - 1),
-                                                                         st.integers(min_value=hi + 1))  # fmt: skip
+    ints = (
+        st.integers(max_value=lo - 1)
+        if hi is None
+        else st.one_of(st.integers(max_value=lo - 1), st.integers(min_value=hi + 1))
+    )
     return st.one_of(NOT_A_NUMBER, st.floats(-10, 300), ints)
 
 
@@ -365,10 +383,13 @@ def bad_sequence(field):
     size = length or 3
     with_bad_item = st.tuples(st.lists(good, min_size=size - 1, max_size=size - 1), element, st.integers(0, size - 1))
     options = [
-        st.text(max_size=6), st.dictionaries(st.integers(0, 5), st.floats(0, 1), max_size=5), st.integers(),
-        st.frozensets(st.floats(0, 1), max_size=5), st.floats(),
+        st.text(max_size=6),
+        st.dictionaries(st.integers(0, 5), st.floats(0, 1), max_size=5),
+        st.integers(),
+        st.frozensets(st.floats(0, 1), max_size=5),
+        st.floats(),
         with_bad_item.map(lambda t: tuple(t[0][: t[2]] + [t[1]] + t[0][t[2] :])),
-    ]  # fmt: skip
+    ]
     if length is not None:
         options.append(st.lists(good, max_size=8).filter(lambda v: len(v) != length))
     else:
@@ -384,8 +405,12 @@ BAD_EDGE_ITEM = st.one_of(
     st.tuples(st.just(0), st.just(1)),
     st.text(max_size=3),
 )
-BAD_EDGES = st.one_of(st.text(max_size=4), st.integers(), st.dictionaries(st.integers(), st.integers(), max_size=2),
-                      BAD_EDGE_ITEM.map(lambda e: (e, (1, 2, -0.4))))  # fmt: skip
+BAD_EDGES = st.one_of(
+    st.text(max_size=4),
+    st.integers(),
+    st.dictionaries(st.integers(), st.integers(), max_size=2),
+    BAD_EDGE_ITEM.map(lambda e: (e, (1, 2, -0.4))),
+)
 
 INVALID = st.one_of(
     *[st.tuples(st.just(f), bad_float(f)) for f in FLOAT_RANGES],
@@ -393,8 +418,15 @@ INVALID = st.one_of(
     st.tuples(st.just("n_robots"), bad_int(1, 256)),
     st.tuples(st.just("max_steps"), bad_int(1, None)),
     st.tuples(st.just("edges"), BAD_EDGES),
-    st.tuples(st.just("path"), st.one_of(st.text(max_size=8).filter(lambda s: s not in PATHS), st.integers(),
-                                         st.none(), st.lists(st.floats(), max_size=2))),  # fmt: skip
+    st.tuples(
+        st.just("path"),
+        st.one_of(
+            st.text(max_size=8).filter(lambda s: s not in PATHS),
+            st.integers(),
+            st.none(),
+            st.lists(st.floats(), max_size=2),
+        ),
+    ),
 )
 
 
@@ -409,8 +441,12 @@ def test_random_invalid_configs_always_raise_a_value_error_naming_the_field(case
 
 
 BAD_NUMBER = st.one_of(NOT_A_NUMBER, st.floats(-1e300, -1e-9))
-BAD_POINT = st.one_of(st.text(max_size=3), st.tuples(NOT_A_NUMBER, st.just(0.0)),
-                      st.tuples(st.floats(1e6, 1e300, exclude_min=True), st.just(0.0)), st.lists(st.floats(0, 1), max_size=1))  # fmt: skip
+BAD_POINT = st.one_of(
+    st.text(max_size=3),
+    st.tuples(NOT_A_NUMBER, st.just(0.0)),
+    st.tuples(st.floats(1e6, 1e300, exclude_min=True), st.just(0.0)),
+    st.lists(st.floats(0, 1), max_size=1),
+)
 BAD_PATHS = st.one_of(
     BAD_NUMBER.map(lambda v: lambda: Ellipse(v, 1.0)),
     NOT_A_NUMBER.map(lambda v: lambda: Ellipse(1.5, 1.0, rotation=v)),
@@ -419,10 +455,14 @@ BAD_PATHS = st.one_of(
     st.one_of(BAD_NUMBER, st.floats(1000.0, 1e300, exclude_min=True)).map(lambda v: lambda: Line(v)),
     BAD_POINT.map(lambda v: lambda: Line(5.0, start=v)),
     BAD_NUMBER.map(lambda v: lambda: FigureEight(b=v)),
-    st.one_of(st.text(max_size=5), st.integers(), st.none()).map(lambda v: lambda: Waypoints([[0, 0], [1, 0], [1, 1]],
-                                                                                              closed=v)),  # fmt: skip
-    st.one_of(st.text(max_size=5), st.lists(st.lists(NOT_A_NUMBER, min_size=2, max_size=2), min_size=2, max_size=3),
-              st.lists(st.floats(0, 1), min_size=2, max_size=4)).map(lambda v: lambda: Waypoints(v)),  # fmt: skip
+    st.one_of(st.text(max_size=5), st.integers(), st.none()).map(
+        lambda v: lambda: Waypoints([[0, 0], [1, 0], [1, 1]], closed=v)
+    ),
+    st.one_of(
+        st.text(max_size=5),
+        st.lists(st.lists(NOT_A_NUMBER, min_size=2, max_size=2), min_size=2, max_size=3),
+        st.lists(st.floats(0, 1), min_size=2, max_size=4),
+    ).map(lambda v: lambda: Waypoints(v)),
 )
 
 
@@ -436,13 +476,28 @@ def test_random_invalid_paths_always_raise_a_value_error(make):
 
 
 BAD_WEIGHTS = st.one_of(
-    *[st.tuples(st.just(f), st.one_of(st.text(max_size=5), st.lists(st.floats(0, 1), max_size=7).filter(lambda v, n=n: len(v) != n),
-                                      st.lists(BAD_NUMBER, min_size=n, max_size=n)))
-      for f, n in (("Q", 5), ("R", 4), ("P", 5), ("K", 4))],
-    *[st.tuples(st.just(f), st.one_of(BAD_NUMBER.filter(lambda v, f=f: v is not None or f != "W"),  # W=None: the env's
-                                      st.floats(1e6, 1e300, exclude_min=True)))
-      for f in ("W", "kappa", "terminal_region_weight")],
-)  # fmt: skip
+    *[
+        st.tuples(
+            st.just(f),
+            st.one_of(
+                st.text(max_size=5),
+                st.lists(st.floats(0, 1), max_size=7).filter(lambda v, n=n: len(v) != n),
+                st.lists(BAD_NUMBER, min_size=n, max_size=n),
+            ),
+        )
+        for f, n in (("Q", 5), ("R", 4), ("P", 5), ("K", 4))
+    ],
+    *[
+        st.tuples(
+            st.just(f),
+            st.one_of(
+                BAD_NUMBER.filter(lambda v, f=f: v is not None or f != "W"),  # W=None: the env's
+                st.floats(1e6, 1e300, exclude_min=True),
+            ),
+        )
+        for f in ("W", "kappa", "terminal_region_weight")
+    ],
+)
 
 
 @FAST
@@ -475,18 +530,42 @@ def maybe_numpy(strategy, kind=np.float64):
     start=st.floats(0.0, 1.0),
     seed=st.integers(0, 2**32),
 )
-def test_random_valid_configs_construct_and_step_finitely(path, n, speed, dt, s_dot_factor, wheel_alpha, wheel_base,
-                                                          wheel_speed_limit, weights, preview, offset, noise, start,
-                                                          seed):  # fmt: skip
+def test_random_valid_configs_construct_and_step_finitely(
+    path,
+    n,
+    speed,
+    dt,
+    s_dot_factor,
+    wheel_alpha,
+    wheel_base,
+    wheel_speed_limit,
+    weights,
+    preview,
+    offset,
+    noise,
+    start,
+    seed,
+):
     length = PATHS[path]().length
     cfg = make_config(
-        path=path, n_robots=n, speed=speed, dt=dt, s_dot_max=None if s_dot_factor is None else s_dot_factor * speed,
-        wheel_alpha=wheel_alpha, wheel_base=wheel_base, wheel_speed_limit=wheel_speed_limit,
-        state_weights=tuple(weights[:5]), input_weights=np.array(weights[5:9]), formation_weight=weights[9],
-        preview=preview, init_position_noise=noise, init_s_noise=noise, start_s=start * (0.5 * length),
+        path=path,
+        n_robots=n,
+        speed=speed,
+        dt=dt,
+        s_dot_max=None if s_dot_factor is None else s_dot_factor * speed,
+        wheel_alpha=wheel_alpha,
+        wheel_base=wheel_base,
+        wheel_speed_limit=wheel_speed_limit,
+        state_weights=tuple(weights[:5]),
+        input_weights=np.array(weights[5:9]),
+        formation_weight=weights[9],
+        preview=preview,
+        init_position_noise=noise,
+        init_s_noise=noise,
+        start_s=start * (0.5 * length),
         max_tracking_error=1e6,  # random actions: keep the episode running
         **default_formation(int(n), offset=offset),
-    )  # fmt: skip
+    )
     assert type(cfg.speed) is float and type(cfg.n_robots) is int
     env = parallel_env(config=cfg)
     obs, _ = env.reset(seed=seed)
@@ -499,13 +578,23 @@ def test_random_valid_configs_construct_and_step_finitely(path, n, speed, dt, s_
 
 
 BAD_OPTIONS = st.one_of(
-    st.fixed_dictionaries({"poses": st.one_of(st.text(max_size=3), st.lists(st.floats(0, 1), max_size=4),
-                                              st.just(np.full((3, 3), np.nan)), st.just(np.ones((3, 3), bool)),
-                                              st.floats(1e6, 1e300, exclude_min=True).map(lambda v: np.full((3, 3), v)))}),
-    st.fixed_dictionaries({"s": st.one_of(st.text(max_size=3), st.lists(st.floats(0, 1), max_size=2), NAN_INF.map(lambda v: [0, 0, v]))}),
+    st.fixed_dictionaries(
+        {
+            "poses": st.one_of(
+                st.text(max_size=3),
+                st.lists(st.floats(0, 1), max_size=4),
+                st.just(np.full((3, 3), np.nan)),
+                st.just(np.ones((3, 3), bool)),
+                st.floats(1e6, 1e300, exclude_min=True).map(lambda v: np.full((3, 3), v)),
+            )
+        }
+    ),
+    st.fixed_dictionaries(
+        {"s": st.one_of(st.text(max_size=3), st.lists(st.floats(0, 1), max_size=2), NAN_INF.map(lambda v: [0, 0, v]))}
+    ),
     st.fixed_dictionaries({"twists": st.floats(10.0, 1e6).map(lambda v: np.full((3, 3), v))}),
     st.one_of(st.text(max_size=3), st.integers(), st.lists(st.integers(), max_size=2)),
-)  # fmt: skip
+)
 
 
 @settings(max_examples=60, deadline=None)

@@ -142,8 +142,11 @@ def test_batch_partial_reset_leaves_other_copies_alone():
     np.testing.assert_array_equal(batch.obs[2], np.stack(list(obs.values())))
 
 
-@pytest.mark.xfail(reason="TorchRL 0.15's GymWrapper over this NEXT_STEP vector env builds an empty 'final' spec "
-                   "and fails its own spec check at construction (CartPole's sync vector env passes)", strict=False)
+@pytest.mark.xfail(
+    reason="TorchRL 0.15's GymWrapper over this NEXT_STEP vector env builds an empty 'final' spec "
+    "and fails its own spec check at construction (CartPole's sync vector env passes)",
+    strict=False,
+)
 def test_torchrl_gym_wrapper_over_make_vec():
     pytest.importorskip("torchrl", reason="TorchRL is not installed (pip install -e '.[torchrl]')")
     import torch

@@ -48,8 +48,9 @@ def check_weights(w: Any) -> None:
     put("terminal_region_weight", real("terminal_region_weight", w.terminal_region_weight, 0.0, MAX_WEIGHT))
 
 
-def check_policy_options(config: Any, horizon: Any, solver: Any, weights: Any, network: Any, max_iter: Any,
-                         rk4_steps: Any, workers: Any) -> tuple[int, int, int, int]:  # fmt: skip
+def check_policy_options(
+    config: Any, horizon: Any, solver: Any, weights: Any, network: Any, max_iter: Any, rk4_steps: Any, workers: Any
+) -> tuple[int, int, int, int]:
     """Check :class:`DistributedNMPC`'s options against the env's config.
 
     Returns:
@@ -68,8 +69,9 @@ def check_policy_options(config: Any, horizon: Any, solver: Any, weights: Any, n
             raise ValueError(f"network: expected a controllers.nmpc.Network or None, got {type(network).__name__}")
         wanted = [sorted(n) for n in config.graph.neighbours]
         if [sorted(n) for n in network.neighbours] != wanted:
-            raise ValueError(f"network: its neighbour lists {network.neighbours} differ from the env's formation "
-                             f"graph {wanted}")  # fmt: skip
+            raise ValueError(
+                f"network: its neighbour lists {network.neighbours} differ from the env's formation graph {wanted}"
+            )
     return (
         horizon,
         integer("max_iter", max_iter, 1, MAX_ITER),

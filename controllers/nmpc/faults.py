@@ -164,8 +164,14 @@ class UpdateSchedule:
         seed: seed of the skip and jitter draws; ``None``: the policy's reset seed.
     """
 
-    def __init__(self, update_every: Any = 1, skip: Any = 0.0, jitter: Any = 0.0, compensate: bool = True,
-                 seed: int | None = None):  # fmt: skip
+    def __init__(
+        self,
+        update_every: Any = 1,
+        skip: Any = 0.0,
+        jitter: Any = 0.0,
+        compensate: bool = True,
+        seed: int | None = None,
+    ):
         if isinstance(update_every, (list, tuple, np.ndarray)):
             self.update_every: int | tuple[int, ...] = tuple(
                 checks.integer(f"update_every[{i}]", m, 1, MAX_PERIOD) for i, m in enumerate(update_every)

@@ -56,9 +56,17 @@ class Network:
     and ``missing_uses`` (a neighbour with no message at all yet).
     """
 
-    def __init__(self, neighbours: list[list[int]] | tuple, delay: int = 0, loss: float = 0.0,
-                 burst_loss: float = 0.0, burst_length: float = 1.0, edge_down: float = 0.0, max_down: int = 5,
-                 seed: int | None = None):  # fmt: skip
+    def __init__(
+        self,
+        neighbours: list[list[int]] | tuple,
+        delay: int = 0,
+        loss: float = 0.0,
+        burst_loss: float = 0.0,
+        burst_length: float = 1.0,
+        edge_down: float = 0.0,
+        max_down: int = 5,
+        seed: int | None = None,
+    ):
         neighbours, delay, loss = check_network(neighbours, delay, loss)
         self.seed = formation_checks.seed("seed", seed)
         self.neighbours = [list(n) for n in neighbours]
@@ -90,10 +98,17 @@ class Network:
 
     @property
     def counters(self) -> dict[str, int]:
-        return {"sent": self.sent, "dropped": self.dropped, "dropped_loss": self.dropped_loss,
-                "dropped_burst": self.dropped_burst, "dropped_topology": self.dropped_topology,
-                "bursts": self.bursts_model.bursts, "edges_down": self.topology.edges_down,
-                "stale_uses": self.stale_uses, "missing_uses": self.missing_uses}  # fmt: skip
+        return {
+            "sent": self.sent,
+            "dropped": self.dropped,
+            "dropped_loss": self.dropped_loss,
+            "dropped_burst": self.dropped_burst,
+            "dropped_topology": self.dropped_topology,
+            "bursts": self.bursts_model.bursts,
+            "edges_down": self.topology.edges_down,
+            "stale_uses": self.stale_uses,
+            "missing_uses": self.missing_uses,
+        }
 
     def send(self, message: Message, now: int) -> None:
         """Broadcast ``message`` from its sender to each of its neighbours."""
@@ -144,9 +159,15 @@ class Network:
 
     def describe(self) -> dict[str, Any]:
         """The fault settings, by name."""
-        return {"delay": self.delay, "loss": self.loss, "burst_loss": self.burst_loss,
-                "burst_length": self.bursts_model.burst_length, "edge_down": self.edge_down,
-                "max_down": self.topology.max_down, "seed": self.seed}  # fmt: skip
+        return {
+            "delay": self.delay,
+            "loss": self.loss,
+            "burst_loss": self.burst_loss,
+            "burst_length": self.bursts_model.burst_length,
+            "edge_down": self.edge_down,
+            "max_down": self.topology.max_down,
+            "seed": self.seed,
+        }
 
 
 def align(message: Message, now: int, horizon: int, step: float) -> np.ndarray:

@@ -96,22 +96,36 @@ class DistributedNMPC(PolicyStatistics):
     sum ``J_Sigma*`` of eq. (16) (:attr:`j_sigma`), which Lemma 1 bounds (:meth:`lemma1`).
     """
 
-    def __init__(self, env: Any, horizon: int = 3, solver: str = "auto", weights: Weights | None = None,
-                 network: Network | None = None, max_iter: int = 50, rk4_steps: int = 1, workers: int = 0,
-                 sqp: SqpOptions | None = None, schedule: UpdateSchedule | None = None,
-                 deadline: float = 1.0):  # fmt: skip
+    def __init__(
+        self,
+        env: Any,
+        horizon: int = 3,
+        solver: str = "auto",
+        weights: Weights | None = None,
+        network: Network | None = None,
+        max_iter: int = 50,
+        rk4_steps: int = 1,
+        workers: int = 0,
+        sqp: SqpOptions | None = None,
+        schedule: UpdateSchedule | None = None,
+        deadline: float = 1.0,
+    ):
         cfg = env_config(env)
-        horizon, max_iter, rk4_steps, workers = check_policy_options(cfg, horizon, solver, weights, network, max_iter,
-                                                                     rk4_steps, workers)  # fmt: skip
+        horizon, max_iter, rk4_steps, workers = check_policy_options(
+            cfg, horizon, solver, weights, network, max_iter, rk4_steps, workers
+        )
         solver = "gauss-newton" if solver == "auto" else solver
         self.deadline = formation_checks.real("deadline", deadline, 0.0, 3600.0, open="lo", unit="s")
         if schedule is not None and not isinstance(schedule, UpdateSchedule):
-            raise ValueError(f"schedule: expected a controllers.nmpc.faults.UpdateSchedule or None, got "
-                             f"{type(schedule).__name__}")  # fmt: skip
+            raise ValueError(
+                f"schedule: expected a controllers.nmpc.faults.UpdateSchedule or None, got {type(schedule).__name__}"
+            )
         self.schedule = schedule or UpdateSchedule()
         if isinstance(self.schedule.update_every, tuple) and len(self.schedule.update_every) != cfg.n_robots:
-            raise ValueError(f"schedule.update_every: expected one period per robot ({cfg.n_robots}), got "
-                             f"{len(self.schedule.update_every)}")  # fmt: skip
+            raise ValueError(
+                f"schedule.update_every: expected one period per robot ({cfg.n_robots}), got "
+                f"{len(self.schedule.update_every)}"
+            )
         self.solver = solver
         self.config, self.path = cfg, cfg.resolved_path
         self.weights = (weights or Weights()).resolve(cfg)  # Q, R, W: the env's stage cost unless overridden
@@ -126,10 +140,20 @@ class DistributedNMPC(PolicyStatistics):
         specs = {}
         shared: dict[int, LocalProblem] = {}  # robots of equal degree solve the same parametric NLP
         for i, nbrs in enumerate(graph.neighbours):  # one solver per robot, built once
-            specs[i] = dict(horizon=horizon, n_slots=max(len(nbrs), 1), dt=cfg.dt, weights=self.weights,
-                            wheel_matrix=self.geometry.matrix, wheel_limit=cfg.wheel_speed_limit,
-                            s_dot_max=cfg.virtual_speed_limit, w_T=w_T, solver=solver, max_iter=max_iter,
-                            rk4_steps=rk4_steps, sqp=sqp)  # fmt: skip
+            specs[i] = dict(
+                horizon=horizon,
+                n_slots=max(len(nbrs), 1),
+                dt=cfg.dt,
+                weights=self.weights,
+                wheel_matrix=self.geometry.matrix,
+                wheel_limit=cfg.wheel_speed_limit,
+                s_dot_max=cfg.virtual_speed_limit,
+                w_T=w_T,
+                solver=solver,
+                max_iter=max_iter,
+                rk4_steps=rk4_steps,
+                sqp=sqp,
+            )
             n_slots = specs[i]["n_slots"]
             if n_slots not in shared:  # it holds no robot's state: build once, share
                 shared[n_slots] = LocalProblem(**specs[i])
@@ -317,8 +341,9 @@ class DistributedNMPC(PolicyStatistics):
                 out[i] = None
         return out
 
-    def _accept(self, r: RobotState, z0: np.ndarray, k: int, sol: Solution | None, guess_z: np.ndarray,
-                guess_u: np.ndarray) -> Solution:  # fmt: skip
+    def _accept(
+        self, r: RobotState, z0: np.ndarray, k: int, sol: Solution | None, guess_z: np.ndarray, guess_u: np.ndarray
+    ) -> Solution:
         """Book-keep a solve; on failure fall back to the shifted previous plan, else the terminal controller."""
         if sol is None:
             sol = Solution(guess_z, guess_u, False, 0, 0.0, "exception")

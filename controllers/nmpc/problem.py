@@ -88,8 +88,13 @@ class SqpOptions:
     def qp_options(self, horizon: int) -> dict:
         common = {"error_on_fail": False}
         if self.qp_solver(horizon) == "qrqp":
-            return {**common, "print_iter": False, "print_header": False, "print_info": False,
-                    "max_iter": self.qp_max_iter}  # fmt: skip
+            return {
+                **common,
+                "print_iter": False,
+                "print_header": False,
+                "print_info": False,
+                "max_iter": self.qp_max_iter,
+            }
         return common
 
 
@@ -187,9 +192,21 @@ class LocalProblem:
 
     COST_SCALE = 1e3
 
-    def __init__(self, horizon: int, n_slots: int, dt: float, weights: Weights, wheel_matrix: np.ndarray,
-                 wheel_limit: float, s_dot_max: float, w_T: float, solver: str = "gauss-newton", max_iter: int = 50,
-                 rk4_steps: int = 1, sqp: SqpOptions | None = None):  # fmt: skip
+    def __init__(
+        self,
+        horizon: int,
+        n_slots: int,
+        dt: float,
+        weights: Weights,
+        wheel_matrix: np.ndarray,
+        wheel_limit: float,
+        s_dot_max: float,
+        w_T: float,
+        solver: str = "gauss-newton",
+        max_iter: int = 50,
+        rk4_steps: int = 1,
+        sqp: SqpOptions | None = None,
+    ):
         if solver not in SOLVERS:
             raise ValueError(f"solver: expected one of {SOLVERS}, got {solver!r}")
         if not (isinstance(horizon, int) and horizon >= 1):
@@ -220,8 +237,10 @@ class LocalProblem:
             if k > 0:  # states and the coupling term of eq. (10) over the assumed s_hat_j, nodes 1..H
                 cost += dt * ca.bilin(Qm, zk[:5], zk[:5])
                 cost += dt * weights.W * ca.sumsqr(mask * (zk[5] - S_nb[k, :].T + p_ij))
-                res += [np.sqrt(dt * np.asarray(weights.Q)) * zk[:5],
-                        np.sqrt(dt * weights.W) * mask * (zk[5] - S_nb[k, :].T + p_ij)]  # fmt: skip
+                res += [
+                    np.sqrt(dt * np.asarray(weights.Q)) * zk[:5],
+                    np.sqrt(dt * weights.W) * mask * (zk[5] - S_nb[k, :].T + p_ij),
+                ]
                 if k == 1:
                     first_stage = cost
             if k == H:
@@ -270,8 +289,11 @@ class LocalProblem:
         kapN = curvature(zN[5], KL[:, H])
         n_nb = ca.fmax(ca.sum1(mask), 1.0)
         s_c = ca.sum1(mask * (S_nb[H, :].T - p_ij)) / n_nb  # where the neighbours' plans put robot i
-        g15 = (w_T * (zN[5] - s_c) ** 2 * (ca.sum1(mask) > 0)
-               + weights.P[1] * zN[1] * (zN[4] + u_o * (1 - q * kapN)) * ca.sin(zN[2]) + weights.Q[1] * zN[1] ** 2)  # fmt: skip
+        g15 = (
+            w_T * (zN[5] - s_c) ** 2 * (ca.sum1(mask) > 0)
+            + weights.P[1] * zN[1] * (zN[4] + u_o * (1 - q * kapN)) * ca.sin(zN[2])
+            + weights.Q[1] * zN[1] ** 2
+        )
         cost += weights.terminal_region_weight * ca.fmax(g15, 0.0) ** 2  # (15), soft
         res.append(np.sqrt(weights.terminal_region_weight) * ca.fmax(g15, 0.0))
         cost = cost * self.COST_SCALE
@@ -296,14 +318,30 @@ class LocalProblem:
             jac = ca.jacobian(r, w)
             lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.numel())
             hess = 2 * lam_f * ca.mtimes(jac.T, jac) + sqp.hessian_shift * ca.SX.eye(w.numel())
-            hess_fn = ca.Function("nlp_hess_l", [w, p, lam_f, lam_g], [hess], ["x", "p", "lam_f", "lam_g"],
-                                  ["hess_gamma_x_x"])  # fmt: skip
-            self.fast = ca.nlpsol("local_ocp_gn", "sqpmethod", nlp, {
-                "expand": True, "print_time": False, "record_time": True, "error_on_fail": False,
-                "print_header": False, "print_iteration": False, "print_status": False, "hess_lag": hess_fn,
-                "max_iter": sqp.max_iter, "tol_pr": sqp.tol_pr, "tol_du": sqp.tol_du,
-                "min_step_size": sqp.min_step_size, "qpsol": sqp.qp_solver(H), "qpsol_options": sqp.qp_options(H),
-            })  # fmt: skip
+            hess_fn = ca.Function(
+                "nlp_hess_l", [w, p, lam_f, lam_g], [hess], ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"]
+            )
+            self.fast = ca.nlpsol(
+                "local_ocp_gn",
+                "sqpmethod",
+                nlp,
+                {
+                    "expand": True,
+                    "print_time": False,
+                    "record_time": True,
+                    "error_on_fail": False,
+                    "print_header": False,
+                    "print_iteration": False,
+                    "print_status": False,
+                    "hess_lag": hess_fn,
+                    "max_iter": sqp.max_iter,
+                    "tol_pr": sqp.tol_pr,
+                    "tol_du": sqp.tol_du,
+                    "min_step_size": sqp.min_step_size,
+                    "qpsol": sqp.qp_solver(H),
+                    "qpsol_options": sqp.qp_options(H),
+                },
+            )
             # the hand-off has no multipliers worth keeping: IPOPT from its default barrier, not
             # the warm-start settings above (which, with zero multipliers, take 10x longer)
             self.rescue = ca.nlpsol("local_ocp_rescue", "ipopt", nlp, self._options(max_iter, warm=False))
@@ -322,18 +360,44 @@ class LocalProblem:
             return {**common, "ipopt": {"print_level": 0, "sb": "yes", "max_iter": max_iter, "tol": 1e-6}}
         # warm-started interior point: small initial barrier and bound pushes, so that a good guess
         # converges in 2-4 iterations
-        return {**common, "ipopt": {"print_level": 0, "sb": "yes", "max_iter": max_iter, "tol": 1e-6,
-                                    "mu_strategy": "adaptive", "mu_init": 1e-5, "warm_start_init_point": "yes",
-                                    "warm_start_bound_push": 1e-9, "warm_start_mult_bound_push": 1e-9,
-                                    "warm_start_slack_bound_push": 1e-9}}  # fmt: skip
+        return {
+            **common,
+            "ipopt": {
+                "print_level": 0,
+                "sb": "yes",
+                "max_iter": max_iter,
+                "tol": 1e-6,
+                "mu_strategy": "adaptive",
+                "mu_init": 1e-5,
+                "warm_start_init_point": "yes",
+                "warm_start_bound_push": 1e-9,
+                "warm_start_mult_bound_push": 1e-9,
+                "warm_start_slack_bound_push": 1e-9,
+            },
+        }
 
-    def parameters(self, q: float, u_o: float, kappa_lin: np.ndarray, s_own: np.ndarray, mask: np.ndarray,
-                   p_ij: np.ndarray, s_nb: np.ndarray) -> np.ndarray:  # fmt: skip
+    def parameters(
+        self,
+        q: float,
+        u_o: float,
+        kappa_lin: np.ndarray,
+        s_own: np.ndarray,
+        mask: np.ndarray,
+        p_ij: np.ndarray,
+        s_nb: np.ndarray,
+    ) -> np.ndarray:
         """Pack the parameter vector (``kappa_lin`` (3, H+1), ``s_nb`` (H+1, D)) by :class:`ParameterLayout`."""
         return self.layout.pack(q=q, u_o=u_o, kappa_lin=kappa_lin, s_own=s_own, mask=mask, p_ij=p_ij, s_nb=s_nb)
 
-    def solve(self, z0: np.ndarray, params: np.ndarray, guess_z: np.ndarray, guess_u: np.ndarray,
-              compatibility: float, lam: tuple = ()) -> Solution:  # fmt: skip
+    def solve(
+        self,
+        z0: np.ndarray,
+        params: np.ndarray,
+        guess_z: np.ndarray,
+        guess_u: np.ndarray,
+        compatibility: float,
+        lam: tuple = (),
+    ) -> Solution:
         """Solve from the measured state ``z0`` with a warm start; ``compatibility = inf`` opens it.
 
         ``lam`` are multipliers of an earlier solve by the same (fast) solver; none: zeros.

@@ -51,8 +51,13 @@ class StabilityReport:
 
     def __str__(self) -> str:
         lines = ["condition                                              value         holds"]
-        values = [*self.inequalities_14.values(), self.lambda_min_Q - self.lambda_2_W,
-                  self.lambda_max_Q - self.lambda_max_W, self.lambda_2_W, self.delta - self.delta_max]  # fmt: skip
+        values = [
+            *self.inequalities_14.values(),
+            self.lambda_min_Q - self.lambda_2_W,
+            self.lambda_max_Q - self.lambda_max_W,
+            self.lambda_2_W,
+            self.delta - self.delta_max,
+        ]
         for (name, ok), v in zip(self.holds.items(), values):
             lines.append(f"{name:54s} {v:+.4e}   {'yes' if ok else 'NO'}")
         lines.append(
@@ -101,6 +106,15 @@ def check_stability_conditions(
     tp = horizon * dt
     xi = w.W * w.kappa * 4.0 * rho_max * 2.0 * len(graph.edges) * tp  # eq. (17)
     delta_max = (r / 2.0) ** 2 * q_sigma.min() / (xi + lipschitz * rho_max * (rho_max + u_max) * lam_max)  # eq. (20)
-    return StabilityReport(ineq, float(q_sigma.min()), float(q_sigma.max()), lam_2, lam_max, lam_max, float(xi),
-                           float(delta_max), dt,
-                           {"r": r, "rho_max": rho_max, "K": lipschitz, "u_max": u_max, "Tp": tp})  # fmt: skip
+    return StabilityReport(
+        ineq,
+        float(q_sigma.min()),
+        float(q_sigma.max()),
+        lam_2,
+        lam_max,
+        lam_max,
+        float(xi),
+        float(delta_max),
+        dt,
+        {"r": r, "rho_max": rho_max, "K": lipschitz, "u_max": u_max, "Tp": tp},
+    )

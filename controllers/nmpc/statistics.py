@@ -34,9 +34,13 @@ class PolicyStatistics:
             n = len(r.solve_ms)
             out[self.agents[r.index]] = {
                 "solves": n,
-                "solve_ms": {"mean": float(t.mean()), "median": float(np.median(t)),
-                             "p95": float(np.percentile(t, 95)), "p99": float(np.percentile(t, 99)),
-                             "max": float(t.max())},  # fmt: skip
+                "solve_ms": {
+                    "mean": float(t.mean()),
+                    "median": float(np.median(t)),
+                    "p95": float(np.percentile(t, 95)),
+                    "p99": float(np.percentile(t, 99)),
+                    "max": float(t.max()),
+                },
                 "iterations": {"mean": float(it.mean()), "median": float(np.median(it)), "max": int(it.max())},
                 # the first solver (the SQP, or IPOPT alone) converged: neither handed off nor failed
                 "converged": (n - r.rescues - r.failures) / n if n else float("nan"),
@@ -56,13 +60,24 @@ class PolicyStatistics:
     @property
     def fault_stats(self) -> dict[str, int]:
         """Every fault counted since the last reset (network) or :meth:`clear_stats` (robots, pool)."""
-        keys = ("failures", "nonfinite_observations", "solver_exceptions", "worker_failures", "exceptions",
-                "nonfinite_actions", "idle", "skipped")  # fmt: skip
+        keys = (
+            "failures",
+            "nonfinite_observations",
+            "solver_exceptions",
+            "worker_failures",
+            "exceptions",
+            "nonfinite_actions",
+            "idle",
+            "skipped",
+        )
         out = {k: sum(getattr(r, k) for r in self.robots) for k in keys}
         out |= {f"network_{k}": v for k, v in self.network.counters.items()}
         if self._pool is not None:
-            out |= {"worker_deaths": self._pool.deaths, "worker_timeouts": self._pool.timeouts,
-                    "worker_restarts": self._pool.restarts}  # fmt: skip
+            out |= {
+                "worker_deaths": self._pool.deaths,
+                "worker_timeouts": self._pool.timeouts,
+                "worker_restarts": self._pool.restarts,
+            }
         return out
 
     @property

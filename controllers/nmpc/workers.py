@@ -135,7 +135,9 @@ class SolverPool:
                 self._replace(w)
         return self._ready[w]
 
-    def solve(self, requests: dict[int, tuple], deadline: float = float("inf")) -> tuple[dict[int, Solution | None], set[int]]:
+    def solve(
+        self, requests: dict[int, tuple], deadline: float = float("inf")
+    ) -> tuple[dict[int, Solution | None], set[int]]:
         """Solve ``{robot: LocalProblem.solve arguments}`` within ``deadline`` seconds.
 
         Returns:

@@ -62,8 +62,9 @@ def _kind(lo: float, open: str | None) -> str:
     return "a number"
 
 
-def real(name: str, value: Any, lo: float = -math.inf, hi: float = math.inf, open: str | None = None,
-         unit: str = "") -> float:  # fmt: skip
+def real(
+    name: str, value: Any, lo: float = -math.inf, hi: float = math.inf, open: str | None = None, unit: str = ""
+) -> float:
     """``value`` as a finite ``float`` within ``[lo, hi]``.
 
     Args:
@@ -133,9 +134,16 @@ def _items(name: str, values: Any) -> list[Any]:
     return list(values)
 
 
-def real_sequence(name: str, values: Any, length: int | None = None, lo: float = -math.inf, hi: float = math.inf,
-                  open: str | None = None, unit: str = "", max_length: int | None = None
-                  ) -> tuple[float, ...]:  # fmt: skip
+def real_sequence(
+    name: str,
+    values: Any,
+    length: int | None = None,
+    lo: float = -math.inf,
+    hi: float = math.inf,
+    open: str | None = None,
+    unit: str = "",
+    max_length: int | None = None,
+) -> tuple[float, ...]:
     """``values`` as a tuple of finite floats, each as :func:`real` checks it.
 
     Args:
@@ -192,8 +200,13 @@ def edge_triples(name: str, edges: Any, bound: float = MAX_PATH_LENGTH) -> tuple
         if not isinstance(edge, (list, tuple, np.ndarray)) or len(edge) != 3:
             raise ValueError(f"{name}: expected a list of (i, j, p_ij) triples, got {_show(edge)} at position {k}")
         i, j, p = edge
-        out.append((integer(f"{name}[{k}] robot index i", i, 0), integer(f"{name}[{k}] robot index j", j, 0),
-                    real(f"{name}[{k}] spacing p_ij", p, -bound, bound, unit="m")))  # fmt: skip
+        out.append(
+            (
+                integer(f"{name}[{k}] robot index i", i, 0),
+                integer(f"{name}[{k}] robot index j", j, 0),
+                real(f"{name}[{k}] spacing p_ij", p, -bound, bound, unit="m"),
+            )
+        )
     return tuple(out)
 
 
@@ -220,5 +233,7 @@ def waypoint_array(name: str, points: Any, max_points: int = 100_000) -> np.ndar
 def path_length(name: str, length: float) -> None:
     """Refuse a path longer than ``MAX_PATH_LENGTH`` before its arc-length table is allocated."""
     if not length <= MAX_PATH_LENGTH:
-        raise ValueError(f"{name}: the path is {length:.4g} m long, expected at most {MAX_PATH_LENGTH:g} m "
-                         "(its arc-length table holds a row every 2 mm)")  # fmt: skip
+        raise ValueError(
+            f"{name}: the path is {length:.4g} m long, expected at most {MAX_PATH_LENGTH:g} m "
+            "(its arc-length table holds a row every 2 mm)"
+        )

@@ -18,7 +18,15 @@ import numpy as np
 from formation_env.core.checks import MAX_COORDINATE, MAX_PATH_LENGTH, integer, real, real_array, real_sequence
 from formation_env.core.kinematics import WheelGeometry
 
-__all__ = ["check_config", "check_reset_options", "MAX_ROBOTS", "MAX_SPEED", "MAX_WEIGHT", "MAX_WHEEL_ALPHA", "MAX_WHEEL_CONDITION"]
+__all__ = [
+    "check_config",
+    "check_reset_options",
+    "MAX_ROBOTS",
+    "MAX_SPEED",
+    "MAX_WEIGHT",
+    "MAX_WHEEL_ALPHA",
+    "MAX_WHEEL_CONDITION",
+]
 
 MAX_ROBOTS = 256  # the graph checks decompose an N x N Laplacian; a step's arrays grow with N * degree
 MAX_SPEED = 10.0  # [m/s] path and wheel speeds (the paper's robots: 0.4 m/s on 1.9 m/s wheels)
@@ -51,8 +59,10 @@ def check_config(cfg: Any) -> None:
     put("init_position_noise", real("init_position_noise", cfg.init_position_noise, 0.0, 100.0, unit="m"))
     put("init_heading_noise", real("init_heading_noise", cfg.init_heading_noise, 0.0, math.pi, unit="rad"))
     put("init_s_noise", real("init_s_noise", cfg.init_s_noise, 0.0, 100.0, unit="m"))
-    put("max_tracking_error", real("max_tracking_error", cfg.max_tracking_error, 0.0, MAX_COORDINATE, open="lo",
-                                   unit="m"))  # fmt: skip
+    put(
+        "max_tracking_error",
+        real("max_tracking_error", cfg.max_tracking_error, 0.0, MAX_COORDINATE, open="lo", unit="m"),
+    )
     put("start_s", real("start_s", cfg.start_s, 0.0, MAX_PATH_LENGTH, unit="m"))
     put("offsets", real_sequence("offsets", cfg.offsets, cfg.n_robots, -MAX_PATH_LENGTH, MAX_PATH_LENGTH, unit="m"))
     put("state_weights", real_sequence("state_weights", cfg.state_weights, 5, 0.0, MAX_WEIGHT))
@@ -118,8 +128,9 @@ def check_reset_options(cfg: Any, options: Any, geometry: WheelGeometry) -> dict
         raise ValueError(f"options: expected a dict or None, got {type(options).__name__}")
     unknown = sorted(set(options) - set(RESET_KEYS), key=repr)
     if unknown:
-        warnings.warn(f"reset options: ignoring unknown key(s) {unknown}; this env reads 'poses', 's' and "
-                      "'twists'", stacklevel=3)  # fmt: skip
+        warnings.warn(
+            f"reset options: ignoring unknown key(s) {unknown}; this env reads 'poses', 's' and 'twists'", stacklevel=3
+        )
     n, out = cfg.n_robots, {}
     for key, shape in (("poses", (n, 3)), ("s", (n,)), ("twists", (n, 3))):
         if key in options:

@@ -41,7 +41,9 @@ class FaultConfig:
 
     pose_noise: float = 0.0  # [m] std of the noise on x_e, y_e, in [0, 10]
     heading_noise: float = 0.0  # [rad] std of the noise on phi_e, theta_e, in [0, pi]
-    neighbour_noise: float = 0.0  # [m] std of the noise on each slot's formation error and relative position, in [0, 10]
+    neighbour_noise: float = (
+        0.0  # [m] std of the noise on each slot's formation error and relative position, in [0, 10]
+    )
     neighbour_delay: int = 0  # [steps] age of the neighbour part of the observation, 0 to 1000
     wheel_noise: float = 0.0  # [m/s] std of the noise on the applied wheel speeds, in [0, 10]
     latency: float = 0.0  # [periods] from the observation to the action taking effect, in [0, 1000]
@@ -57,8 +59,16 @@ class FaultConfig:
 
     @property
     def active(self) -> bool:
-        return any((self.pose_noise, self.heading_noise, self.neighbour_noise, self.neighbour_delay,
-                    self.wheel_noise, self.latency))  # fmt: skip
+        return any(
+            (
+                self.pose_noise,
+                self.heading_noise,
+                self.neighbour_noise,
+                self.neighbour_delay,
+                self.wheel_noise,
+                self.latency,
+            )
+        )
 
 
 class FaultModel:
@@ -119,8 +129,9 @@ class FaultModel:
         new = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
         if cfg.wheel_noise:
             new = new.copy()
-            new[..., :3] = np.clip(new[..., :3] + self.rng.normal(0.0, self._wheel_scale, new.shape[:-1] + (3,)),
-                                   -1.0, 1.0)  # fmt: skip
+            new[..., :3] = np.clip(
+                new[..., :3] + self.rng.normal(0.0, self._wheel_scale, new.shape[:-1] + (3,)), -1.0, 1.0
+            )
         if not cfg.latency:
             return new, new, 0.0
         self._actions.append(new)

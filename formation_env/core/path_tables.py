@@ -56,8 +56,9 @@ def lookup(path: PathTables, s: float) -> tuple[float, float, float, float]:
 
 
 @inline
-def _scan(search_idx: np.ndarray, search_xy: np.ndarray, px: float, py: float, lo: int, hi: int, best: float,
-          k: int) -> tuple[float, int]:  # fmt: skip
+def _scan(
+    search_idx: np.ndarray, search_xy: np.ndarray, px: float, py: float, lo: int, hi: int, best: float, k: int
+) -> tuple[float, int]:
     """The nearest of the search samples ``lo <= m < hi`` to ``(px, py)`` if nearer than ``best``: ``(d^2, row)``."""
     for m in range(lo, hi):
         dx = px - search_xy[0, m]

@@ -81,8 +81,9 @@ class Path(ABC):
         stride = max(int(round(_SEARCH_SPACING / self._h)), 1)
         self._search_idx = np.arange(0, n + (0 if self.closed else 1), stride)
         self._search_xy = self._table[self._search_idx, :2].T.copy()  # (2, m)
-        self._tables = PathTables(self._table, self._delta, self._h, self._n, self.length, self.closed,
-                                  self._search_idx, self._search_xy)  # fmt: skip
+        self._tables = PathTables(
+            self._table, self._delta, self._h, self._n, self.length, self.closed, self._search_idx, self._search_xy
+        )
         self.max_curvature = float(kappa.max())
         self.min_curvature = float(kappa.min())
 

@@ -58,8 +58,12 @@ def _split_step_kernel(first, second, fraction, *args):
     """``first`` for ``fraction dt``, then ``second`` for the rest of the period (computation latency)."""
     state, act, path, task, out = _unpack(args)
     advance(state, Actuation(act.twist_per_action, act.wheel_limit, act.s_dot_scale, fraction * act.dt), path, first)
-    advance(state, Actuation(act.twist_per_action, act.wheel_limit, act.s_dot_scale, (1.0 - fraction) * act.dt), path,
-            second)  # fmt: skip
+    advance(
+        state,
+        Actuation(act.twist_per_action, act.wheel_limit, act.s_dot_scale, (1.0 - fraction) * act.dt),
+        path,
+        second,
+    )
     observe(state, path, task, out, False)
 
 
@@ -96,15 +100,36 @@ class FormationSim:
         self.obs_dim = self.layout.dim
         self._formation_positions = self.graph.formation_positions()  # s^c, leader at 0
         nbr_idx, nbr_mask, nbr_p = self.graph.neighbour_table()  # (N, D)
-        self.task = Task(self.q, np.asarray(config.state_weights), np.asarray(config.input_weights),
-                         float(config.formation_weight), float(config.speed), float(config.dt),
-                         np.asarray(config.preview, dtype=np.float64), nbr_idx, nbr_mask, nbr_p,
-                         float(config.max_tracking_error))  # fmt: skip
-        self.actuation = Actuation(self.geometry.inverse * config.wheel_speed_limit, float(config.wheel_speed_limit),
-                                   0.5 * config.virtual_speed_limit, float(config.dt))  # fmt: skip
+        self.task = Task(
+            self.q,
+            np.asarray(config.state_weights),
+            np.asarray(config.input_weights),
+            float(config.formation_weight),
+            float(config.speed),
+            float(config.dt),
+            np.asarray(config.preview, dtype=np.float64),
+            nbr_idx,
+            nbr_mask,
+            nbr_p,
+            float(config.max_tracking_error),
+        )
+        self.actuation = Actuation(
+            self.geometry.inverse * config.wheel_speed_limit,
+            float(config.wheel_speed_limit),
+            0.5 * config.virtual_speed_limit,
+            float(config.dt),
+        )
         z = np.zeros
-        self.state_arrays = State(z((batch, n, 3)), z((batch, n, 3)), z((batch, n, 3)), z((batch, n)),
-                                  z((batch, n)), z((batch, n)), z((batch, n)), z((batch, n)))  # fmt: skip
+        self.state_arrays = State(
+            z((batch, n, 3)),
+            z((batch, n, 3)),
+            z((batch, n, 3)),
+            z((batch, n)),
+            z((batch, n)),
+            z((batch, n)),
+            z((batch, n)),
+            z((batch, n)),
+        )
         self._args: tuple[Outputs | None, tuple] = (None, ())
 
     # views of the state, written in place by the kernels
@@ -128,8 +153,7 @@ class FormationSim:
         poses[:, 2] = wrap_angle(poses[:, 2])
         return {"poses": poses, "s": s}
 
-    def reset(self, states: list[dict[str, Any]], out: StepOutput | None = None,
-              copies: Any = None) -> StepOutput:  # fmt: skip
+    def reset(self, states: list[dict[str, Any]], out: StepOutput | None = None, copies: Any = None) -> StepOutput:
         """Reset copies from ``states`` (keys ``poses`` (N, 3), ``s`` (N,), optional ``twists``).
 
         Args:
@@ -159,8 +183,9 @@ class FormationSim:
         return out
 
     # ------------------------------------------------------------------ step
-    def step(self, actions: FloatArray, out: StepOutput | None = None, first: FloatArray | None = None,
-             fraction: float = 0.0) -> StepOutput:  # fmt: skip
+    def step(
+        self, actions: FloatArray, out: StepOutput | None = None, first: FloatArray | None = None, fraction: float = 0.0
+    ) -> StepOutput:
         """Advance every copy by ``dt``.
 
         Args:
@@ -188,8 +213,13 @@ class FormationSim:
     def new_output(self) -> StepOutput:
         """Fresh arrays for one step's outputs."""
         b, n = self.batch, self.n
-        return Outputs(np.empty((b, n, self.obs_dim)), np.empty((b, n, N_TERM)), np.empty((b, n)),
-                       np.empty((b, n, N_METRIC)), np.empty(b, dtype=np.bool_))  # fmt: skip
+        return Outputs(
+            np.empty((b, n, self.obs_dim)),
+            np.empty((b, n, N_TERM)),
+            np.empty((b, n)),
+            np.empty((b, n, N_METRIC)),
+            np.empty(b, dtype=np.bool_),
+        )
 
     def state(self) -> FloatArray:
         """Global state ``(B, N, N_STATE)`` in the order of :data:`formation_env.core.layout.STATE_FIELDS`."""
