@@ -226,7 +226,7 @@ def build_parser() -> argparse.ArgumentParser:
     fa.add_argument("--policies", nargs="+", default=None, help="nmpc and/or model folders (default: nmpc + models/)")
     fa.add_argument("--seeds", type=int, default=3, help="seeds 1..SEEDS")
     fa.add_argument("--duration", type=float, default=30.0, help="[s] per episode")
-    fa.add_argument("--settle", type=float, default=10.0, help="[s] the formation RMS is taken after this time")
+    fa.add_argument("--settle", type=float, default=SETTLE_TIME, help="[s] the formation RMS is taken after this time")
     fa.add_argument("--scenario", default="paper-triangle", choices=sorted(SCENARIOS))
     fa.add_argument("--workers", type=int, default=0, help="worker processes (0: one per core)")
     fa.add_argument("--out", default="runs/faults")

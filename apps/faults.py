@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from apps.records import write_json, write_text
+from formation_env.rollout import SETTLE_TIME
 
 LOSSES = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
 DELAYS = (0, 1, 2, 3, 4, 5)
@@ -66,7 +67,7 @@ class FaultArgs:
     policies: list[str] = field(default_factory=list)  # default: nmpc + every model in models/
     seeds: int = 3  # seeds 1..seeds
     duration: float = 30.0  # [s] per episode
-    settle: float = 10.0  # [s] the formation RMS is taken after this time
+    settle: float = SETTLE_TIME  # [s] the formation RMS is taken after this time
     scenario: str = "paper-triangle"
     workers: int = 0  # processes; 0 = one per core
     out: Path = Path("runs/faults")

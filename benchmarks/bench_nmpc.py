@@ -28,8 +28,9 @@ from apps.records import write_json
 from controllers import DistributedNMPC
 from formation_env import make_config, parallel_env
 from formation_env.core.paths import Circle
+from formation_env.core.sim import compile_kernels
 from formation_env.parallel import FormationParallelEnv
-from formation_env.rollout import run_episode
+from formation_env.rollout import SETTLE_TIME, run_episode
 
 TARGETS = (
     "targets (issue 8): N=3 mean <= 0.3 ms, p99 <= 1 ms; N=10, 20 mean <= 1 ms, converged >= 99%; "
@@ -37,15 +38,9 @@ TARGETS = (
 )
 
 
-def _warm(env: FormationParallelEnv) -> None:
-    """Compile (or load) the env's kernels before any clock starts."""
-    env.reset(seed=0)
-    env.step({a: np.zeros(4, dtype=np.float32) for a in env.agents})
-
-
 def measure(env: FormationParallelEnv, horizon: int, solver: str, seed: int) -> dict:
     """One closed loop of ``env``: timing, convergence, hand-offs, failures and errors after 10 s."""
-    _warm(env)
+    compile_kernels()  # before any clock starts
     policy = DistributedNMPC(env, horizon=horizon, solver=solver)
     start = time.perf_counter()
     ep = run_episode(env, policy, seed=seed)
@@ -53,7 +48,7 @@ def measure(env: FormationParallelEnv, horizon: int, solver: str, seed: int) -> 
     times = np.concatenate([np.asarray(r.solve_ms) for r in policy.robots])
     stats = policy.stats
     n, steps = env.config.n_robots, len(ep.reward)
-    k = min(int(round(10.0 / env.config.dt)), steps)
+    k = min(int(round(SETTLE_TIME / env.config.dt)), steps)
     late = ep.metrics["formation_error"][k:] if k < steps else np.zeros(1)
     return {
         "horizon": horizon,
