@@ -82,11 +82,10 @@ class FormationBatch:
             raise ValueError(f"seeds: expected one per copy reset ({len(idx)}), got {len(seeds)}")
         seeds = [checks.seed("seed", s) for s in seeds]
         given = check_reset_options(self.config, options, self.sim.geometry)
-        states = []
         for b, seed in zip(idx.tolist(), seeds):
             if seed is not None or self.rngs[b] is None:
                 self.rngs[b] = np.random.default_rng(seed)
-            states.append({**self.sim.initial_state(self.rngs[b]), **given})
+        states = [{**st, **given} for st in self.sim.initial_states([self.rngs[b] for b in idx.tolist()])]
         out = self.sim.reset(states, out=self.out, copies=idx)
         self.steps[idx] = 0
         self.terminated[idx] = False

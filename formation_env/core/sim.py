@@ -143,15 +143,24 @@ class FormationSim:
     # ------------------------------------------------------------------ reset
     def initial_state(self, rng: np.random.Generator) -> dict[str, FloatArray]:
         """Seeded initial poses and virtual vehicles for one copy: near the formation at the start."""
-        cfg, path = self.config, self.path
+        return self.initial_states([rng])[0]
+
+    def initial_states(self, rngs: list[np.random.Generator]) -> list[dict[str, FloatArray]]:
+        """:meth:`initial_state` of several copies, copy ``k`` drawn from ``rngs[k]`` (one vectorised pass).
+
+        Each generator draws exactly what it draws for a single copy (the spread of the virtual
+        vehicles, then of the poses), so a copy starts as a single env seeded alike.
+        """
+        cfg, path, n = self.config, self.path, self.n
         sc = self._formation_positions
         lead = cfg.start_s if path.closed else cfg.start_s - sc.min() + cfg.init_s_noise
-        s = path.wrap(lead + sc + rng.uniform(-cfg.init_s_noise, cfg.init_s_noise, self.n))
-        ref = reference_pose(path.evaluate(s), self.q)
+        draws = [(rng.uniform(-cfg.init_s_noise, cfg.init_s_noise, n), rng.uniform(-1.0, 1.0, (n, 3))) for rng in rngs]
+        s = path.wrap(lead + sc + np.array([d[0] for d in draws]))  # (K, N)
+        ref = reference_pose(path.evaluate(s), self.q)  # (K, N, 3)
         half_width = np.array([cfg.init_position_noise, cfg.init_position_noise, cfg.init_heading_noise])
-        poses = ref + rng.uniform(-1.0, 1.0, (self.n, 3)) * half_width
-        poses[:, 2] = wrap_angle(poses[:, 2])
-        return {"poses": poses, "s": s}
+        poses = ref + np.array([d[1] for d in draws]) * half_width
+        poses[..., 2] = wrap_angle(poses[..., 2])
+        return [{"poses": poses[k], "s": s[k]} for k in range(len(rngs))]
 
     def reset(self, states: list[dict[str, Any]], out: StepOutput | None = None, copies: Any = None) -> StepOutput:
         """Reset copies from ``states`` (keys ``poses`` (N, 3), ``s`` (N,), optional ``twists``).
