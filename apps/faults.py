@@ -14,7 +14,7 @@ same seed, averaged over seeds (per-seed ratios are kept too). The sweep:
 Learned policies exchange no messages (each acts on its own observation), so the network and
 schedule faults do not apply to them: the table marks those rows ``n/a``. Episodes run in worker
 processes (one thread each). Files, each written atomically: ``episodes.csv``, ``summary.csv``,
-``summary.md``, ``summary.json`` (with the targets of issue 11, met or not), ``loss_delay.png``
+``summary.md``, ``summary.json`` (with the fault targets, met or not), ``loss_delay.png``
 and ``env_faults.png``.
 """
 
@@ -54,7 +54,7 @@ ENV_CASES = (  # (label, env faults), for every policy
     ("latency 0.5", {"latency": 0.5}),
     ("latency 1", {"latency": 1.0}),
 )
-# issue 11: (label, case, largest ratio to the fault-free run)
+# the fault targets: (label, case, largest ratio to the fault-free run)
 TARGETS = (
     ("50% loss, 5-update delay", "loss 0.5 delay 5", 2.0),
     ("30% loss, 2-update delay", "loss 0.3 delay 2", 1.25),

@@ -33,7 +33,7 @@ from formation_env.parallel import FormationParallelEnv
 from formation_env.rollout import SETTLE_TIME, run_episode
 
 TARGETS = (
-    "targets (issue 8): N=3 mean <= 0.3 ms, p99 <= 1 ms; N=10, 20 mean <= 1 ms, converged >= 99%; "
+    "targets: N=3 mean <= 0.3 ms, p99 <= 1 ms; N=10, 20 mean <= 1 ms, converged >= 99%; "
     "loop >= 100x real time, outside the solvers <= 20%; 100 robots within 1.5x of 3 per robot"
 )
 
