@@ -1,4 +1,4 @@
-"""Command line: ``formation-env experiment`` (the paper's), ``demo``, ``train``, ``bench``, ``stability``.
+"""Command line: ``formation-env experiment`` (the paper's), ``demo``, ``train``, ``bench``, ``faults``, ``stability``.
 
 Every option is checked before any work (argparse errors naming the option, exit code 2); an
 output folder is written whole or not at all; Ctrl-C exits with code 130 (``bench`` first writes
@@ -91,6 +91,28 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _faults_args(args: argparse.Namespace) -> object:
+    from apps.faults import FaultArgs
+
+    return FaultArgs(
+        policies=args.policies or [],
+        seeds=args.seeds,
+        duration=args.duration,
+        settle=args.settle,
+        scenario=args.scenario,
+        workers=args.workers,
+        out=Path(args.out),
+        quick=args.quick,
+    )
+
+
+def _faults(args: argparse.Namespace) -> int:
+    from apps.faults import run_faults
+
+    run_faults(_faults_args(args))
+    return 0
+
+
 def _check(args: argparse.Namespace) -> None:
     """Checks across options, before any work; ValueError naming the option."""
     if args.command in ("experiment", "demo"):
@@ -114,6 +136,17 @@ def _check(args: argparse.Namespace) -> None:
             raise ValueError(f"--{str(exc).replace('_', '-')}") from None
         try:
             check_policies(resolved)
+        except ValueError as exc:
+            raise ValueError(f"--policies: {str(exc).removeprefix('policies: ')}") from None
+    elif args.command == "faults":
+        from apps.faults import check_policies as check_fault_policies
+
+        try:
+            resolved = _faults_args(args).resolved()
+        except ValueError as exc:
+            raise ValueError(f"--{exc}") from None
+        try:
+            check_fault_policies(resolved)
         except ValueError as exc:
             raise ValueError(f"--policies: {str(exc).removeprefix('policies: ')}") from None
     elif args.command == "stability":
@@ -224,32 +257,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     fa = sub.add_parser("faults", help="NMPC and learned policies under loss, delay, asynchrony and sensing faults")
     fa.add_argument("--policies", nargs="+", default=None, help="nmpc and/or model folders (default: nmpc + models/)")
-    fa.add_argument("--seeds", type=int, default=3, help="seeds 1..SEEDS")
-    fa.add_argument("--duration", type=float, default=30.0, help="[s] per episode")
-    fa.add_argument("--settle", type=float, default=SETTLE_TIME, help="[s] the formation RMS is taken after this time")
+    fa.add_argument("--seeds", type=opt.positive_int, default=None, help="seeds 1..SEEDS (default: 3)")
+    fa.add_argument("--duration", type=opt.positive_float, default=None, help="[s] per episode (default: 30)")
+    fa.add_argument("--settle", type=opt.finite_nonneg_float, default=None, help=SETTLE_HELP)
     fa.add_argument("--scenario", default="paper-triangle", choices=sorted(SCENARIOS))
-    fa.add_argument("--workers", type=int, default=0, help="worker processes (0: one per core)")
-    fa.add_argument("--out", default="runs/faults")
-    fa.add_argument("--quick", action="store_true", help="1 seed, 6 s episodes, a corner of each sweep")
-
-    def _faults(args: argparse.Namespace) -> int:  # here, so the faults command is one hunk of this file
-        from apps.faults import FaultArgs, run_faults
-
-        run_faults(
-            FaultArgs(
-                policies=args.policies or [],
-                seeds=args.seeds,
-                duration=args.duration,
-                settle=args.settle,
-                scenario=args.scenario,
-                workers=args.workers,
-                out=Path(args.out),
-                quick=args.quick,
-            )
-        )
-        return 0
-
-    fa.set_defaults(func=_faults)
+    fa.add_argument("--workers", type=opt.nonneg_int, default=0, help="worker processes (0: one per core)")
+    fa.add_argument("--out", type=opt.output_folder, default="runs/faults", help="output folder (replaced whole)")
+    fa.add_argument(
+        "--quick", action="store_true", help="defaults of 1 seed, 6 s episodes, a corner of each sweep (for tests)"
+    )
+    fa.set_defaults(func=_faults, parser=fa)
 
     stab = sub.add_parser("stability", help="evaluate the paper's stability conditions (14), Assumption 4, eq. (20)")
     stab.add_argument("--r", type=opt.positive_float, default=0.5)

@@ -239,7 +239,7 @@ def run_all(args: BenchArgs, progress: bool = True) -> tuple[list[dict[str, Any]
             for t in tasks:
                 done(run_task(*t))
         else:
-            _run_pool(tasks, args.workers or os.cpu_count() or 1, done)
+            run_pool(tasks, args.workers or os.cpu_count() or 1, done)
     except BaseException as exc:  # Ctrl-C or an episode's error: keep what finished
         stopped = exc
     finally:
@@ -248,12 +248,19 @@ def run_all(args: BenchArgs, progress: bool = True) -> tuple[list[dict[str, Any]
     return sorted(rows, key=lambda r: (r["scenario"], r["policy"], r["seed"])), stopped
 
 
-def _run_pool(tasks: list[tuple], workers: int, done: Callable[[dict[str, Any]], None]) -> None:
+def run_pool(
+    tasks: list[tuple], workers: int, done: Callable[[dict[str, Any]], None], task: Callable[..., Any] | None = None
+) -> None:
+    """``task(*t)`` (default :func:`run_task`) for every ``t`` in worker processes, ``done(row)`` as each ends.
+
+    On any exception (Ctrl-C included) the episodes finished meanwhile are passed on, the pending
+    ones cancelled and the workers terminated at once, then the exception is raised again.
+    """
     import multiprocessing as mp
 
     ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker)
-    futures = [pool.submit(run_task, *t) for t in tasks]
+    futures = [pool.submit(task or run_task, *t) for t in tasks]
     seen = set()
     try:
         for fut in as_completed(futures):

@@ -23,14 +23,13 @@ from __future__ import annotations
 import csv
 import io
 import os
-import tempfile
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from apps.compare import run_pool
 from apps.records import write_json, write_text
 from formation_env.rollout import SETTLE_TIME
 
@@ -49,45 +48,76 @@ NMPC_CASES = (
 ENV_CASES = (  # (label, env faults), for every policy
     ("pose noise 0.01 m", {"pose_noise": 0.01}),
     ("pose noise 0.03 m", {"pose_noise": 0.03}),
+    ("heading noise 0.02 rad", {"heading_noise": 0.02}),
+    ("neighbour noise 0.02 m", {"neighbour_noise": 0.02}),
     ("neighbour delay 2", {"neighbour_delay": 2}),
     ("neighbour delay 5", {"neighbour_delay": 5}),
+    ("wheel noise 0.05 m/s", {"wheel_noise": 0.05}),
     ("latency 0.5", {"latency": 0.5}),
     ("latency 1", {"latency": 1.0}),
+    ("latency jitter 0.5", {"latency_jitter": 0.5}),
 )
 # the fault targets: (label, case, largest ratio to the fault-free run)
 TARGETS = (
     ("50% loss, 5-update delay", "loss 0.5 delay 5", 2.0),
     ("30% loss, 2-update delay", "loss 0.3 delay 2", 1.25),
-    ("jitter up to half a period", "jitter 0.5", 1.5),
+    # asynchronous updates: each update's action takes effect a random U(0, 0.5) periods late
+    ("asynchronous updates, jitter up to half a period", "latency jitter 0.5", 1.5),
 )
+
+
+QUICK = {"seeds": 1, "duration": 6.0, "settle": 3.0}  # the defaults of --quick
+DEFAULTS = {"seeds": 3, "duration": 30.0, "settle": SETTLE_TIME}
 
 
 @dataclass
 class FaultArgs:
+    """Options of the sweep; ``None`` takes the default (``QUICK``'s with ``quick``)."""
+
     policies: list[str] = field(default_factory=list)  # default: nmpc + every model in models/
-    seeds: int = 3  # seeds 1..seeds
-    duration: float = 30.0  # [s] per episode
-    settle: float = SETTLE_TIME  # [s] the formation RMS is taken after this time
+    seeds: int | None = None  # seeds 1..seeds; default 3
+    duration: float | None = None  # [s] per episode; default 30
+    settle: float | None = None  # [s] the formation RMS is taken after this; default SETTLE_TIME or duration / 2
     scenario: str = "paper-triangle"
     workers: int = 0  # processes; 0 = one per core
     out: Path = Path("runs/faults")
     quick: bool = False  # 1 seed, 6 s episodes, loss {0, 0.5} x delay {0, 5}, a few other cases
 
     def resolved(self) -> FaultArgs:
+        """Defaults filled in and every field checked (ValueError naming it)."""
         from apps.compare import shipped_models
 
         a = FaultArgs(**asdict(self))
-        if not (isinstance(a.seeds, int) and 1 <= a.seeds <= 1000):
-            raise ValueError(f"--seeds: expected a number of seeds from 1 to 1000, got {a.seeds!r}")
+        defaults = QUICK if a.quick else DEFAULTS
+        if a.settle is None and a.duration is not None:  # the default, or half of a shorter episode
+            a.settle = min(defaults["settle"], a.duration / 2) if a.duration > 0 else 0.0
+        for key, value in defaults.items():
+            if getattr(a, key) is None:
+                setattr(a, key, value)
+        if isinstance(a.seeds, bool) or not isinstance(a.seeds, (int, np.integer)) or not 1 <= a.seeds <= 1000:
+            raise ValueError(f"seeds: expected a number of seeds from 1 to 1000, got {a.seeds!r}")
+        if isinstance(a.workers, bool) or not isinstance(a.workers, (int, np.integer)) or a.workers < 0:
+            raise ValueError(f"workers: expected an integer >= 0, got {a.workers!r}")
         if not (np.isfinite(a.duration) and 0 < a.duration <= 3600):
-            raise ValueError(f"--duration: expected seconds in (0, 3600], got {a.duration!r}")
+            raise ValueError(f"duration: expected seconds in (0, 3600], got {a.duration!r}")
         if not (np.isfinite(a.settle) and 0 <= a.settle < a.duration):
-            raise ValueError(f"--settle: expected seconds in [0, duration), got {a.settle!r}")
-        if a.quick:
-            a.seeds, a.duration, a.settle = 1, 6.0, 3.0
+            raise ValueError(f"settle: expected seconds in [0, duration = {a.duration:g}), got {a.settle!r}")
         if not a.policies:
             a.policies = ["nmpc", *shipped_models()]
         return a
+
+
+def check_policies(args: FaultArgs) -> None:
+    """Before any episode: every name is ``nmpc`` or a model folder that loads whole and fits the scenario."""
+    from apps.compare import BenchArgs
+    from apps.compare import check_policies as check_models
+
+    learned = [p for p in args.policies if p != "nmpc"]
+    if learned:
+        try:
+            check_models(BenchArgs(policies=learned, scenarios=[args.scenario]))
+        except ValueError as exc:
+            raise ValueError(str(exc).replace("neither one of", "neither nmpc nor one of")) from None
 
 
 def cases(args: FaultArgs) -> list[dict[str, Any]]:
@@ -156,39 +186,34 @@ def run_case(case: dict[str, Any], seed: int, scenario: str, duration: float, se
     return row
 
 
-def _init_worker() -> None:
-    os.environ["OMP_NUM_THREADS"] = "1"
-    try:
-        import torch
+def run_all(args: FaultArgs, progress: bool = True) -> tuple[list[dict[str, Any]], BaseException | None]:
+    """Every episode, in worker processes; returns the rows finished and what stopped the run early.
 
-        torch.set_num_threads(1)
-    except ImportError:
-        pass
-
-
-def run_all(args: FaultArgs, progress: bool = True) -> list[dict[str, Any]]:
-    import multiprocessing as mp
-
+    On Ctrl-C or a failing episode the pending episodes are cancelled and the workers stopped at
+    once (the pool of :mod:`apps.compare`).
+    """
     from tqdm import tqdm
 
     tasks = [
         (c, seed, args.scenario, args.duration, args.settle) for c in cases(args) for seed in range(1, args.seeds + 1)
     ]
-    rows = []
-    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-    with (
-        tqdm(total=len(tasks), desc="fault episodes", unit="ep", disable=not progress) as bar,
-        ProcessPoolExecutor(
-            max_workers=args.workers or os.cpu_count() or 1, mp_context=ctx, initializer=_init_worker
-        ) as pool,
-    ):
-        for fut in as_completed([pool.submit(run_case, *t) for t in tasks]):
-            rows.append(fut.result())
+    rows: list[dict[str, Any]] = []
+    stopped = None
+    with tqdm(total=len(tasks), desc="fault episodes", unit="ep", disable=not progress) as bar:
+
+        def done(row: dict[str, Any]) -> None:
+            rows.append(row)
             bar.update(1)
+
+        try:
+            run_pool(tasks, args.workers or os.cpu_count() or 1, done, task=run_case)
+        except BaseException as exc:  # Ctrl-C or an episode's error: keep what finished
+            stopped = exc
     order = ["none", "loss x delay", "bursts", "topology", "asynchrony", "env"]
-    return sorted(
+    rows = sorted(
         rows, key=lambda r: (r["policy"] != "nmpc", r["policy"], order.index(r["family"]), r["fault"], r["seed"])
     )
+    return rows, stopped
 
 
 def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -276,15 +301,8 @@ def markdown(summary: list[dict[str, Any]], goals: list[dict[str, Any]], args: F
 
 
 def _save(fig: Any, path: Path) -> Path:
-    """Save a figure atomically (a temporary sibling, then moved into place)."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
-    os.close(fd)
-    try:
-        fig.savefig(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Save a figure (into the staging folder of :func:`apps.records.output_folder`, moved whole)."""
+    fig.savefig(path)
     return path
 
 
@@ -353,25 +371,37 @@ def _csv(rows: list[dict[str, Any]]) -> str:
 
 
 def run_faults(args: FaultArgs, progress: bool = True) -> dict[str, Any]:
-    """Run the sweep and write its files; returns the summary and the targets."""
-    from apps.compare import model_folder
+    """Run the sweep and write its files (the folder whole); returns the summary and the targets.
+
+    Raises:
+        ValueError: a bad option or model folder, before any episode runs.
+        KeyboardInterrupt: after writing the episodes finished so far, marked partial.
+    """
+    from apps.records import check_output_folder, output_folder
 
     args = args.resolved()
-    for name in args.policies:  # fail before any work on a name that cannot be a policy
-        if name != "nmpc" and model_folder(name) is None:
-            raise ValueError(f"--policies: {name!r} is neither nmpc nor a model folder (with model.zip)")
-    out = Path(args.out)
-    rows = run_all(args, progress)
+    check_output_folder(args.out)
+    check_policies(args)
+    rows, stopped = run_all(args, progress)
     summary = summarise(rows)
     goals = targets(summary)
     table = markdown(summary, goals, args)
-    write_text(_csv(rows), out / "episodes.csv")
-    write_text(_csv(summary), out / "summary.csv")
-    write_text(table, out / "summary.md")
-    write_json(
-        {"args": {**asdict(args), "out": str(args.out)}, "summary": summary, "targets": goals}, out / "summary.json"
-    )
-    figures = plot(summary, out)
+    status: dict[str, Any] = {"partial": stopped is not None, "episodes_done": len(rows)}
+    if stopped is not None:
+        status["stopped_by"] = (
+            "interrupted (Ctrl-C)" if isinstance(stopped, KeyboardInterrupt) else f"{type(stopped).__name__}: {stopped}"
+        )
+        table = f"**Partial**: {status['stopped_by']} after {len(rows)} episodes.\n\n" + table
+    out = Path(args.out)
+    with output_folder(out) as staging:
+        write_text(_csv(rows), staging / "episodes.csv")
+        write_text(_csv(summary), staging / "summary.csv")
+        write_text(table, staging / "summary.md")
+        record = {**status, "args": {**asdict(args), "out": str(args.out)}, "summary": summary, "targets": goals}
+        write_json(record, staging / "summary.json")
+        figures = plot(summary, staging) if summary else []
     print("\n" + table)
-    print(f"wrote {out}/episodes.csv, summary.csv, summary.md, summary.json, " + ", ".join(p.name for p in figures))
+    print(f"wrote {out}/episodes.csv, summary.csv, summary.md, summary.json" + "".join(", " + p.name for p in figures))
+    if stopped is not None:
+        raise stopped
     return {"summary": summary, "targets": goals}

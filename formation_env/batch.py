@@ -113,7 +113,7 @@ class FormationBatch:
             parts = [fm.actuate(actions[b : b + 1]) for b, fm in enumerate(self._faults)]
             first = np.concatenate([p[0] for p in parts])
             second = np.concatenate([p[1] for p in parts])
-            out = self.sim.step(second, out=self.out, first=first, fraction=parts[0][2])
+            out = self.sim.step(second, out=self.out, first=first, fraction=np.array([p[2] for p in parts]))
         self.steps += 1
         np.copyto(self.terminated, out.terminated)
         np.greater_equal(self.steps, self.config.max_steps, out=self.truncated)

@@ -118,3 +118,20 @@ def test_faults_are_seeded_by_the_episode():
 def test_bad_faults_are_refused(faults, match):
     with pytest.raises(ValueError, match=match):
         parallel_env(faults=faults)
+
+
+def test_latency_jitter_delays_each_period_by_a_random_part():
+    """From rest, a forward command under jitter moves a robot between 0.5 and 1 of its undelayed step."""
+    forward = np.array([np.cos(np.pi / 6), -np.cos(np.pi / 6), 0.0])
+    acts = np.tile(np.concatenate([0.3 * forward, [0.0]]), (30, 3, 1))
+    _, _, rest, _ = run(steps=1, actions=np.broadcast_to(REST_ACTION, (1, 3, 4)).copy())
+    _, _, p0, _ = run(steps=1, actions=acts[:1])
+    _, _, p1, _ = run(steps=30, actions=acts, faults={"latency_jitter": 0.5})
+    ratio = np.linalg.norm(p1[0, :, :2] - rest[0, :, :2], axis=-1) / np.linalg.norm(
+        p0[0, :, :2] - rest[0, :, :2], axis=-1
+    )
+    assert np.all((ratio > 0.5) & (ratio < 1.0)) and np.ptp(ratio) < 1e-9  # one draw per period, shared by the robots
+    again = run(steps=30, actions=acts, faults={"latency_jitter": 0.5})
+    np.testing.assert_array_equal(again[2], p1)  # seeded by the episode
+    with pytest.raises(ValueError, match="faults.latency_jitter"):
+        parallel_env(faults={"latency": 0.6, "latency_jitter": 0.5})

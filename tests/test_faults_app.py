@@ -52,8 +52,8 @@ def test_ratios_are_per_seed_against_the_fault_free_run_and_targets_are_judged()
     assert (by["loss 0.5 delay 5"]["ratio_min"], by["loss 0.5 delay 5"]["ratio_max"]) == pytest.approx((1.5, 3.5))
     goals = {g["case"]: g for g in targets(summary)}
     assert not goals["loss 0.5 delay 5"]["met"] and goals["loss 0.3 delay 2"]["met"]
-    assert not goals["jitter 0.5"]["met"]  # not run is not met
-    table = markdown(summary, targets(summary), FaultArgs())
+    assert not goals["latency jitter 0.5"]["met"]  # not run is not met
+    table = markdown(summary, targets(summary), FaultArgs(policies=["nmpc"]).resolved())
     assert "| 50% loss, 5-update delay | 2x | 2.50x | NO |" in table and "not run" in table
 
 
@@ -74,7 +74,7 @@ def test_the_quick_command_writes_the_table_and_figures(tmp_path, capsys):
     for name in ("episodes.csv", "summary.csv", "summary.md", "summary.json", "loss_delay.png", "env_faults.png"):
         assert (out / name).stat().st_size > 0
     data = json.loads((out / "summary.json").read_text())
-    assert {g["case"] for g in data["targets"]} == {"loss 0.5 delay 5", "loss 0.3 delay 2", "jitter 0.5"}
+    assert {g["case"] for g in data["targets"]} == {"loss 0.5 delay 5", "loss 0.3 delay 2", "latency jitter 0.5"}
     policies = {e["policy"] for e in data["summary"]}
     assert policies == {"nmpc", "ppo-paper-triangle"}
     assert "only the env faults apply" in capsys.readouterr().out
@@ -86,3 +86,36 @@ def test_bad_options_name_the_option(capsys):
     assert "--seeds" in capsys.readouterr().err
     assert main(["faults", "--policies", "nope", "--out", "/tmp/never"]) == 2
     assert "--policies" in capsys.readouterr().err
+
+
+def test_options_are_checked_before_any_work(tmp_path, capsys, monkeypatch):
+    import apps.faults
+
+    monkeypatch.setattr(apps.faults, "run_all", lambda *a, **k: pytest.fail("work started"))
+    assert main(["faults", "--quick", "--policies", "nmpc", "--out", "/proc/x"]) == 2
+    assert "--out" in capsys.readouterr().err
+    assert main(["faults", "--policies", "nmpc", "--duration", "5", "--settle", "6", "--out", str(tmp_path / "a")]) == 2
+    assert "--settle" in capsys.readouterr().err
+    assert main(["faults", "--policies", "no-such-model", "--out", str(tmp_path / "b")]) == 2
+    assert "--policies" in capsys.readouterr().err
+    short = FaultArgs(quick=True, duration=2.0).resolved()  # --quick sets defaults, explicit options win
+    assert (short.seeds, short.duration, short.settle) == (1, 2.0, 1.0)
+
+
+def test_an_interrupted_sweep_writes_what_finished_marked_partial(tmp_path, monkeypatch):
+    import apps.faults
+
+    def two_then_ctrl_c(tasks, workers, done, task):
+        for t in tasks[:2]:
+            done({"policy": t[0]["policy"], "family": t[0]["family"], "fault": t[0]["label"], "seed": t[1],
+                  "skipped": False, "formation_rms": 0.01})  # fmt: skip
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(apps.faults, "run_pool", two_then_ctrl_c)
+    out = tmp_path / "faults"
+    with pytest.raises(KeyboardInterrupt):
+        apps.faults.run_faults(FaultArgs(policies=["nmpc"], quick=True, out=out), progress=False)
+    data = json.loads((out / "summary.json").read_text())
+    assert data["partial"] and data["episodes_done"] == 2 and "Ctrl-C" in data["stopped_by"]
+    assert (out / "summary.md").read_text().startswith("**Partial**")
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no staging folder left behind

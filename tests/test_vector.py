@@ -49,8 +49,9 @@ def assert_same(a, b):
         {"max_steps": 20},  # random actions terminate some copies, the time limit truncates others
         {"max_steps": 12, "termination_penalty": 0.0, "max_tracking_error": 0.6},
         {"max_steps": 25, "faults": FaultConfig(pose_noise=0.01, wheel_noise=0.05, neighbour_delay=2, latency=0.5)},
+        {"max_steps": 25, "faults": FaultConfig(latency=1.0, latency_jitter=0.5)},
     ],
-    ids=["paper", "no-penalty", "faults"],
+    ids=["paper", "no-penalty", "faults", "latency-jitter"],
 )
 def test_vector_entry_point_equals_sync_across_autoresets(kwargs):
     batched, sync = rollout("vector_entry_point", **kwargs), rollout("sync", **kwargs)

@@ -14,7 +14,10 @@ fault here is named, seeded from the episode's seed, and off unless set:
 - ``wheel_noise`` [m/s]: Gaussian noise on the wheel speeds applied, then clipped to the limit.
 - ``latency`` [periods]: the action computed from the observation at ``t_k`` takes effect at
   ``t_k + latency dt``. A fraction of a period splits the period: the previous action runs for
-  ``latency dt``, then the new one. Before the first action arrives the robots are commanded to
+  ``latency dt``, then the new one.
+- ``latency_jitter`` [periods]: asynchronous updates. The computation's time varies: each period
+  the new action takes effect a further ``U(0, latency_jitter)`` periods late (drawn per period),
+  as on robots whose update takes a varying part of the period. Before the first action arrives the robots are commanded to
   rest (wheels and virtual vehicles stopped).
 """
 
@@ -27,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from formation_env.core import checks
+from formation_env.core.kinematics import wrap_angle
 from formation_env.core.layout import PHI_E, SLOT_FIELDS, THETA_E, X_E, Y_E, ObservationLayout
 
 __all__ = ["FaultConfig", "FaultModel", "REST_ACTION"]
@@ -47,6 +51,9 @@ class FaultConfig:
     neighbour_delay: int = 0  # [steps] age of the neighbour part of the observation, 0 to 1000
     wheel_noise: float = 0.0  # [m/s] std of the noise on the applied wheel speeds, in [0, 10]
     latency: float = 0.0  # [periods] from the observation to the action taking effect, in [0, 1000]
+    latency_jitter: float = (
+        0.0  # [periods] a further U(0, this) of latency drawn each period; with latency's fraction < 1
+    )
 
     def __post_init__(self) -> None:
         put = object.__setattr__
@@ -56,6 +63,12 @@ class FaultConfig:
         put(self, "neighbour_delay", checks.integer("faults.neighbour_delay", self.neighbour_delay, 0, MAX_DELAY))
         put(self, "wheel_noise", checks.real("faults.wheel_noise", self.wheel_noise, 0.0, 10.0, unit="m/s"))
         put(self, "latency", checks.real("faults.latency", self.latency, 0.0, float(MAX_DELAY)))
+        put(self, "latency_jitter", checks.real("faults.latency_jitter", self.latency_jitter, 0.0, 1.0, open="hi"))
+        if self.latency % 1.0 + self.latency_jitter >= 1.0:
+            raise ValueError(
+                f"faults.latency_jitter: expected the fraction of latency ({self.latency % 1.0:g}) plus the jitter "
+                f"below one period, got {self.latency_jitter}"
+            )
 
     @property
     def active(self) -> bool:
@@ -67,6 +80,7 @@ class FaultConfig:
                 self.neighbour_delay,
                 self.wheel_noise,
                 self.latency,
+                self.latency_jitter,
             )
         )
 
@@ -112,7 +126,7 @@ class FaultModel:
             seen[..., [X_E, Y_E]] += self.rng.normal(0.0, cfg.pose_noise, obs.shape[:-1] + (2,))
         if cfg.heading_noise:
             seen[..., [PHI_E, THETA_E]] += self.rng.normal(0.0, cfg.heading_noise, obs.shape[:-1])[..., None]
-            seen[..., [PHI_E, THETA_E]] = (seen[..., [PHI_E, THETA_E]] + np.pi) % (2 * np.pi) - np.pi
+            seen[..., [PHI_E, THETA_E]] = wrap_angle(seen[..., [PHI_E, THETA_E]])
         if cfg.neighbour_noise:
             used = np.repeat(seen[..., self._mask], 3, axis=-1)  # noise only on the slots in use
             noise = self.rng.normal(0.0, cfg.neighbour_noise, obs.shape[:-1] + (len(self._neighbour_noisy),))
@@ -132,11 +146,12 @@ class FaultModel:
             new[..., :3] = np.clip(
                 new[..., :3] + self.rng.normal(0.0, self._wheel_scale, new.shape[:-1] + (3,)), -1.0, 1.0
             )
-        if not cfg.latency:
+        if not cfg.latency and not cfg.latency_jitter:
             return new, new, 0.0
         self._actions.append(new)
         arrived = self._actions.popleft() if len(self._actions) > self._whole else None
         previous = self._applied
         if arrived is not None:
             self._applied = arrived
-        return previous, self._applied, self._fraction
+        jitter = self.rng.uniform(0.0, cfg.latency_jitter) if cfg.latency_jitter else 0.0
+        return previous, self._applied, self._fraction + jitter

@@ -9,7 +9,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from formation_env.core._jit import jit
+from formation_env.core._jit import inline, jit
 from formation_env.core.kinematics import advance_pose, wrap_angle
 from formation_env.core.path_tables import PathTables, closest, wrap_s
 
@@ -41,27 +41,33 @@ class Actuation(NamedTuple):
 @jit
 def advance(state: State, act: Actuation, path: PathTables, actions: np.ndarray) -> None:
     """Apply ``actions`` (B, N, 4) for ``dt``: clip, wheels (eq. (6)), exact pose update (eq. (5)), s."""
+    for b in range(state.pose.shape[0]):
+        advance_copy(state, act, path, actions, b, act.dt)
+
+
+@inline
+def advance_copy(state: State, act: Actuation, path: PathTables, actions: np.ndarray, b: int, dt: float) -> None:
+    """:func:`advance` of copy ``b`` alone, for ``dt`` (a part of a period under computation latency)."""
     pose, twist, wheels = state.pose, state.twist, state.wheels
-    for b in range(pose.shape[0]):
-        for i in range(pose.shape[1]):
-            a0 = min(max(actions[b, i, 0], -1.0), 1.0)
-            a1 = min(max(actions[b, i, 1], -1.0), 1.0)
-            a2 = min(max(actions[b, i, 2], -1.0), 1.0)
-            a3 = min(max(actions[b, i, 3], -1.0), 1.0)
-            wheels[b, i, 0] = a0 * act.wheel_limit  # |nu| <= nu_max by construction
-            wheels[b, i, 1] = a1 * act.wheel_limit
-            wheels[b, i, 2] = a2 * act.wheel_limit
-            m = act.twist_per_action
-            for r in range(3):
-                twist[b, i, r] = m[r, 0] * a0 + m[r, 1] * a1 + m[r, 2] * a2
-            state.s_dot[b, i] = (a3 + 1.0) * act.s_dot_scale
-            x, y, th = advance_pose(
-                pose[b, i, 0], pose[b, i, 1], pose[b, i, 2], twist[b, i, 0], twist[b, i, 1], twist[b, i, 2], act.dt
-            )
-            pose[b, i, 0] = x
-            pose[b, i, 1] = y
-            pose[b, i, 2] = wrap_angle(th)
-            state.s[b, i] = wrap_s(path.length, path.closed, state.s[b, i] + state.s_dot[b, i] * act.dt)
+    for i in range(pose.shape[1]):
+        a0 = min(max(actions[b, i, 0], -1.0), 1.0)
+        a1 = min(max(actions[b, i, 1], -1.0), 1.0)
+        a2 = min(max(actions[b, i, 2], -1.0), 1.0)
+        a3 = min(max(actions[b, i, 3], -1.0), 1.0)
+        wheels[b, i, 0] = a0 * act.wheel_limit  # |nu| <= nu_max by construction
+        wheels[b, i, 1] = a1 * act.wheel_limit
+        wheels[b, i, 2] = a2 * act.wheel_limit
+        m = act.twist_per_action
+        for r in range(3):
+            twist[b, i, r] = m[r, 0] * a0 + m[r, 1] * a1 + m[r, 2] * a2
+        state.s_dot[b, i] = (a3 + 1.0) * act.s_dot_scale
+        x, y, th = advance_pose(
+            pose[b, i, 0], pose[b, i, 1], pose[b, i, 2], twist[b, i, 0], twist[b, i, 1], twist[b, i, 2], dt
+        )
+        pose[b, i, 0] = x
+        pose[b, i, 1] = y
+        pose[b, i, 2] = wrap_angle(th)
+        state.s[b, i] = wrap_s(path.length, path.closed, state.s[b, i] + state.s_dot[b, i] * dt)
 
 
 @jit

@@ -19,7 +19,7 @@ from formation_env.core.config import FormationConfig
 from formation_env.core.kinematics import WheelGeometry, reference_pose, wrap_angle
 from formation_env.core.layout import N_METRIC, N_STATE, N_TERM, ObservationLayout
 from formation_env.core.path_tables import PathTables
-from formation_env.core.physics import Actuation, State, advance
+from formation_env.core.physics import Actuation, State, advance, advance_copy
 from formation_env.core.task import Outputs, Task, observe, observe_reset
 
 FloatArray = NDArray[np.float64]
@@ -54,16 +54,14 @@ def _step_kernel(actions, *args):
 
 
 @jit
-def _split_step_kernel(first, second, fraction, *args):
-    """``first`` for ``fraction dt``, then ``second`` for the rest of the period (computation latency)."""
+def _split_step_kernel(first, second, fractions, *args):
+    """Copy ``b``: ``first`` for ``fractions[b] dt``, then ``second`` for the rest of the period (latency)."""
     state, act, path, task, out = _unpack(args)
-    advance(state, Actuation(act.twist_per_action, act.wheel_limit, act.s_dot_scale, fraction * act.dt), path, first)
-    advance(
-        state,
-        Actuation(act.twist_per_action, act.wheel_limit, act.s_dot_scale, (1.0 - fraction) * act.dt),
-        path,
-        second,
-    )
+    for b in range(state.pose.shape[0]):
+        f = fractions[b]
+        if f > 0.0:
+            advance_copy(state, act, path, first, b, f * act.dt)
+        advance_copy(state, act, path, second, b, (1.0 - f) * act.dt)
     observe(state, path, task, out, False)
 
 
@@ -193,7 +191,11 @@ class FormationSim:
 
     # ------------------------------------------------------------------ step
     def step(
-        self, actions: FloatArray, out: StepOutput | None = None, first: FloatArray | None = None, fraction: float = 0.0
+        self,
+        actions: FloatArray,
+        out: StepOutput | None = None,
+        first: FloatArray | None = None,
+        fraction: float | FloatArray = 0.0,
     ) -> StepOutput:
         """Advance every copy by ``dt``.
 
@@ -201,16 +203,18 @@ class FormationSim:
             actions: ``(B, N, 4)`` in ``[-1, 1]`` (clipped here): wheel speeds as fractions of
                 the limit, then the virtual vehicle speed mapped onto ``[0, s_dot_max]``.
             out: arrays to write into (from :meth:`new_output`) instead of fresh ones.
-            first, fraction: with ``0 < fraction < 1``, ``first`` (like ``actions``) runs for
-                ``fraction dt`` before ``actions`` runs for the rest of the period.
+            first, fraction: computation latency: in copy ``b``, ``first`` (like ``actions``) runs
+                for ``fraction dt`` (a number in ``[0, 1)``, or one per copy, shaped ``(B,)``)
+                before ``actions`` runs for the rest of the period.
         """
         actions = np.ascontiguousarray(actions, dtype=np.float64)
         out = self.new_output() if out is None else out
-        if first is None or fraction <= 0.0:
+        fractions = np.broadcast_to(np.asarray(fraction, dtype=np.float64), (self.batch,))
+        if first is None or not fractions.any():
             _step_kernel(actions, *self._kernel_args(out))
         else:
             first = np.ascontiguousarray(first, dtype=np.float64)
-            _split_step_kernel(first, actions, float(fraction), *self._kernel_args(out))
+            _split_step_kernel(first, actions, np.ascontiguousarray(fractions), *self._kernel_args(out))
         return out
 
     def _kernel_args(self, out: Outputs) -> tuple:
