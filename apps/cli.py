@@ -12,6 +12,8 @@ import sys
 from pathlib import Path
 
 from apps import options as opt
+from apps.train import ALGOS
+from controllers.nmpc.checks import SOLVER_NAMES
 from formation_env.rollout import SETTLE_TIME
 from formation_env.scenarios import SCENARIOS
 
@@ -194,8 +196,8 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument(
         "--solver",
         default="auto",
-        choices=["auto", "gauss-newton", "ipopt"],
-        help="auto: Gauss-Newton SQP for horizons up to 5, IPOPT beyond",
+        choices=SOLVER_NAMES,
+        help="auto: the Gauss-Newton SQP (qrqp up to horizon 5, HPIPM beyond), IPOPT as its rescue",
     )
     exp.add_argument("--seed", type=opt.nonneg_int, default=0)
     exp.add_argument("--settle", type=opt.finite_nonneg_float, default=None, help=SETTLE_HELP)
@@ -204,7 +206,7 @@ def build_parser() -> argparse.ArgumentParser:
     exp.set_defaults(func=_experiment, parser=exp)
 
     tr = sub.add_parser("train", help="train an RL or imitation baseline (needs the rl extra)")
-    tr.add_argument("--algo", required=True, choices=["ppo", "sac", "ppo-central", "bc", "dagger"])
+    tr.add_argument("--algo", required=True, choices=ALGOS)
     tr.add_argument("--scenario", default="paper-triangle", choices=sorted(SCENARIOS))
     tr.add_argument("--seed", type=opt.nonneg_int, default=0)
     tr.add_argument(

@@ -140,8 +140,13 @@ def _print_summary(record: dict[str, Any], settle: float) -> None:
     )
     print(f"{'':38s} {'this run':>12s} {'paper':>10s}")
     formed = "never" if s["formation_time_s"] is None else f"{s['formation_time_s']:.2f} s"
-    print(f"{'formation reached (errors < 0.05 m)':38s} {formed:>12s} {'~8.4 s':>10s}")
-    print(f"{'update time per robot (mean)':38s} {s['solve_ms_mean']:9.2f} ms {'~120 ms':>10s}")
+    paper = record["paper"]
+    print(
+        f"{'formation reached (errors < 0.05 m)':38s} {formed:>12s} {'~' + format(paper['formation_time_s'], 'g') + ' s':>10s}"
+    )
+    print(
+        f"{'update time per robot (mean)':38s} {s['solve_ms_mean']:9.2f} ms {'~' + format(1e3 * paper['update_s'], 'g') + ' ms':>10s}"
+    )
     print(f"{'update time per robot (median)':38s} {s['solve_ms_median']:9.2f} ms")
     print(f"{'update time per robot (p99 / max)':38s} {s['solve_ms_p99']:9.2f} ms {s['solve_ms_max']:7.2f} ms")
     print(f"{'time outside the solvers':38s} {100 * s['outside_solvers']:9.1f} %")

@@ -9,7 +9,7 @@
     Experiment(task=task, algorithm_config=MappoConfig.get_from_yaml(), model_config=MlpConfig.get_from_yaml(),
                critic_model_config=MlpConfig.get_from_yaml(), seed=0, config=ExperimentConfig.get_from_yaml()).run()
 
-BenchMARL builds its envs with TorchRL's ``PettingZooEnv`` over :func:`formation_env.parallel_env`
+BenchMARL builds its envs with TorchRL's ``PettingZooWrapper`` over :func:`formation_env.parallel_env`
 (``num_envs`` copies in a TorchRL ``SerialEnv`` when more than one); the robots form one group
 ``"robot"``, whose flat infos (``formation_env.parallel.INFO_KEYS``) become ``("robot", "info", key)``.
 BenchMARL 1.5 cannot be installed beside torchrl 0.15 (this project's ``torchrl`` extra): install it in
@@ -54,7 +54,9 @@ class FormationTask(TaskClass):
         config = copy.deepcopy(self.config)
         if num_envs == 1:
             return lambda: _make(config, seed, device)
-        return lambda: SerialEnv(num_envs, lambda: _make(config, seed, device), device=device)
+        # copy k seeded with seed + k (as Gymnasium's vector envs do), so the copies differ
+        makers = [lambda k=k: _make(config, None if seed is None else seed + k, device) for k in range(num_envs)]
+        return lambda: SerialEnv(num_envs, makers, device=device)
 
     def supports_continuous_actions(self) -> bool:
         return True

@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from formation_env.parallel import ACTION_DIM
+
 NORMALIZATION = "normalization.npz"
 ALGOS = ("ppo", "sac")  # config.yaml "algo": the SB3 class of model.zip
 ENVS = ("shared", "central")  # config.yaml "env": one policy per robot, or the joint gymnasium view
@@ -184,8 +186,8 @@ class LearnedPolicy:
         return observation_size * (len(self.agents) if self.central else 1)
 
     def fits(self, observation_size: int) -> bool:
-        """Whether the model takes this env's observations and gives 4 wheel speeds per robot."""
-        actions = 4 * (len(self.agents) if self.central else 1)
+        """Whether the model takes this env's observations and gives an action (3 wheels, s_dot) per robot."""
+        actions = ACTION_DIM * (len(self.agents) if self.central else 1)
         shape = getattr(self.model.action_space, "shape", None)
         return self.observation_size == self.expected_size(observation_size) and shape == (actions,)
 

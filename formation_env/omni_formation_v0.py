@@ -18,9 +18,14 @@ the parallel env.
 
 Version history:
     * v0: the paper's task (eq. (1)-(10)) with the named scenarios of ``formation_env.SCENARIOS``.
-      Later changes that left observations, rewards and dynamics unchanged (and so the shipped
-      models valid): flat ``infos`` (``reward/state``, ``formation_error``, ...) instead of nested
-      ``reward_terms``/``metrics`` dicts; finite observation bounds; the AEC form.
+      Changes within v0 that leave observations and dynamics as they were (models trained on
+      earlier v0 still act on the same inputs): flat ``infos`` (``reward/state``,
+      ``formation_error``, ...) instead of nested ``reward_terms``/``metrics`` dicts; finite
+      observation bounds; the AEC form; the env's faults (off by default). Two that change
+      numbers: the reward's input term reads ``u_3 = omega - k_p(s) s_dot`` (the turn rate that
+      makes ``theta_e_dot = u_3`` of eq. (9) exact) instead of ``omega - k_p u_o``, a change of
+      about 1e-6 per step; and an episode on an open path ends (truncation) when a virtual
+      vehicle comes within one step of the path's end.
 """
 
 from __future__ import annotations

@@ -299,3 +299,14 @@ def test_the_cost_returned_with_a_solution_is_the_true_cost_at_it():
             sol.success and sol.cost == pytest.approx(J, rel=1e-12) and sol.stage_cost == pytest.approx(L0, rel=1e-12)
         )
         assert 0 < sol.stage_cost < sol.cost
+
+
+def test_sqp_options_are_checked():
+    from controllers.nmpc.problem import SqpOptions
+
+    for bad, match in (({"max_iter": -1}, "max_iter"), ({"tol_pr": float("nan")}, "tol_pr"), ({"qpsol": "x"}, "qpsol")):
+        with pytest.raises(ValueError, match=match):
+            SqpOptions(**bad)
+    with pytest.raises(ValueError, match="sqp"):
+        DistributedNMPC(parallel_env(), sqp="x")
+    assert SqpOptions(max_iter=40).max_iter == 40

@@ -12,7 +12,7 @@ from typing import Any
 
 from formation_env.core.checks import integer, real, real_sequence
 
-__all__ = ["check_weights", "check_policy_options", "check_network", "MAX_HORIZON", "MAX_WEIGHT"]
+__all__ = ["check_weights", "check_sqp_options", "check_policy_options", "check_network", "MAX_HORIZON", "MAX_WEIGHT"]
 
 MAX_WEIGHT = 1e6  # the objective is scaled by 1e3 again inside the solver: keep it far from overflow
 MAX_GAIN = 1e3  # terminal-controller gains K of Sec. III-A
@@ -46,6 +46,21 @@ def check_weights(w: Any) -> None:
         put("W", real("W", w.W, 0.0, MAX_WEIGHT))
     put("kappa", real("kappa", w.kappa, 0.0, MAX_WEIGHT, open="lo"))
     put("terminal_region_weight", real("terminal_region_weight", w.terminal_region_weight, 0.0, MAX_WEIGHT))
+
+
+def check_sqp_options(o: Any, qp_solvers: tuple[str, ...]) -> None:
+    """Validate and normalise a frozen :class:`~controllers.nmpc.problem.SqpOptions` in place."""
+
+    def put(name: str, value: Any) -> None:
+        object.__setattr__(o, name, value)
+
+    if not (isinstance(o.qpsol, str) and o.qpsol in qp_solvers):
+        raise ValueError(f"qpsol: expected one of {qp_solvers}, got {o.qpsol!r}")
+    put("max_iter", integer("max_iter", o.max_iter, 1, MAX_ITER))
+    put("qp_max_iter", integer("qp_max_iter", o.qp_max_iter, 1, MAX_ITER))
+    for name in ("tol_pr", "tol_du", "min_step_size"):
+        put(name, real(name, getattr(o, name), 0.0, 1.0, open="lo"))
+    put("hessian_shift", real("hessian_shift", o.hessian_shift, 0.0, 1.0))
 
 
 def check_policy_options(

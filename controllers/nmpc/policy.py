@@ -29,8 +29,6 @@ from formation_env.core.faults import REST_ACTION
 from formation_env.core.kinematics import WheelGeometry, offset_point, twist_between, wrap_angle
 from formation_env.core.layout import ERROR_STATE, PROGRESS
 
-SOLVER_NAMES = ("auto", "gauss-newton", "ipopt")
-
 
 @dataclass
 class RobotState:
@@ -73,7 +71,8 @@ class DistributedNMPC(PolicyStatistics):
             alone), or ``"auto"`` (the default, the same as ``"gauss-newton"``: with the QP solver
             chosen by horizon, see :class:`~controllers.nmpc.problem.SqpOptions`, it is 3-10x faster
             than IPOPT at every horizon; ``benchmarks/bench_nmpc.py`` measures both).
-        weights: :class:`~controllers.nmpc.problem.Weights` (default: the paper's Sec. IV values).
+        weights: :class:`~controllers.nmpc.problem.Weights`: ``Q``, ``R``, ``W`` from the env's config unless
+            given, ``P``, ``K``, ``kappa`` the paper's Sec. IV values by default.
         network: the communication :class:`Network` (default: perfect, immediate delivery).
         max_iter: solver iteration cap per update.
         rk4_steps: RK4 sub-steps per interval of the prediction model.
@@ -114,6 +113,8 @@ class DistributedNMPC(PolicyStatistics):
         horizon, max_iter, rk4_steps, workers = check_policy_options(
             cfg, horizon, solver, weights, network, max_iter, rk4_steps, workers
         )
+        if sqp is not None and not isinstance(sqp, SqpOptions):
+            raise ValueError(f"sqp: expected a controllers.nmpc.problem.SqpOptions or None, got {type(sqp).__name__}")
         solver = "gauss-newton" if solver == "auto" else solver
         self.deadline = formation_checks.real("deadline", deadline, 0.0, 3600.0, open="lo", unit="s")
         if schedule is not None and not isinstance(schedule, UpdateSchedule):

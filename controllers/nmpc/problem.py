@@ -22,7 +22,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from controllers.nmpc.checks import check_weights
+from controllers.nmpc.checks import check_sqp_options, check_weights
 from controllers.nmpc.model import NU, NX, Discretisation, body_motion, curvature, terminal_control
 
 SOLVERS = ("ipopt", "gauss-newton")
@@ -78,6 +78,9 @@ class SqpOptions:
     min_step_size: float = 1e-10  # a smaller step ends the SQP (CasADi reports it as not converged)
     hessian_shift: float = 1e-9  # added to the Gauss-Newton Hessian: strictly convex QPs
     qp_max_iter: int = 100  # qrqp active-set iterations per QP
+
+    def __post_init__(self) -> None:
+        check_sqp_options(self, ("auto", *QP_SOLVERS))  # ranges in controllers/nmpc/checks.py
 
     def qp_solver(self, horizon: int) -> str:
         """The QP solver for ``horizon`` intervals."""

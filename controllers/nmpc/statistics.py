@@ -110,7 +110,7 @@ class PolicyStatistics:
         """Lemma 1 along the recorded closed loop, from the second update on (k >= 1).
 
         ``rise = J_Sigma*(t_{k+1}) - J_Sigma*(t_k)`` is checked against ``delta^2 xi`` (the bound as
-        the issue states it) and against the lemma's sharper ``-sum_i dt L_i + delta^2 xi``, with the
+        in Theorem 1's argument) and against the lemma's sharper ``-sum_i dt L_i + delta^2 xi``, with the
         first interval's stage cost of the optimal plan at ``t_k`` (rectangle rule, as in (11)).
         """
         j = self.j_sigma

@@ -1,4 +1,4 @@
-"""The ranges of :class:`formation_env.config.FormationConfig` (checked at construction) and of reset options.
+"""The ranges of :class:`formation_env.core.config.FormationConfig` (checked at construction) and of reset options.
 
 The ranges keep the physics finite and the numbers meaningful; each has its reason beside it.
 :func:`check_config` runs first in ``FormationConfig.__post_init__``: it raises a ``ValueError``
