@@ -17,6 +17,9 @@ import numpy as np
 from formation_env.core.kinematics import error_dynamics
 
 NX = 6  # x_e, y_e, phi_e, theta_e, eta, s
+X_E, Y_E, PHI_E, THETA_E, ETA, S = range(NX)  # the layout of the NMPC's state z
+ERROR_STATE = slice(X_E, ETA + 1)  # (x_e, y_e, phi_e, theta_e, eta) of eq. (9)
+TERMINAL = (X_E, PHI_E, THETA_E, ETA)  # the states the terminal controller u^L = -K x acts on
 NU = 4  # u_1..u_4 of eq. (8)
 
 
@@ -28,7 +31,13 @@ def curvature(s: ca.SX, kappa_lin: ca.SX) -> ca.SX:
 def rates(z: ca.SX, u: ca.SX, kappa_lin: ca.SX, q: ca.SX, u_o: ca.SX) -> ca.SX:
     """``dz/dt`` for ``z = (x_e, y_e, phi_e, theta_e, eta, s)`` under inputs ``u`` (eq. (9))."""
     xe_dot, s_dot = error_dynamics(
-        [z[i] for i in range(5)], [u[i] for i in range(4)], curvature(z[5], kappa_lin), q, u_o, ca.sin, ca.cos
+        [z[i] for i in range(X_E, ETA + 1)],
+        [u[i] for i in range(NU)],
+        curvature(z[S], kappa_lin),
+        q,
+        u_o,
+        ca.sin,
+        ca.cos,
     )
     return ca.vertcat(*xe_dot, s_dot)
 
@@ -39,11 +48,11 @@ def body_motion(z: ca.SX, u: ca.SX, kappa_lin: ca.SX, q: ca.SX, u_o: ca.SX) -> t
     Forward speed ``u_f = eta + u_r`` in the body direction ``phi_e - theta_e``, and
     ``omega = u_3 + omega_r`` with ``omega_r = k(l) l_dot``, the turn rate of the reference frame.
     """
-    kappa = curvature(z[5], kappa_lin)
+    kappa = curvature(z[S], kappa_lin)
     scale = 1.0 - q * kappa
-    u_f = z[4] + u_o * scale
-    l_dot = u_f * ca.cos(z[2]) - u[0]
-    beta = z[2] - z[3]
+    u_f = z[ETA] + u_o * scale
+    l_dot = u_f * ca.cos(z[PHI_E]) - u[0]
+    beta = z[PHI_E] - z[THETA_E]
     return u_f * ca.cos(beta), u_f * ca.sin(beta), u[2] + kappa / scale * l_dot
 
 
@@ -71,4 +80,4 @@ class Discretisation:
 
 def terminal_control(z: np.ndarray, gains: np.ndarray) -> np.ndarray:
     """The decoupled terminal controller of Sec. III-A: ``u^L = -K (x_e, phi_e, theta_e, eta)``."""
-    return -np.asarray(gains) * np.array([z[0], z[2], z[3], z[4]])
+    return -np.asarray(gains) * np.array([z[i] for i in TERMINAL])

@@ -18,7 +18,7 @@ import numpy as np
 from controllers.base import env_config
 from controllers.nmpc.checks import check_policy_options
 from controllers.nmpc.faults import UpdateSchedule
-from controllers.nmpc.model import NU, NX, terminal_control
+from controllers.nmpc.model import NU, NX, PHI_E, THETA_E, X_E, Y_E, S, terminal_control
 from controllers.nmpc.network import Message, Network, align
 from controllers.nmpc.problem import LocalProblem, Solution, SqpOptions, Weights
 from controllers.nmpc.stability import check_stability_conditions
@@ -208,7 +208,7 @@ class DistributedNMPC(PolicyStatistics):
             for r in live:
                 if z0[r.index] is not None:
                     guess_z, _ = self._terminal_rollout(z0[r.index], r.q)
-                    r.own = Message(r.index, 0, guess_z[5].copy())
+                    r.own = Message(r.index, 0, guess_z[S].copy())
                     self.network.send(r.own, now=0)
         self.network.deliver(now=k)
         mode = {}
@@ -243,7 +243,7 @@ class DistributedNMPC(PolicyStatistics):
                 # also the tail of the next warm start)
                 r.tail = plan.tail if plan.tail is not None else self._terminal_rollout(plan.z[:, -1], r.q, steps=1)
                 if i in requests:  # only an update sends; between updates neighbours extrapolate
-                    r.own = Message(i, k + 1, np.concatenate([plan.z[5, 1:], r.tail[0][5, 1:]]))
+                    r.own = Message(i, k + 1, np.concatenate([plan.z[S, 1:], r.tail[0][S, 1:]]))
                     outgoing.append(r.own)
             except Exception:  # never raise inside an episode
                 r.exceptions += 1
@@ -272,15 +272,15 @@ class DistributedNMPC(PolicyStatistics):
         r.last_z = measured
         if age and last is not None:  # measured `age` periods before t_k: between the last two observations
             dz = z - last
-            dz[2:4] = wrap_angle(dz[2:4])
+            dz[PHI_E : THETA_E + 1] = wrap_angle(dz[PHI_E : THETA_E + 1])
             if self.path.closed:
-                dz[5] = self.path.wrap_difference(np.asarray(dz[5]))
+                dz[S] = self.path.wrap_difference(np.asarray(dz[S]))
             z = z - age * dz
             if self.schedule.compensate and r.plan is not None and k - r.plan_step == 1:
                 # the measurement is time-stamped and the robot knows what it applied: predict it
                 # forward by its age along the last plan's first interval (latency compensation)
                 step = r.plan.z[:, 1] - r.plan.z[:, 0]
-                step[2:4] = wrap_angle(step[2:4])
+                step[PHI_E : THETA_E + 1] = wrap_angle(step[PHI_E : THETA_E + 1])
                 z = z + age * step
         return z
 
@@ -300,9 +300,9 @@ class DistributedNMPC(PolicyStatistics):
         received = self.network.received(r.index, k, H, self.config.speed * self.dt)
         for slot, (j, pij) in enumerate(zip(r.neighbours, r.spacing)):
             if j in received:
-                mask[slot], p_ij[slot], s_nb[:, slot] = 1.0, pij, self._unwrap(received[j], z0[5])
-        s_own = self._unwrap(align(r.own, k, H, self.config.speed * self.dt), z0[5]) if r.own else guess_z[5]
-        params = prob.parameters(r.q, self.config.speed, self._kappa_lin(guess_z[5]), s_own, mask, p_ij, s_nb)
+                mask[slot], p_ij[slot], s_nb[:, slot] = 1.0, pij, self._unwrap(received[j], z0[S])
+        s_own = self._unwrap(align(r.own, k, H, self.config.speed * self.dt), z0[S]) if r.own else guess_z[S]
+        params = prob.parameters(r.q, self.config.speed, self._kappa_lin(guess_z[S]), s_own, mask, p_ij, s_nb)
         compat = self.dt**2 * self.weights.kappa if k > 0 else np.inf  # from the second update on
         # multipliers only from the same solver's converged plan: IPOPT's (after a hand-off) sit on
         # another path and stall the SQP at its first step
@@ -384,7 +384,7 @@ class DistributedNMPC(PolicyStatistics):
             u = np.hstack([r.plan.u[:, shift:], tail_u])
             # move the whole plan next to the measurement: on a closed path this is a whole lap
             # where the measured s has wrapped (to ~0) but the plan's nodes run on past L
-            z[5] += z0[5] - z[5, 0]
+            z[S] += z0[S] - z[S, 0]
             z[:, 0] = z0
             return z, u
         return self._terminal_rollout(z0, r.q)
@@ -398,7 +398,7 @@ class DistributedNMPC(PolicyStatistics):
         for k in range(steps):
             u[:, k] = terminal_control(z[:, k], self.weights.K)
             z[:, k + 1] = np.asarray(
-                F(z[:, k], u[:, k], self._kappa_lin(z[5:6, k])[:, 0], q, self.config.speed)
+                F(z[:, k], u[:, k], self._kappa_lin(z[S : S + 1, k])[:, 0], q, self.config.speed)
             ).ravel()
         return z, u
 
@@ -415,10 +415,10 @@ class DistributedNMPC(PolicyStatistics):
     # ------------------------------------------------------------------ plan -> env action
     def _pose(self, z: np.ndarray, q: float) -> np.ndarray:
         """World pose of a robot in error state ``z`` (its own localisation on the known path)."""
-        x_p, y_p, th_p, _ = self.path.evaluate(z[5])
+        x_p, y_p, th_p, _ = self.path.evaluate(z[S])
         x_r, y_r = offset_point(x_p, y_p, th_p, q)  # eq. (1)
         c, s = np.cos(th_p), np.sin(th_p)
-        return np.array([x_r + c * z[0] - s * z[1], y_r + s * z[0] + c * z[1], th_p + z[3]])
+        return np.array([x_r + c * z[X_E] - s * z[Y_E], y_r + s * z[X_E] + c * z[Y_E], th_p + z[THETA_E]])
 
     def _action(self, r: RobotState, plan: Solution) -> np.ndarray:
         """Constant wheel speeds that carry the robot from node 0 to node 1 of the plan.
@@ -435,7 +435,7 @@ class DistributedNMPC(PolicyStatistics):
         if np.max(np.abs(wheels)) > self.config.wheel_speed_limit:
             r.saturations += 1
             wheels = self.geometry.saturate(wheels)
-        s_dot = (plan.z[5, 1] - plan.z[5, 0]) / self.dt
+        s_dot = (plan.z[S, 1] - plan.z[S, 0]) / self.dt
         a_s = 2.0 * s_dot / self.config.virtual_speed_limit - 1.0
         return np.clip(np.concatenate([wheels / self.config.wheel_speed_limit, [a_s]]), -1.0, 1.0).astype(np.float32)
 

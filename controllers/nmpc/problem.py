@@ -23,7 +23,20 @@ import casadi as ca
 import numpy as np
 
 from controllers.nmpc.checks import check_sqp_options, check_weights
-from controllers.nmpc.model import NU, NX, Discretisation, body_motion, curvature, terminal_control
+from controllers.nmpc.model import (
+    ERROR_STATE,
+    ETA,
+    NU,
+    NX,
+    PHI_E,
+    TERMINAL,
+    Y_E,
+    Discretisation,
+    S,
+    body_motion,
+    curvature,
+    terminal_control,
+)
 
 SOLVERS = ("ipopt", "gauss-newton")
 QP_SOLVERS = ("qrqp", "hpipm", "osqp", "daqp")  # convex QP solvers of CasADi 3.8 that solve this QP
@@ -238,11 +251,11 @@ class LocalProblem:
         for k in range(H + 1):
             zk = Z[:, k]
             if k > 0:  # states and the coupling term of eq. (10) over the assumed s_hat_j, nodes 1..H
-                cost += dt * ca.bilin(Qm, zk[:5], zk[:5])
-                cost += dt * weights.W * ca.sumsqr(mask * (zk[5] - S_nb[k, :].T + p_ij))
+                cost += dt * ca.bilin(Qm, zk[ERROR_STATE], zk[ERROR_STATE])
+                cost += dt * weights.W * ca.sumsqr(mask * (zk[S] - S_nb[k, :].T + p_ij))
                 res += [
-                    np.sqrt(dt * np.asarray(weights.Q)) * zk[:5],
-                    np.sqrt(dt * weights.W) * mask * (zk[5] - S_nb[k, :].T + p_ij),
+                    np.sqrt(dt * np.asarray(weights.Q)) * zk[ERROR_STATE],
+                    np.sqrt(dt * weights.W) * mask * (zk[S] - S_nb[k, :].T + p_ij),
                 ]
                 if k == 1:
                     first_stage = cost
@@ -254,32 +267,32 @@ class LocalProblem:
             tu, tv, tw = body_motion(zk, uk, KL[:, k], q, u_o)
             # dynamics; wheel limits through eq. (6); the virtual vehicle's advance over the period
             # (what the env applies: s_dot in [0, s_dot_max] held for dt). For HPIPM the advance is
-            # written with F rather than Z[5, k + 1] (equal on the dynamics) so that every row
+            # written with F rather than Z[S, k + 1] (equal on the dynamics) so that every row
             # involves one stage only, the block structure it needs; qrqp keeps the linear form,
             # with which the SQP converges in fewer iterations during the start-up transient
             zn = F(zk, uk, KL[:, k], q, u_o)
-            advance = zn[5] - zk[5] if stagewise else Z[5, k + 1] - zk[5]
+            advance = zn[S] - zk[S] if stagewise else Z[S, k + 1] - zk[S]
             g += [Z[:, k + 1] - zn, M @ ca.vertcat(tu, tv, tw), advance]
             lbg += [np.zeros(NX), np.full(3, -wheel_limit), [0.0]]
             ubg += [np.zeros(NX), np.full(3, wheel_limit), [s_dot_max * dt]]
             if k > 0:
                 compat_rows.append(sum(len(b) for b in lbg))
-                g.append(zk[5] - s_own[k])
+                g.append(zk[S] - s_own[k])
                 lbg.append([-np.inf])
                 ubg.append([np.inf])
         zN = Z[:, H]
         compat_rows.append(sum(len(b) for b in lbg))
-        g.append(zN[5] - s_own[H])
+        g.append(zN[S] - s_own[H])
         lbg.append([-np.inf])
         ubg.append([np.inf])
         # one step of the terminal controller u^L = -K x_e beyond node H, for the assumed trajectory
         # of Algorithm 1 (1b): free rows of g, so the solver returns it with the solution
-        u_term = -ca.DM(weights.K) * ca.vertcat(zN[0], zN[2], zN[3], zN[4])
+        u_term = -ca.DM(weights.K) * ca.vertcat(*(zN[i] for i in TERMINAL))
         g.append(F(zN, u_term, KL[:, H], q, u_o))
         lbg.append(np.full(NX, -np.inf))
         ubg.append(np.full(NX, np.inf))
-        cost += 0.5 * ca.bilin(Pm, zN[:5], zN[:5])  # eq. (12)
-        res.append(np.sqrt(0.5 * np.asarray(weights.P)) * zN[:5])
+        cost += 0.5 * ca.bilin(Pm, zN[ERROR_STATE], zN[ERROR_STATE])  # eq. (12)
+        res.append(np.sqrt(0.5 * np.asarray(weights.P)) * zN[ERROR_STATE])
         true_cost = cost  # J_i of (11), what Lemma 1 and Theorem 1 speak about
         # J_i and its first interval, also as free rows of g: the solver returns them evaluated at
         # its solution, which saves a CasADi call (~40 us of Python overhead) per robot and update.
@@ -289,13 +302,13 @@ class LocalProblem:
             g.append(ca.vertcat(true_cost, first_stage))
             lbg.append(np.full(2, -np.inf))
             ubg.append(np.full(2, np.inf))
-        kapN = curvature(zN[5], KL[:, H])
+        kapN = curvature(zN[S], KL[:, H])
         n_nb = ca.fmax(ca.sum1(mask), 1.0)
         s_c = ca.sum1(mask * (S_nb[H, :].T - p_ij)) / n_nb  # where the neighbours' plans put robot i
         g15 = (
-            w_T * (zN[5] - s_c) ** 2 * (ca.sum1(mask) > 0)
-            + weights.P[1] * zN[1] * (zN[4] + u_o * (1 - q * kapN)) * ca.sin(zN[2])
-            + weights.Q[1] * zN[1] ** 2
+            w_T * (zN[S] - s_c) ** 2 * (ca.sum1(mask) > 0)
+            + weights.P[Y_E] * zN[Y_E] * (zN[ETA] + u_o * (1 - q * kapN)) * ca.sin(zN[PHI_E])
+            + weights.Q[Y_E] * zN[Y_E] ** 2
         )
         cost += weights.terminal_region_weight * ca.fmax(g15, 0.0) ** 2  # (15), soft
         res.append(np.sqrt(weights.terminal_region_weight) * ca.fmax(g15, 0.0))
