@@ -126,7 +126,7 @@ def _check(args: argparse.Namespace) -> None:
             cfg = make_config(args.scenario)
             duration = (args.steps or cfg.max_steps) * cfg.dt
         if args.settle is None:  # the default, or half of a shorter episode
-            args.settle = min(SETTLE_TIME, duration / 2)
+            args.settle = opt.default_settle(duration)
         if not args.settle < duration:
             raise ValueError(f"--settle: expected less than the episode's {duration:g} s, got {args.settle:g}")
     elif args.command == "bench":

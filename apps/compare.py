@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from apps.options import default_settle
 from apps.records import check_output_folder, output_folder, write_text
 from formation_env.rollout import SETTLE_TIME
 from formation_env.scenarios import SCENARIOS
@@ -68,7 +69,7 @@ class BenchArgs:
         a = BenchArgs(**asdict(self))
         defaults = QUICK if a.quick else DEFAULTS
         if a.settle is None and a.duration is not None:  # the default, or half of a shorter episode
-            a.settle = min(defaults["settle"], a.duration / 2) if a.duration > 0 else 0.0
+            a.settle = default_settle(a.duration, defaults["settle"])
         for key, value in defaults.items():
             if getattr(a, key) is None:
                 setattr(a, key, list(value) if isinstance(value, list) else value)

@@ -11,6 +11,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+from formation_env.rollout import SETTLE_TIME
+
 
 def _number(text: str) -> float:
     try:
@@ -124,3 +126,9 @@ def _first_line(exc: BaseException) -> str:
 
 
 yaml_error = _first_line
+
+
+def default_settle(duration: float, settle: float = SETTLE_TIME) -> float:
+    """The time after which errors are summarised when ``--settle`` is not given: ``settle`` [s], or
+    half of a shorter episode, so that a short run still summarises its second half."""
+    return min(settle, duration / 2) if duration > 0 else 0.0

@@ -11,10 +11,10 @@ from __future__ import annotations
 from typing import Any
 
 from formation_env.core.checks import integer, real, real_sequence
+from formation_env.core.config_checks import MAX_WEIGHT  # the env's bound on cost weights, the NMPC's too
 
 __all__ = ["check_weights", "check_sqp_options", "check_policy_options", "check_network", "MAX_HORIZON", "MAX_WEIGHT"]
 
-MAX_WEIGHT = 1e6  # the objective is scaled by 1e3 again inside the solver: keep it far from overflow
 MAX_GAIN = 1e3  # terminal-controller gains K of Sec. III-A
 MAX_HORIZON = 100  # intervals; the NLP grows linearly and its construction takes seconds at 100
 MAX_ITER = 10_000
