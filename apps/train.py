@@ -17,8 +17,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 CONFIGS = Path(__file__).parent / "configs"
 ALGOS = ("ppo", "sac", "ppo-central", "bc", "dagger")
 _RL = {
@@ -74,6 +72,8 @@ def load_config(args: TrainArgs) -> dict[str, Any]:
     path = Path(args.config or CONFIGS / f"{args.algo}.yaml")
     if not path.is_file():
         raise ValueError(f"config: no such file {path}")
+    import yaml  # the rl extra's: the package's core commands run without it
+
     try:
         cfg = yaml.safe_load(path.read_text())
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
@@ -201,6 +201,7 @@ def train(args: TrainArgs) -> Path:
 def _train(args: TrainArgs, cfg: dict[str, Any], run: Path) -> dict[str, Any]:
     """Train into the (staging) folder ``run``; returns the summary written there."""
     import torch
+    import yaml
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
     from stable_baselines3.common.vec_env import VecNormalize
