@@ -2,7 +2,7 @@
 
 from controllers.base import Policy
 from controllers.feedback import FeedbackGains, FeedbackPolicy
-from controllers.nmpc import DistributedNMPC, Network, Weights, check_stability_conditions
+from controllers.nmpc import DistributedNMPC, Network, SqpOptions, UpdateSchedule, Weights, check_stability_conditions
 
 __all__ = [
     "Policy",
@@ -10,6 +10,8 @@ __all__ = [
     "FeedbackPolicy",
     "DistributedNMPC",
     "Network",
+    "SqpOptions",
+    "UpdateSchedule",
     "Weights",
     "check_stability_conditions",
 ]

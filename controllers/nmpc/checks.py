@@ -25,7 +25,7 @@ SOLVER_NAMES = ("auto", "gauss-newton", "ipopt")
 
 
 def check_weights(w: Any) -> None:
-    """Validate and normalise a frozen :class:`~controllers.nmpc.problem.Weights` in place.
+    """Validate and normalise a frozen :class:`~controllers.nmpc.options.Weights` in place.
 
     Ranges: ``Q`` (5) and ``P`` (5) in ``[0, 1e6]``; ``R`` (4) in ``(0, 1e6]`` (``Q``, ``R``, ``W`` may be ``None``: the env's) (positive definite, as
     in the paper, so every problem is strictly convex in the inputs); ``K`` (4) in ``(0, 1e3]`` (the
@@ -49,7 +49,7 @@ def check_weights(w: Any) -> None:
 
 
 def check_sqp_options(o: Any, qp_solvers: tuple[str, ...]) -> None:
-    """Validate and normalise a frozen :class:`~controllers.nmpc.problem.SqpOptions` in place."""
+    """Validate and normalise a frozen :class:`~controllers.nmpc.options.SqpOptions` in place."""
 
     def put(name: str, value: Any) -> None:
         object.__setattr__(o, name, value)
@@ -72,7 +72,7 @@ def check_policy_options(
         ``(horizon, max_iter, rk4_steps, workers)`` as Python ints.
     """
     from controllers.nmpc.network import Network
-    from controllers.nmpc.problem import Weights
+    from controllers.nmpc.options import Weights
 
     horizon = integer("horizon", horizon, 1, MAX_HORIZON)
     if not (isinstance(solver, str) and solver in SOLVER_NAMES):

@@ -20,7 +20,8 @@ from controllers.nmpc.checks import check_policy_options
 from controllers.nmpc.faults import UpdateSchedule
 from controllers.nmpc.model import NU, NX, PHI_E, THETA_E, X_E, Y_E, S, terminal_control
 from controllers.nmpc.network import Message, Network, align
-from controllers.nmpc.problem import LocalProblem, Solution, SqpOptions, Weights
+from controllers.nmpc.options import SqpOptions, Weights
+from controllers.nmpc.problem import LocalProblem, Solution
 from controllers.nmpc.stability import check_stability_conditions
 from controllers.nmpc.statistics import PolicyStatistics
 from controllers.nmpc.workers import SolverPool
@@ -69,9 +70,9 @@ class DistributedNMPC(PolicyStatistics):
         horizon: intervals H of the prediction horizon; Tp = Tc = H dt (the paper: 3).
         solver: ``"gauss-newton"`` (Gauss-Newton SQP, IPOPT as its fallback), ``"ipopt"`` (IPOPT
             alone), or ``"auto"`` (the default, the same as ``"gauss-newton"``: with the QP solver
-            chosen by horizon, see :class:`~controllers.nmpc.problem.SqpOptions`, it is 3-10x faster
+            chosen by horizon, see :class:`~controllers.nmpc.options.SqpOptions`, it is 3-10x faster
             than IPOPT at every horizon; ``benchmarks/bench_nmpc.py`` measures both).
-        weights: :class:`~controllers.nmpc.problem.Weights`: ``Q``, ``R``, ``W`` from the env's config unless
+        weights: :class:`~controllers.nmpc.options.Weights`: ``Q``, ``R``, ``W`` from the env's config unless
             given, ``P``, ``K``, ``kappa`` the paper's Sec. IV values by default.
         network: the communication :class:`Network` (default: perfect, immediate delivery).
         max_iter: solver iteration cap per update.
@@ -114,7 +115,7 @@ class DistributedNMPC(PolicyStatistics):
             cfg, horizon, solver, weights, network, max_iter, rk4_steps, workers
         )
         if sqp is not None and not isinstance(sqp, SqpOptions):
-            raise ValueError(f"sqp: expected a controllers.nmpc.problem.SqpOptions or None, got {type(sqp).__name__}")
+            raise ValueError(f"sqp: expected a controllers.nmpc.options.SqpOptions or None, got {type(sqp).__name__}")
         solver = "gauss-newton" if solver == "auto" else solver
         self.deadline = formation_checks.real("deadline", deadline, 0.0, 3600.0, open="lo", unit="s")
         if schedule is not None and not isinstance(schedule, UpdateSchedule):

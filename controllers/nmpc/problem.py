@@ -16,13 +16,11 @@ the robot's offset and speed, the linearised curvature at each node, its own ass
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
-from typing import Any
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 
-from controllers.nmpc.checks import check_sqp_options, check_weights
 from controllers.nmpc.model import (
     ERROR_STATE,
     ETA,
@@ -37,81 +35,10 @@ from controllers.nmpc.model import (
     curvature,
     terminal_control,
 )
+from controllers.nmpc.options import QP_SOLVERS, QRQP_MAX_HORIZON, SqpOptions, Weights
 
 SOLVERS = ("ipopt", "gauss-newton")
-QP_SOLVERS = ("qrqp", "hpipm", "osqp", "daqp")  # convex QP solvers of CasADi 3.8 that solve this QP
-
-
-@dataclass(frozen=True)
-class Weights:
-    """The NMPC's weights of eq. (10) and (12), the gains K of Sec. III-A and its constants.
-
-    ``Q``, ``R`` and ``W`` are the stage cost of eq. (10), which is also the env's reward: left at
-    ``None`` they are read from the env's config (``state_weights``, ``input_weights``,
-    ``formation_weight``) by :meth:`resolve`, so that the controller minimises the cost the env
-    charges; give them to override. ``P``, ``K``, ``kappa`` and the terminal region's weight are
-    the NMPC's own (the paper's Sec. IV values).
-
-    Checked at construction (:func:`controllers.nmpc.checks.check_weights`): finite, ``Q``, ``P``,
-    ``W``, ``terminal_region_weight`` >= 0, ``R``, ``K``, ``kappa`` > 0, each at most 1e6 (``K`` 1e3).
-    """
-
-    Q: tuple[float, ...] | None = None  # diag Q of eq. (10); None: the env's state_weights
-    R: tuple[float, ...] | None = None  # diag R of eq. (10); None: the env's input_weights
-    P: tuple[float, ...] = (0.12, 0.12, 0.02, 0.02, 0.12)  # diag P of the terminal penalty (12)
-    K: tuple[float, ...] = (0.5, 0.5, 0.5, 0.5)  # terminal controller u^L = -K (x_e, phi_e, theta_e, eta)
-    W: float | None = None  # W of eq. (10); None: the env's formation_weight
-    kappa: float = 10.0  # compatibility constant: |s - s_hat| <= dt^2 kappa
-    terminal_region_weight: float = 100.0  # rho_T of the soft terminal region (15)
-
-    def __post_init__(self) -> None:
-        check_weights(self)  # ranges in controllers/nmpc/checks.py; sequences become tuples of floats
-
-    def resolve(self, config: Any) -> Weights:
-        """These weights with ``Q``, ``R``, ``W`` left at ``None`` read from the env's ``config``."""
-        return replace(
-            self,
-            Q=config.state_weights if self.Q is None else self.Q,
-            R=config.input_weights if self.R is None else self.R,
-            W=config.formation_weight if self.W is None else self.W,
-        )
-
-
-QRQP_MAX_HORIZON = 5  # qpsol="auto": CasADi's qrqp up to this horizon, HPIPM beyond (bench_nmpc.py)
-
-
-@dataclass(frozen=True)
-class SqpOptions:
-    """The Gauss-Newton SQP (CasADi ``sqpmethod``) and its QP solver."""
-
-    qpsol: str = "auto"  # "qrqp", "hpipm", or "auto": qrqp up to QRQP_MAX_HORIZON intervals, HPIPM beyond
-    max_iter: int = 25  # SQP iterations before the update is handed to IPOPT
-    tol_pr: float = 1e-6  # primal infeasibility tolerance (constraint units: m, m/s)
-    tol_du: float = 1e-6  # dual infeasibility tolerance (of the COST_SCALE-d objective)
-    min_step_size: float = 1e-10  # a smaller step ends the SQP (CasADi reports it as not converged)
-    hessian_shift: float = 1e-9  # added to the Gauss-Newton Hessian: strictly convex QPs
-    qp_max_iter: int = 100  # qrqp active-set iterations per QP
-
-    def __post_init__(self) -> None:
-        check_sqp_options(self, ("auto", *QP_SOLVERS))  # ranges in controllers/nmpc/checks.py
-
-    def qp_solver(self, horizon: int) -> str:
-        """The QP solver for ``horizon`` intervals."""
-        if self.qpsol == "auto":
-            return "qrqp" if horizon <= QRQP_MAX_HORIZON else "hpipm"
-        return self.qpsol
-
-    def qp_options(self, horizon: int) -> dict:
-        common = {"error_on_fail": False}
-        if self.qp_solver(horizon) == "qrqp":
-            return {
-                **common,
-                "print_iter": False,
-                "print_header": False,
-                "print_info": False,
-                "max_iter": self.qp_max_iter,
-            }
-        return common
+__all__ = ["LocalProblem", "ParameterLayout", "Solution", "SqpOptions", "Weights", "QP_SOLVERS", "QRQP_MAX_HORIZON"]
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from controllers.nmpc.problem import Weights
+from controllers.nmpc.options import Weights
 from formation_env.core.config import FormationConfig
 from formation_env.core.formation import FormationGraph
 
