@@ -382,7 +382,16 @@ def test_sigint_stops_the_bench_subprocess_quickly_with_partial_files(tmp_path):
         str(out),
     ]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=ROOT)
+    # SIGINT back to its default in the child: a run started as a background job (as CI may be)
+    # inherits it ignored, and Python then installs no KeyboardInterrupt handler
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=env,
+        cwd=ROOT,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     fd = proc.stderr.fileno()
     os.set_blocking(fd, False)
     err, deadline = b"", time.monotonic() + 120
