@@ -242,9 +242,24 @@ class FormationSim:
 
 
 def compile_kernels() -> None:
-    """Compile (or load from numba's disk cache) the step and reset kernels, e.g. before a timed loop."""
+    """Compile (or load from numba's disk cache) the core's compiled functions, e.g. before a timed loop.
+
+    The step and reset kernels, and the look-ups and inverses that controllers call on scalars and
+    arrays (path evaluation and projection, eq. (1), the SE(2) logarithm, angle wrapping).
+    """
+    from formation_env.core.kinematics import offset_point, twist_between
     from formation_env.core.paths import Circle
 
-    sim = FormationSim(FormationConfig(n_robots=1, path=Circle(1.0), offsets=(0.0,), edges=()))
+    path = Circle(1.0)
+    sim = FormationSim(FormationConfig(n_robots=1, path=path, offsets=(0.0,), edges=()))
     sim.reset([sim.initial_state(np.random.default_rng(0))])
     sim.step(np.zeros((1, 1, 4)))
+    path.evaluate(np.zeros(1))
+    path.project(np.zeros((1, 2)))
+    offset_point(0.0, 0.0, 0.0, 0.0)
+    twist_between(0.0, 0.0, 0.0, 0.1, 0.0, 0.0, 0.1)
+    for copies in (1, 2):  # strided (copies, robots) views, as the env and a batch reset them
+        reference_pose(np.zeros((copies, 3, 4)), np.zeros(3))
+    wrap_angle(0.0)
+    wrap_angle(np.zeros(2))
+    wrap_angle(np.zeros((2, 3, 2))[..., 0])
