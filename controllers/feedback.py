@@ -46,7 +46,7 @@ class FeedbackPolicy:
         self.geometry = WheelGeometry(cfg.wheel_alpha, cfg.wheel_base, cfg.wheel_speed_limit)
         self.agents = [f"robot_{i}" for i in range(cfg.n_robots)]
         self.q = np.asarray(cfg.offsets)
-        layout = ObservationLayout.of(cfg.preview, cfg.graph.max_degree)
+        layout = ObservationLayout.of(cfg.preview, cfg.observation_degree)  # padded slots have mask 0
         self._slot_mask, self._slot_error = layout.slot_field("mask"), layout.slot_field("formation_error")
         self._s_dot_max = cfg.virtual_speed_limit
 

@@ -54,8 +54,9 @@ class FormationParallelEnv(ParallelEnv):
     | 3 | virtual vehicle speed s_dot | ``(a_3 + 1) / 2 * s_dot_max``, ``s_dot_max = 2 u_o`` by default |
 
     ## Observation space
-    ``Box(float32)`` per robot, of length ``9 + P + 5 D`` (P preview points, D the graph's
-    maximum degree); ``env.observation_labels`` names every entry. The bounds are finite and follow
+    ``Box(float32)`` per robot, of length ``9 + P + 5 D`` (P preview points, D the config's
+    ``max_degree``, by default the graph's maximum degree; a robot's unused slots are zeros, mask
+    included); ``env.observation_labels`` names every entry. The bounds are finite and follow
     from the config (``e_max`` below: ``max(max_tracking_error, sqrt(2) init_position_noise)``
     plus one step of the fastest robot and virtual vehicle, since the episode ends as soon as a robot
     is farther than ``max_tracking_error`` from its reference pose; ``u_f_max``: the fastest forward

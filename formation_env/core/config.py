@@ -49,6 +49,9 @@ class FormationConfig:
     start_s: float = 0.0  # [m] arc length at which the formation's leader starts, in [0, path length)
     max_tracking_error: float = 1.5  # [m] terminate when a robot is farther than this from its reference; (0, 1e6]
     termination_penalty: float = 1.0  # subtracted from every robot's reward on the terminating step; [0, 1e6]
+    # neighbour slots D of the observation, in [the graph's max degree, 16], padded with zero slots (mask 0), so that
+    # teams of different sizes share one layout; None: the graph's maximum degree
+    max_degree: int | None = None
     faults: FaultConfig | None = None  # sensing, actuation and timing faults (formation_env.core.faults); None: none
     scenario: str | None = field(default=None, compare=False)  # name of the preset it came from
 
@@ -73,6 +76,11 @@ class FormationConfig:
             cached = FormationGraph(self.n_robots, self.edges)  # FormationGraph checks and normalises the edges
             object.__setattr__(self, "_graph", cached)
         return cached
+
+    @property
+    def observation_degree(self) -> int:
+        """Neighbour slots ``D`` of the observation: ``max_degree``, or the graph's maximum degree (at least 1)."""
+        return max(self.graph.max_degree if self.max_degree is None else self.max_degree, 1)
 
     @property
     def virtual_speed_limit(self) -> float:

@@ -21,6 +21,7 @@ from formation_env.core.kinematics import WheelGeometry
 __all__ = [
     "check_config",
     "check_reset_options",
+    "MAX_DEGREE",
     "MAX_ROBOTS",
     "MAX_SPEED",
     "MAX_WEIGHT",
@@ -35,6 +36,7 @@ MAX_WEIGHT = 1e6  # cost weights: with errors bounded by the coordinates the rew
 # 1.5e16 m/s); at 1.4 its condition number is 7 (alpha > 0) to 740 (alpha < 0, wheel_base 0.2 m)
 MAX_WHEEL_ALPHA = 1.4
 MAX_WHEEL_CONDITION = 1e3  # body twists at most ~1e3 times the wheel speeds
+MAX_DEGREE = 16  # neighbour slots of a padded observation: 9 + P + 5 * 16 entries at most
 MAX_PREVIEW = 32  # curvature preview points
 STEPS_PER_PATH = 10  # a virtual vehicle at s_dot_max covers at most 1/10 of the path per step
 
@@ -92,6 +94,13 @@ def check_config(cfg: Any) -> None:
 
     path = cfg.resolved_path  # validates the path (a name or a Path object)
     graph = cfg.graph  # validates the edges
+    if cfg.max_degree is not None:  # padded neighbour slots: at least every robot's neighbours
+        put("max_degree", integer("max_degree", cfg.max_degree, 1, MAX_DEGREE))
+        if cfg.max_degree < graph.max_degree:
+            raise ValueError(
+                f"max_degree: expected at least the formation graph's maximum degree {graph.max_degree} (and at most "
+                f"{MAX_DEGREE}), got {cfg.max_degree}"
+            )
     step = cfg.virtual_speed_limit * cfg.dt
     if step > path.length / STEPS_PER_PATH:
         raise ValueError(

@@ -108,15 +108,18 @@ class FormationGraph:
         e = np.asarray(s) @ self.incidence + self.spacing_vector
         return path.wrap_difference(e) if path is not None else e
 
-    def neighbour_table(self) -> tuple[NDArray[np.intp], FloatArray, FloatArray]:
+    def neighbour_table(self, width: int | None = None) -> tuple[NDArray[np.intp], FloatArray, FloatArray]:
         """Padded neighbour lists for vectorised code.
 
+        Args:
+            width: slots ``D`` per robot, at least the maximum degree; None: the maximum degree (at least 1).
+
         Returns:
-            ``(index, mask, spacing)`` each shaped ``(N, D)`` with ``D`` the maximum degree:
+            ``(index, mask, spacing)`` each shaped ``(N, D)``:
             neighbour index (self where padded), 1/0 mask, and ``p_ij`` oriented from the robot
             to the neighbour.
         """
-        d = max(self.max_degree, 1)
+        d = max(self.max_degree, 1) if width is None else integer("width", width, max(self.max_degree, 1))
         idx = np.tile(np.arange(self.n)[:, None], (1, d))
         mask = np.zeros((self.n, d))
         spacing = np.zeros((self.n, d))

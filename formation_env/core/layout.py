@@ -5,7 +5,7 @@ constants (numba freezes module globals at compile time); everyone else reads th
 :class:`ObservationLayout` or the ``*_FIELDS`` tuples, never through a bare index.
 
 Observation of robot ``i`` (length ``N_OWN + P + N_SLOT * D``, ``P`` preview points, ``D`` the
-maximum degree of the formation graph)::
+config's ``max_degree`` or else the maximum degree of the formation graph)::
 
     x_e y_e phi_e theta_e eta u_r s_dot progress kappa | kappa_ahead x P | (mask formation_error s_dot rel_x rel_y) x D
 """

@@ -94,10 +94,10 @@ class FormationSim:
         n = config.n_robots
         self.n = n
         self.q = np.asarray(config.offsets)  # (N,)
-        self.layout = ObservationLayout.of(config.preview, self.graph.max_degree)
+        self.layout = ObservationLayout.of(config.preview, config.observation_degree)
         self.obs_dim = self.layout.dim
         self._formation_positions = self.graph.formation_positions()  # s^c, leader at 0
-        nbr_idx, nbr_mask, nbr_p = self.graph.neighbour_table()  # (N, D)
+        nbr_idx, nbr_mask, nbr_p = self.graph.neighbour_table(config.observation_degree)  # (N, D)
         self.task = Task(
             self.q,
             np.asarray(config.state_weights),
