@@ -15,6 +15,7 @@ import pettingzoo
 
 from formation_env.core import paths
 from formation_env.core.config import FormationConfig
+from formation_env.families import Scenario, generate
 from formation_env.gym_env import FormationGymEnv
 from formation_env.omni_formation_v0 import env, parallel_env, raw_env
 from formation_env.parallel import FormationParallelEnv
@@ -30,7 +31,9 @@ __all__ = [
     "FormationConfig",
     "FormationGymEnv",
     "FormationParallelEnv",
+    "Scenario",
     "env",
+    "generate",
     "make_config",
     "parallel_env",
     "paths",

@@ -1,0 +1,77 @@
+"""Named splits of the scenario families: ``train`` (any seed below ``TEST_SEED_BASE``) and the fixed ``test`` suite.
+
+The test suite is 60 scenarios, 10 per family of :data:`formation_env.families.FAMILIES`, team
+sizes 3 to 8 ten times each, drawn from the generator seeds ``TEST_SEED_BASE + k``, which
+:func:`train_scenario` refuses, so no training run sees them. It ships as
+``formation_env/suites/test.json``; :func:`build_suite` regenerates it (a test checks that the
+file and the generator agree, so the suite cannot drift) and :func:`write_suite` rewrites it::
+
+    python -c "from formation_env.splits import write_suite; write_suite('test')"
+"""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+from pathlib import Path
+
+from formation_env.families import FAMILIES, TEAM_SIZES, Scenario, generate
+
+__all__ = ["SUITES", "TEST_SEED_BASE", "train_scenario", "build_suite", "load_suite", "write_suite"]
+
+SUITES = ("test",)
+TEST_SEED_BASE = 1_000_000_000  # generator seeds from here on are the test suite's
+PER_FAMILY = 10
+
+
+def train_scenario(seed: int, family: str | None = None) -> Scenario:
+    """The training scenario of ``seed`` (any integer in ``[0, TEST_SEED_BASE)``), family drawn unless given."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < TEST_SEED_BASE:
+        raise ValueError(
+            f"seed: expected an integer in [0, {TEST_SEED_BASE}) (seeds from {TEST_SEED_BASE} on are the test "
+            f"suite's), got {seed!r}"
+        )
+    return generate(family, seed)
+
+
+def build_suite(name: str = "test") -> list[Scenario]:
+    """The scenarios of a named suite, generated afresh: family ``f`` (index ``a``), scenario ``k``
+    has ``3 + (a + k) % 6`` robots and generator seed ``TEST_SEED_BASE + PER_FAMILY * a + k``."""
+    _check(name)
+    lo, hi = TEAM_SIZES
+    sizes = hi - lo + 1
+    return [
+        generate(family, TEST_SEED_BASE + PER_FAMILY * a + k, lo + (a + k) % sizes)
+        for a, family in enumerate(FAMILIES)
+        for k in range(PER_FAMILY)
+    ]
+
+
+def suite_text(name: str = "test") -> str:
+    """The JSON of a suite as shipped: one scenario per line."""
+    header = json.dumps({"name": name, "generated_by": f"formation_env.splits.build_suite({name!r})"})[:-1]
+    rows = ",\n".join("  " + s.to_json() for s in build_suite(name))
+    return f'{header}, "scenarios": [\n{rows}\n]}}\n'
+
+
+def suite_file(name: str = "test") -> Path:
+    _check(name)
+    return Path(str(resources.files("formation_env") / "suites" / f"{name}.json"))
+
+
+def write_suite(name: str = "test") -> Path:
+    """Rewrite the shipped file of a suite from the generator (after a deliberate change of the families)."""
+    path = suite_file(name)
+    path.write_text(suite_text(name))
+    return path
+
+
+def load_suite(name: str = "test") -> list[Scenario]:
+    """The scenarios of a named suite, read from its shipped file."""
+    data = json.loads(suite_file(name).read_text())
+    return [Scenario.from_dict(d) for d in data["scenarios"]]
+
+
+def _check(name: str) -> None:
+    if name not in SUITES:
+        raise ValueError(f"suite: expected one of {SUITES}, got {name!r}")
