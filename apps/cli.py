@@ -16,6 +16,7 @@ from apps.train import ALGOS
 from controllers.nmpc.checks import SOLVER_NAMES
 from formation_env.rollout import SETTLE_TIME
 from formation_env.scenarios import SCENARIOS
+from formation_env.splits import SUITES
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -83,6 +84,7 @@ def _bench_args(args: argparse.Namespace) -> object:
         ray_address=args.ray_address,
         out=Path(args.out),
         quick=args.quick,
+        suite=args.suite,
     )
 
 
@@ -242,6 +244,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     be.add_argument(
         "--seeds", type=opt.positive_int, default=None, help="episodes per policy and scenario (default: 5)"
+    )
+    be.add_argument(
+        "--suite",
+        default=None,
+        choices=SUITES,
+        help="run every scenario of this suite of formation_env.splits instead (one episode each, its own seed; "
+        "with --quick the first scenario of each family); adds a summary per family",
     )
     be.add_argument("--duration", type=opt.positive_float, default=None, help="[s] per episode (default: 30)")
     be.add_argument("--settle", type=opt.finite_nonneg_float, default=None, help=SETTLE_HELP)

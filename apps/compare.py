@@ -31,6 +31,7 @@ from apps.options import default_settle
 from apps.records import check_output_folder, output_folder, write_text
 from formation_env.rollout import SETTLE_TIME
 from formation_env.scenarios import SCENARIOS
+from formation_env.splits import SUITES
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 BUILTIN = ("nmpc", "nmpc-ipopt", "feedback", "random")  # nmpc: solver="auto" (Gauss-Newton SQP at H = 3)
@@ -63,10 +64,20 @@ class BenchArgs:
     ray_address: str | None = None  # run on this Ray cluster instead ("local" starts one here)
     out: Path = Path("runs/bench")
     quick: bool = False  # 2 seeds, 8 s episodes, the paper scenario only: about a minute
+    suite: str | None = None  # a named suite (formation_env.splits.SUITES) instead of scenarios and seeds
 
     def resolved(self) -> BenchArgs:
         """Defaults filled in and every field checked (ValueError naming it)."""
         a = BenchArgs(**asdict(self))
+        if a.suite is not None:  # one episode per scenario of the suite, seeded by the scenario
+            from apps.suite_bench import suite_scenarios
+
+            if a.suite not in SUITES:
+                raise ValueError(f"suite: expected one of {SUITES}, got {a.suite!r}")
+            for name in ("scenarios", "seeds"):
+                if getattr(a, name) is not None:
+                    raise ValueError(f"{name}: not with suite (a suite fixes its scenarios and their seeds)")
+            a.scenarios, a.seeds = [s.name for s in suite_scenarios(a.suite, a.quick)], 1
         defaults = QUICK if a.quick else DEFAULTS
         if a.settle is None and a.duration is not None:  # the default, or half of a shorter episode
             a.settle = default_settle(a.duration, defaults["settle"])
@@ -87,7 +98,7 @@ class BenchArgs:
             raise ValueError(f"duration: expected a positive number of seconds, got {a.duration!r}")
         if not a.settle < a.duration:
             raise ValueError(f"settle: expected less than duration = {a.duration:g} s, got {a.settle:g}")
-        for sc in a.scenarios:
+        for sc in a.scenarios if a.suite is None else ():
             if sc not in SCENARIOS:
                 raise ValueError(f"scenarios: {sc!r} is not one of {sorted(SCENARIOS)}")
         return a
@@ -155,6 +166,9 @@ def check_policies(args: BenchArgs) -> None:
         folder = model_folder(name)
         if folder is None:
             raise ValueError(f"policies: {name!r} is neither one of {BUILTIN} nor a model folder (with model.zip)")
+        if args.suite is not None:  # a model that fits none of the suite's scenarios is skipped on all of them
+            LearnedPolicy.load(folder, parallel_env().possible_agents)
+            continue
         envs = envs or {sc: parallel_env(scenario=sc) for sc in args.scenarios}
         policy = LearnedPolicy.load(folder, envs[args.scenarios[0]].possible_agents)
         sizes = {sc: env.observation_space(env.possible_agents[0]).shape[0] for sc, env in envs.items()}
@@ -168,14 +182,22 @@ def check_policies(args: BenchArgs) -> None:
             )
 
 
-def run_task(policy_name: str, scenario: str, seed: int, duration: float, settle: float) -> dict[str, Any]:
-    """One episode; returns its row (``skipped`` when a learned model does not fit the scenario)."""
-    from formation_env import make_config, parallel_env
+def run_task(
+    policy_name: str, scenario: str | dict[str, Any], seed: int, duration: float, settle: float
+) -> dict[str, Any]:
+    """One episode of a named preset or of a suite's scenario (its dict); returns its row (``skipped`` when a
+    learned model does not fit the scenario)."""
+    from formation_env import Scenario, make_config, parallel_env
     from formation_env.rollout import run_episode
 
-    dt = make_config(scenario).dt
-    env = parallel_env(scenario=scenario, max_steps=max(int(round(duration / dt)), 1))
-    row: dict[str, Any] = {"policy": policy_name, "scenario": scenario, "seed": seed}
+    if isinstance(scenario, dict):
+        sc = Scenario.from_dict(scenario)
+        env = sc.make_env(max_steps=max(int(round(duration / sc.config().dt)), 1))
+        row: dict[str, Any] = {"policy": policy_name, "scenario": sc.name, "family": sc.family, "seed": seed}
+    else:
+        dt = make_config(scenario).dt
+        env = parallel_env(scenario=scenario, max_steps=max(int(round(duration / dt)), 1))
+        row = {"policy": policy_name, "scenario": scenario, "seed": seed}
     policy = make_policy(policy_name, env)
     if policy is None:
         return {**row, "skipped": True}
@@ -205,7 +227,12 @@ def _init_worker() -> None:
         pass
 
 
-def tasks_of(args: BenchArgs) -> list[tuple[str, str, int, float, float]]:
+def tasks_of(args: BenchArgs) -> list[tuple[str, str | dict[str, Any], int, float, float]]:
+    if args.suite is not None:
+        from apps.suite_bench import suite_scenarios
+
+        scenarios = suite_scenarios(args.suite, args.quick)
+        return [(p, s.to_dict(), s.seed, args.duration, args.settle) for s in scenarios for p in args.policies]
     return [
         (p, sc, seed, args.duration, args.settle)
         for sc in args.scenarios
@@ -384,11 +411,18 @@ def bench(args: BenchArgs, progress: bool = True) -> list[dict[str, Any]]:
         )
         status["stopped_by"] = why
     table = markdown(summary, args)
+    families = None
+    if args.suite is not None:  # per family, over scenarios: the table a reader of a suite wants first
+        from apps.suite_bench import family_markdown, family_summary
+
+        families = family_summary(rows, METRICS)
+        table = family_markdown(families, args.suite, args.duration, args.settle) + "\n" + table
     if status["partial"]:
         table = f"**Partial**: {status['stopped_by']} after {len(rows)} of {planned} episodes.\n\n" + table
     out = Path(args.out)
     with output_folder(out) as staging:
-        fields = ["policy", "scenario", "seed", "skipped", "steps", *METRICS]
+        fields = ["policy", "scenario", *(["family"] if families is not None else []), "seed", "skipped", "steps"]
+        fields += METRICS
         write_text(_csv(rows, fields), staging / "episodes.csv")
         write_text(
             _csv(summary, ["scenario", "policy", "episodes", *(k for m in METRICS for k in (m, m + "_ci95"))]),
@@ -396,8 +430,14 @@ def bench(args: BenchArgs, progress: bool = True) -> list[dict[str, Any]]:
         )
         write_text(table, staging / "summary.md")
         record = {**status, "args": {**asdict(args), "out": str(args.out)}, "summary": summary}
+        if families is not None:
+            record["families"] = families
         write_text(json.dumps(record, indent=2), staging / "summary.json")
         names = ["episodes.csv", "summary.csv", "summary.md", "summary.json"]
+        if families is not None:
+            keys = ["family", "policy", "scenarios", "skipped", *(k for m in METRICS for k in (m, m + "_ci95"))]
+            write_text(_csv(families, keys), staging / "families.csv")
+            names.append("families.csv")
         if summary:
             plot(summary, staging / "summary.png")
             names.append("summary.png")

@@ -60,6 +60,8 @@ class Scenario:
         speed: u_o [m/s].
         max_degree: neighbour slots of the observation.
         max_steps: episode length in steps.
+        start_s: [m] arc length where the formation's leader starts (a figure eight's: the tip of a lobe,
+            away from the crossing, where a robot's projection onto the path is ambiguous).
     """
 
     family: str
@@ -72,6 +74,7 @@ class Scenario:
     speed: float
     max_degree: int = DEGREE
     max_steps: int = MAX_STEPS
+    start_s: float = 0.0
 
     @property
     def name(self) -> str:
@@ -120,6 +123,7 @@ class Scenario:
             speed=self.speed,
             max_degree=self.max_degree,
             max_steps=self.max_steps,
+            start_s=self.start_s,
             scenario=self.name,
         )
         return FormationConfig(**{**kwargs, **overrides})
@@ -178,7 +182,8 @@ def generate(family: str | None = None, seed: int = 0, n_robots: int | None = No
         raise RuntimeError(f"generate: no formation fits family {family!r} (seed {seed})")
     sc, offsets = formation
     edges = tuple((i, j, _round(sc[j] - sc[i])) for i, j in pairs)  # consistent around every cycle
-    return Scenario(family, int(seed), spec, n, graph, offsets, edges, speed)
+    start_s = _round(path.length / 4) if family == "figure8" else 0.0  # t = pi/2 of the lemniscate: a lobe's tip
+    return Scenario(family, int(seed), spec, n, graph, offsets, edges, speed, start_s=start_s)
 
 
 # ---------------------------------------------------------------------- the draws

@@ -7,6 +7,7 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from apps.compare import BenchArgs, bench, shipped_models  # noqa: E402
+from formation_env.families import FAMILIES  # noqa: E402
 
 
 def args(tmp_path, **kw):
@@ -53,3 +54,19 @@ def test_shipped_models_run_in_the_bench(tmp_path):
 def test_unknown_policy_is_refused_before_any_work(tmp_path):
     with pytest.raises(ValueError, match="policies: 'alphago'"):
         bench(args(tmp_path, policies=["alphago"]), progress=False)
+
+
+def test_quick_suite_bench_runs_every_family_and_writes_a_family_summary(tmp_path):
+    from apps.cli import main
+
+    out = tmp_path / "suite"
+    assert main(["bench", "--suite", "test", "--quick", "--policies", "feedback", "nmpc", "--out", str(out)]) == 0
+    import csv
+
+    rows = list(csv.DictReader((out / "episodes.csv").open()))
+    assert len(rows) == 2 * 6 and {r["family"] for r in rows} == set(FAMILIES)
+    families = list(csv.DictReader((out / "families.csv").open()))
+    assert {(f["family"], f["policy"]) for f in families} >= {("all", "feedback"), ("all", "nmpc")}
+    assert "Suite 'test'" in (out / "summary.md").read_text()
+    kept = {f["policy"]: float(f["success"]) for f in families if f["family"] == "all"}
+    assert kept["feedback"] >= 0.8 and kept["nmpc"] >= 0.8
