@@ -268,3 +268,13 @@ def test_returned_arrays_are_not_overwritten_by_later_steps():
         env.step({a: np.full(4, 0.5) for a in env.agents})
     assert all(np.array_equal(obs[a], keep_obs[a]) for a in obs)
     assert np.array_equal(infos["robot_0"]["pose"], keep_pose)
+
+
+def test_metrics_at_a_reset_on_the_crossing_of_a_figure_eight():
+    """The formation starts at s = 0, where the figure eight crosses itself: every robot is projected
+    onto its own branch (a global search could pick the other one, half a lap away)."""
+    for seed in range(5):
+        env = parallel_env(path="figure8")
+        _, infos = env.reset(seed=seed)
+        assert max(i["formation_error"] for i in infos.values()) < 1.0, seed
+        assert max(i["cross_track_error"] for i in infos.values()) < 1.0, seed

@@ -13,6 +13,7 @@ from formation_env.core._jit import inline, jit
 from formation_env.core.kinematics import advance_pose, wrap_angle
 from formation_env.core.path_tables import PathTables, closest, wrap_s
 
+RESET_WINDOW = 3.0  # [m] arc length scanned around the virtual vehicle at a reset (its robot starts near it)
 PROJECTION_WINDOW = 1.0  # [m] arc length scanned around the last projection (a step moves < 0.3 m)
 
 
@@ -72,8 +73,14 @@ def advance_copy(state: State, act: Actuation, path: PathTables, actions: np.nda
 
 @jit
 def project(state: State, path: PathTables, b: int, first: bool) -> None:
-    """Each robot of copy ``b`` projected onto the path, tracked from the last step (global when ``first``)."""
+    """Each robot of copy ``b`` projected onto the path, tracked from the last step.
+
+    At a reset (``first``) the search starts from the robot's own virtual vehicle, within
+    ``RESET_WINDOW``: a robot starts near its reference, and where a path crosses itself a global
+    search could pick the other branch, half a lap away.
+    """
     for i in range(state.pose.shape[1]):
+        start = state.s[b, i] if first else state.s_proj[b, i]
         state.s_proj[b, i] = closest(
-            path, state.pose[b, i, 0], state.pose[b, i, 1], state.s_proj[b, i], -1.0 if first else PROJECTION_WINDOW
+            path, state.pose[b, i, 0], state.pose[b, i, 1], start, RESET_WINDOW if first else PROJECTION_WINDOW
         )
