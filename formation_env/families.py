@@ -34,7 +34,7 @@ GRAPHS = ("chain", "ring", "tree", "dense")  # dense: a ring with chords
 TEAM_SIZES = (3, 8)  # inclusive
 SPEEDS = (0.2, 0.6)  # [m/s] u_o
 DEGREE = 4  # neighbour slots of every family scenario's observation (the densest graph's degree)
-OFFSET_MARGIN = 0.5  # 1 - q kappa_p(s) >= this everywhere: reference speeds within [0.5, 1.5] u_o
+OFFSET_MARGIN = 0.5  # 1 - q kappa_p(s) >= this everywhere: no reference speed below 0.5 u_o
 MAX_OFFSET = 0.8  # [m] |q_i|
 GAP = (0.25, 0.55)  # [m] along-path gap between robots next to each other in the column
 MIN_DISTANCE = 0.3  # [m] robots' formation points (s^c_i, q_i) at least this far apart
