@@ -18,9 +18,6 @@ import io
 import json
 import math
 import os
-import signal
-from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from apps.options import default_settle
+from apps.pool import run_pool, run_ray
 from apps.records import check_output_folder, output_folder, write_text
 from formation_env.rollout import SETTLE_TIME
 from formation_env.scenarios import SCENARIOS
@@ -216,17 +214,6 @@ def run_task(
     }
 
 
-def _init_worker() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent stops the workers
-    os.environ["OMP_NUM_THREADS"] = "1"
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:
-        pass
-
-
 def tasks_of(args: BenchArgs) -> list[tuple[str, str | dict[str, Any], int, float, float]]:
     if args.suite is not None:
         from apps.suite_bench import suite_scenarios
@@ -262,71 +249,18 @@ def run_all(args: BenchArgs, progress: bool = True) -> tuple[list[dict[str, Any]
     stopped = None
     try:
         if args.ray_address:
-            _run_ray(tasks, args.ray_address, done)
+            run_ray(tasks, args.ray_address, done, task=run_task)
         elif args.workers == 1:
             for t in tasks:
                 done(run_task(*t))
         else:
-            run_pool(tasks, args.workers or os.cpu_count() or 1, done)
+            run_pool(tasks, args.workers or os.cpu_count() or 1, done, task=run_task)
     except BaseException as exc:  # Ctrl-C or an episode's error: keep what finished
         stopped = exc
     finally:
         if bar is not None:
             bar.close()
     return sorted(rows, key=lambda r: (r["scenario"], r["policy"], r["seed"])), stopped
-
-
-def run_pool(
-    tasks: list[tuple], workers: int, done: Callable[[dict[str, Any]], None], task: Callable[..., Any] | None = None
-) -> None:
-    """``task(*t)`` (default :func:`run_task`) for every ``t`` in worker processes, ``done(row)`` as each ends.
-
-    On any exception (Ctrl-C included) the episodes finished meanwhile are passed on, the pending
-    ones cancelled and the workers terminated at once, then the exception is raised again.
-    """
-    import multiprocessing as mp
-
-    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker)
-    futures = [pool.submit(task or run_task, *t) for t in tasks]
-    seen = set()
-    try:
-        for fut in as_completed(futures):
-            seen.add(fut)
-            done(fut.result())
-    except BaseException:
-        for fut in futures:  # episodes that finished meanwhile
-            if fut not in seen and fut.done() and not fut.cancelled() and fut.exception() is None:
-                done(fut.result())
-        processes = list((pool._processes or {}).values())  # no public handle: stop them rather than wait
-        pool.shutdown(wait=False, cancel_futures=True)
-        for proc in processes:
-            proc.terminate()
-        for proc in processes:
-            proc.join(timeout=2.0)
-        raise
-    pool.shutdown()
-
-
-def _run_ray(tasks: list[tuple], address: str, done: Callable[[dict[str, Any]], None]) -> None:
-    import ray
-
-    ray.init(
-        address=None if address == "local" else address,
-        ignore_reinit_error=True,
-        include_dashboard=False,
-        log_to_driver=False,
-    )
-    remote = ray.remote(num_cpus=1)(run_task)
-    pending = [remote.remote(*t) for t in tasks]
-    try:
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            done(ray.get(ready[0]))
-    except BaseException:
-        for ref in pending:
-            ray.cancel(ref, force=True)
-        raise
 
 
 def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -29,8 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from apps.compare import run_pool
 from apps.options import default_settle
+from apps.pool import run_pool
 from apps.records import write_json, write_text
 from formation_env.rollout import SETTLE_TIME
 

@@ -15,6 +15,7 @@ import pytest
 
 import apps.compare
 import apps.experiment
+import apps.pool
 import apps.train
 from apps.cli import main
 from apps.records import check_output_folder, output_folder
@@ -308,7 +309,7 @@ def test_interrupt_in_the_process_pool_stops_the_workers_at_once(tmp_path, monke
         return step(env, actions)
 
     monkeypatch.setattr(FormationParallelEnv, "step", slow_in_workers)
-    real, interrupted = apps.compare.as_completed, {}
+    real, interrupted = apps.pool.as_completed, {}
 
     def ctrl_c_after_a_second(futures):
         try:
@@ -317,7 +318,7 @@ def test_interrupt_in_the_process_pool_stops_the_workers_at_once(tmp_path, monke
             interrupted["at"] = time.perf_counter()
             raise KeyboardInterrupt from None
 
-    monkeypatch.setattr(apps.compare, "as_completed", ctrl_c_after_a_second)
+    monkeypatch.setattr(apps.pool, "as_completed", ctrl_c_after_a_second)
     with pytest.raises(KeyboardInterrupt):
         apps.compare.bench(bench_args(tmp_path, seeds=4, workers=2), progress=False)
     assert time.perf_counter() - interrupted["at"] < 9.0  # not waiting for the running 10 s episodes

@@ -1,0 +1,76 @@
+"""Episodes in parallel: a process pool (one thread per worker) or a Ray cluster, stopped at once on Ctrl-C.
+
+Shared by the policy comparison (:mod:`apps.compare`) and the fault sweep (:mod:`apps.faults`).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from typing import Any
+
+
+def init_worker() -> None:
+    """A worker process: one thread, and Ctrl-C left to the parent."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent stops the workers
+    os.environ["OMP_NUM_THREADS"] = "1"
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+
+
+def run_pool(tasks: list[tuple], workers: int, done: Callable[[Any], None], task: Callable[..., Any]) -> None:
+    """``task(*t)`` for every ``t`` in ``workers`` processes (one thread each), ``done(result)`` as each ends.
+
+    On any exception (Ctrl-C included) the episodes finished meanwhile are passed on, the pending
+    ones cancelled and the workers terminated at once, then the exception is raised again.
+    """
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init_worker)
+    futures = [pool.submit(task, *t) for t in tasks]
+    seen = set()
+    try:
+        for fut in as_completed(futures):
+            seen.add(fut)
+            done(fut.result())
+    except BaseException:
+        for fut in futures:  # episodes that finished meanwhile
+            if fut not in seen and fut.done() and not fut.cancelled() and fut.exception() is None:
+                done(fut.result())
+        processes = list((pool._processes or {}).values())  # no public handle: stop them rather than wait
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in processes:
+            proc.terminate()
+        for proc in processes:
+            proc.join(timeout=2.0)
+        raise
+    pool.shutdown()
+
+
+def run_ray(tasks: list[tuple], address: str, done: Callable[[Any], None], task: Callable[..., Any]) -> None:
+    """:func:`run_pool` on a Ray cluster (``"local"`` starts one here); pending tasks are cancelled on any exception."""
+    import ray
+
+    ray.init(
+        address=None if address == "local" else address,
+        ignore_reinit_error=True,
+        include_dashboard=False,
+        log_to_driver=False,
+    )
+    remote = ray.remote(num_cpus=1)(task)
+    pending = [remote.remote(*t) for t in tasks]
+    try:
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            done(ray.get(ready[0]))
+    except BaseException:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise
