@@ -16,9 +16,10 @@ from typing import Any
 import numpy as np
 
 from controllers.base import env_config
+from controllers.nmpc.actions import PlanActions
 from controllers.nmpc.checks import check_policy_options
 from controllers.nmpc.faults import UpdateSchedule
-from controllers.nmpc.model import NU, NX, PHI_E, THETA_E, X_E, Y_E, S, terminal_control
+from controllers.nmpc.model import NU, NX, PHI_E, THETA_E, S, terminal_control
 from controllers.nmpc.network import Message, Network, align
 from controllers.nmpc.options import SqpOptions, Weights
 from controllers.nmpc.problem import LocalProblem, Solution
@@ -27,7 +28,7 @@ from controllers.nmpc.statistics import PolicyStatistics
 from controllers.nmpc.workers import SolverPool
 from formation_env.core import checks as formation_checks
 from formation_env.core.faults import REST_ACTION
-from formation_env.core.kinematics import WheelGeometry, offset_point, twist_between, wrap_angle
+from formation_env.core.kinematics import WheelGeometry, wrap_angle
 from formation_env.core.layout import ERROR_STATE, PROGRESS
 
 
@@ -62,7 +63,7 @@ class RobotState:
     last_z: np.ndarray | None = None  # the previous measurement (for the jitter model)
 
 
-class DistributedNMPC(PolicyStatistics):
+class DistributedNMPC(PolicyStatistics, PlanActions):
     """Distributed NMPC (Kanjanawanishkul and Zell, Sec. III, Algorithm 1).
 
     Args:
@@ -413,48 +414,3 @@ class DistributedNMPC(PolicyStatistics):
 
     def _unwrap(self, s: np.ndarray, s_ref: float) -> np.ndarray:
         return s_ref + self.path.wrap_difference(np.asarray(s) - s_ref) if self.path.closed else np.asarray(s)
-
-    # ------------------------------------------------------------------ plan -> env action
-    def _pose(self, z: np.ndarray, q: float) -> np.ndarray:
-        """World pose of a robot in error state ``z`` (its own localisation on the known path)."""
-        x_p, y_p, th_p, _ = self.path.evaluate(z[S])
-        x_r, y_r = offset_point(x_p, y_p, th_p, q)  # eq. (1)
-        c, s = np.cos(th_p), np.sin(th_p)
-        return np.array([x_r + c * z[X_E] - s * z[Y_E], y_r + s * z[X_E] + c * z[Y_E], th_p + z[THETA_E]])
-
-    def _action(self, r: RobotState, plan: Solution) -> np.ndarray:
-        """Constant wheel speeds that carry the robot from node 0 to node 1 of the plan.
-
-        The env holds wheel speeds over the period, i.e. a constant body twist, which moves the
-        robot along a circular arc: inverting that arc (the SE(2) logarithm, the exact inverse
-        of :func:`formation_env.core.kinematics.advance_pose`) lands the robot on the plan.
-        """
-        p0, p1 = self._pose(plan.z[:, 0], r.q), self._pose(plan.z[:, 1], r.q)
-        twist = np.array(twist_between(*p0, *p1, self.dt))
-        wheels = self.geometry.wheels_from_twist(twist)
-        if not np.all(np.isfinite(wheels)):
-            raise FloatingPointError("non-finite wheel speeds")
-        if np.max(np.abs(wheels)) > self.config.wheel_speed_limit:
-            r.saturations += 1
-            wheels = self.geometry.saturate(wheels)
-        s_dot = (plan.z[S, 1] - plan.z[S, 0]) / self.dt
-        a_s = 2.0 * s_dot / self.config.virtual_speed_limit - 1.0
-        return np.clip(np.concatenate([wheels / self.config.wheel_speed_limit, [a_s]]), -1.0, 1.0).astype(np.float32)
-
-    def _safe_action(self, r: RobotState, plan: Solution, z0: np.ndarray) -> np.ndarray:
-        """:meth:`_action`, or if that is not finite the terminal controller's, or rest (counted)."""
-        try:
-            a = self._action(r, plan)
-            if np.all(np.isfinite(a)):
-                return a
-        except Exception:
-            pass
-        r.nonfinite_actions += 1
-        try:
-            z, u = self._terminal_rollout(z0, r.q, steps=1)
-            a = self._action(r, Solution(z, u, False, 0, 0.0, "terminal"))
-            if np.all(np.isfinite(a)):
-                return a
-        except Exception:
-            pass
-        return REST_ACTION.astype(np.float32)
