@@ -1,4 +1,4 @@
-"""Bad input is refused up front with a ValueError that names the field (issue 11), and nothing is half-applied."""
+"""Bad input is refused up front with a ValueError that names the field, and nothing is half-applied."""
 
 import copy
 import math
@@ -19,7 +19,7 @@ from formation_env.scenarios import default_formation
 ELLIPSE_LENGTH = PATHS["ellipse"]().length
 FAST = settings(max_examples=150, deadline=2000)  # construction takes milliseconds: 2 s means a hang
 
-# ---------------------------------------------------------------------- the cases the issue found
+# ---------------------------------------------------------------------- inputs a user found broken
 
 
 @pytest.mark.parametrize(
