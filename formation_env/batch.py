@@ -61,9 +61,6 @@ class FormationBatch:
             if faults is not None and faults.active
             else None
         )
-        path = self.sim.path
-        # open paths: truncate once a virtual vehicle is within one step at s_dot_max of the end
-        self._end = np.inf if path.closed else path.length - config.virtual_speed_limit * config.dt
 
     def reset(
         self,
@@ -117,8 +114,8 @@ class FormationBatch:
         self.steps += 1
         np.copyto(self.terminated, out.terminated)
         np.greater_equal(self.steps, self.config.max_steps, out=self.truncated)
-        if self._end != np.inf:
-            self.truncated |= self.sim.s.max(axis=1) >= self._end
+        if self.sim.path_end != np.inf:
+            self.truncated |= self.sim.s.max(axis=1) >= self.sim.path_end
         np.multiply(self.terminated, float(self.config.termination_penalty), out=self.penalty)
         np.subtract(out.reward, self.penalty[:, None], out=self.reward)
         if self._faults is None:

@@ -272,8 +272,7 @@ class FormationParallelEnv(ParallelEnv):
 
     def _at_path_end(self) -> bool:
         """Open paths: a virtual vehicle is within one step at ``s_dot_max`` of the end (next, it would clamp)."""
-        path, cfg = self.sim.path, self.config
-        return not path.closed and float(self.sim.s[0].max()) >= path.length - cfg.virtual_speed_limit * cfg.dt
+        return self.sim.path_end != np.inf and float(self.sim.s[0].max()) >= self.sim.path_end
 
     def _stack_actions(self, actions: dict[str, Any]) -> np.ndarray:
         """Validate the action dict (fast path first) and stack it to ``(N, 4)``."""

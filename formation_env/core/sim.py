@@ -96,6 +96,9 @@ class FormationSim:
         self.q = np.asarray(config.offsets)  # (N,)
         self.layout = ObservationLayout.of(config.preview, config.observation_degree)
         self.obs_dim = self.layout.dim
+        # open paths: an episode ends once a virtual vehicle is within one step at s_dot_max of the end
+        # (one more step would clamp it there); closed paths never end this way
+        self.path_end = np.inf if self.path.closed else self.path.length - config.virtual_speed_limit * config.dt
         self._formation_positions = self.graph.formation_positions()  # s^c, leader at 0
         nbr_idx, nbr_mask, nbr_p = self.graph.neighbour_table(config.observation_degree)  # (N, D)
         self.task = Task(
@@ -209,12 +212,13 @@ class FormationSim:
         """
         actions = np.ascontiguousarray(actions, dtype=np.float64)
         out = self.new_output() if out is None else out
-        fractions = np.broadcast_to(np.asarray(fraction, dtype=np.float64), (self.batch,))
-        if first is None or not fractions.any():
-            _step_kernel(actions, *self._kernel_args(out))
-        else:
-            first = np.ascontiguousarray(first, dtype=np.float64)
-            _split_step_kernel(first, actions, np.ascontiguousarray(fractions), *self._kernel_args(out))
+        if first is not None:  # the fractions are only built here: the plain step is the hot path
+            fractions = np.broadcast_to(np.asarray(fraction, dtype=np.float64), (self.batch,))
+            if fractions.any():
+                first = np.ascontiguousarray(first, dtype=np.float64)
+                _split_step_kernel(first, actions, np.ascontiguousarray(fractions), *self._kernel_args(out))
+                return out
+        _step_kernel(actions, *self._kernel_args(out))
         return out
 
     def _kernel_args(self, out: Outputs) -> tuple:
