@@ -55,6 +55,7 @@ def _train_args(args: argparse.Namespace) -> object:
     return TrainArgs(
         algo=args.algo,
         scenario=args.scenario,
+        suite=args.suite,
         seed=args.seed,
         out=Path(args.out),
         config=Path(args.config) if args.config else None,
@@ -167,10 +168,12 @@ def _check(args: argparse.Namespace) -> None:
             load_config(train_args)
         except ValueError as exc:
             msg = str(exc)
+            if msg.startswith("suite: "):
+                raise ValueError(f"--suite: {msg.removeprefix('suite: ')}") from None
             raise ValueError(msg if msg.startswith("--set") else f"--config: {msg.removeprefix('config: ')}") from None
         check_output_folder(Path(args.out) / train_args.run_name())
         if args.export:
-            check_output_folder(Path(args.export) / f"{args.algo}-{args.scenario}")
+            check_output_folder(Path(args.export) / f"{args.algo}-{train_args.target}")
 
 
 SETTLE_HELP = f"[s] errors are summarised after this time (default: {SETTLE_TIME:g}, or half a shorter episode)"
@@ -210,9 +213,18 @@ def build_parser() -> argparse.ArgumentParser:
     tr = sub.add_parser("train", help="train an RL or imitation baseline (needs the rl extra)")
     tr.add_argument("--algo", required=True, choices=ALGOS)
     tr.add_argument("--scenario", default="paper-triangle", choices=sorted(SCENARIOS))
+    tr.add_argument(
+        "--suite",
+        default=None,
+        help="train across the scenario families on this split instead of one scenario: 'train' (ppo, bc, dagger; "
+        "team sizes 3-8, models exported as <algo>-suite)",
+    )
     tr.add_argument("--seed", type=opt.nonneg_int, default=0)
     tr.add_argument(
-        "--config", type=opt.yaml_file, default=None, help="YAML config (default: apps/configs/<algo>.yaml)"
+        "--config",
+        type=opt.yaml_file,
+        default=None,
+        help="YAML config (default: apps/configs/<algo>.yaml, or <algo>-suite.yaml with --suite)",
     )
     tr.add_argument(
         "--set",
@@ -228,7 +240,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--export",
         type=opt.parent_folder,
         default=None,
-        help="copy the trained model to <EXPORT>/<algo>-<scenario>/ (e.g. models)",
+        help="copy the trained model to <EXPORT>/<algo>-<scenario>/, or <algo>-suite/ (e.g. models)",
     )
     tr.set_defaults(func=_train, parser=tr)
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import inspect
 import json
 import math
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,6 +38,7 @@ _IMITATION = {
     "learning_rate": float,
     "n_eval_episodes": int,
 }
+_SUITE = {"pool_size": int, "validation_per_size": int}  # per team size: training and validation scenarios
 REQUIRED = {
     "ppo": _RL,
     "sac": _RL,
@@ -46,19 +48,29 @@ REQUIRED = {
 }
 
 
+TRAIN_SUITES = ("train",)  # the families' training split (formation_env.splits); the test suite is never trained on
+SUITE_ALGOS = ("ppo", "bc", "dagger")  # shared policies (a central policy fits one team size)
+
+
 @dataclass
 class TrainArgs:
     algo: str  # one of ALGOS
     scenario: str = "paper-triangle"
+    suite: str | None = None  # "train": across the scenario families instead of one scenario
     seed: int = 0
     out: Path = Path("runs/train")
     config: Path | None = None  # default: apps/configs/<algo>.yaml
     overrides: dict[str, Any] = field(default_factory=dict)  # dotted keys, e.g. {"hyperparams.n_steps": 64}
     progress: bool = True
-    export: Path | None = None  # also copy config, model and normalisation to <export>/<algo>-<scenario>/
+    export: Path | None = None  # also copy config, model and normalisation to <export>/<algo>-<target>/
+
+    @property
+    def target(self) -> str:
+        """What the model is for: the scenario's name, or ``suite`` when trained across the families."""
+        return "suite" if self.suite else self.scenario
 
     def run_name(self) -> str:
-        return f"{self.algo}-{self.scenario}-s{self.seed}"
+        return f"{self.algo}-{self.target}-s{self.seed}"
 
 
 def load_config(args: TrainArgs) -> dict[str, Any]:
@@ -69,7 +81,16 @@ def load_config(args: TrainArgs) -> dict[str, Any]:
     """
     if args.algo not in ALGOS:
         raise ValueError(f"algo: expected one of {ALGOS}, got {args.algo!r}")
-    path = Path(args.config or CONFIGS / f"{args.algo}.yaml")
+    if args.suite is not None:
+        if args.suite not in TRAIN_SUITES:
+            raise ValueError(
+                f"suite: expected one of {TRAIN_SUITES} (training never sees the test suite), got {args.suite!r}"
+            )
+        if args.algo not in SUITE_ALGOS:
+            raise ValueError(
+                f"suite: training across the families needs a shared policy ({SUITE_ALGOS}), not {args.algo}"
+            )
+    path = Path(args.config or CONFIGS / (f"{args.algo}-suite.yaml" if args.suite else f"{args.algo}.yaml"))
     if not path.is_file():
         raise ValueError(f"config: no such file {path}")
     import yaml  # the rl extra's: the package's core commands run without it
@@ -82,7 +103,8 @@ def load_config(args: TrainArgs) -> dict[str, Any]:
         raise ValueError(f"config: {path} is not valid YAML ({yaml_error(exc)})") from None
     if not isinstance(cfg, dict):
         raise ValueError(f"config: {path}: expected a YAML mapping, got {type(cfg).__name__}")
-    for key, kind in REQUIRED[args.algo].items():
+    required = {**REQUIRED[args.algo], **(_SUITE if args.suite else {})}
+    for key, kind in required.items():
         if key not in cfg:
             raise ValueError(f"config: {path} has no {key!r} (needed by {args.algo})")
         cfg[key] = _typed(f"config: {path}: {key}", cfg[key], kind)
@@ -102,7 +124,7 @@ def load_config(args: TrainArgs) -> dict[str, Any]:
         elif parents == ["hyperparams"]:
             _check_hyperparam(key, leaf, cfg)
         target[leaf] = value
-    for key, kind in REQUIRED[args.algo].items():
+    for key, kind in required.items():
         if kind is int and cfg[key] < 1:
             where = f"--set {key}" if key in args.overrides else f"config: {path}: {key}"
             raise ValueError(f"{where}: expected a positive integer, got {cfg[key]!r}")
@@ -154,20 +176,67 @@ def _check_hyperparam(key: str, leaf: str, cfg: dict[str, Any]) -> None:
         raise ValueError(f"--set {key}: not a keyword argument of stable_baselines3.{algo.__name__}")
 
 
-def make_vec(cfg: dict[str, Any], scenario: str, n_envs: int, seed: int) -> Any:
+def make_vec(cfg: dict[str, Any], args: TrainArgs, n_envs: int, seed: int, first_seed: int = 0) -> Any:
+    """The training VecEnv: ``n_envs`` copies of the scenario, or per team size across the families.
+
+    Across the families each copy draws its scenario from ``train_pool(n, cfg["pool_size"],
+    first_seed)`` at every reset (``baselines.family``).
+    """
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecMonitor
 
+    from baselines.family import family_vec_env
     from baselines.vec_env import SharedPolicyVecEnv
     from formation_env import FormationGymEnv, parallel_env
 
     if cfg["env"] == "central":
-        return make_vec_env(lambda: FormationGymEnv(scenario=scenario), n_envs=n_envs, seed=seed)
+        return make_vec_env(lambda: FormationGymEnv(scenario=args.scenario), n_envs=n_envs, seed=seed)
     if cfg["env"] != "shared":
         raise ValueError(f"env: expected 'shared' or 'central' in the config, got {cfg['env']!r}")
-    venv = SharedPolicyVecEnv(lambda: parallel_env(scenario=scenario), n_envs=n_envs)
+    if args.suite:
+        venv = family_vec_env(n_envs, cfg["pool_size"], first_seed)
+    else:
+        venv = SharedPolicyVecEnv(lambda: parallel_env(scenario=args.scenario), n_envs=n_envs)
     venv.seed(seed)
     return VecMonitor(venv)
+
+
+VALIDATION_PER_SIZE = 2  # default validation scenarios per team size in a family model's final evaluation
+
+
+def evaluate(args: TrainArgs, run: Path, per_size: int = VALIDATION_PER_SIZE) -> dict[str, Any]:
+    """The trained model on one episode of its scenario, or on ``per_size`` validation scenarios of every team size.
+
+    Validation scenarios come from the training split (seeds from ``VALIDATION_SEED`` on, which
+    no training pool reaches), never from the test suite.
+    """
+    import numpy as np
+
+    from baselines.family import VALIDATION_SEED, family_scenarios
+    from baselines.policies import LearnedPolicy
+    from formation_env import parallel_env
+    from formation_env.rollout import run_episode, succeeded
+
+    if not args.suite:
+        env = parallel_env(scenario=args.scenario)
+        return run_episode(env, LearnedPolicy.load(run, env.possible_agents), seed=args.seed + 20_000).summary()
+    rows = []
+    policy = None
+    for k, scenario in enumerate(family_scenarios(per_size, VALIDATION_SEED)):
+        env = scenario.make_env()
+        policy = (
+            LearnedPolicy.load(run, env.possible_agents) if policy is None else policy.for_agents(env.possible_agents)
+        )
+        rows.append(run_episode(env, policy, seed=args.seed + k).summary())
+    rms = [r["formation_error_rms"] for r in rows]
+    ok = [succeeded(r) for r in rows]
+    return {
+        "return": float(np.mean([r["return"] for r in rows])),
+        "formation_error_rms": float(np.median(rms)),
+        "terminated": int(sum(r["terminated"] for r in rows)),
+        "success_rate": float(np.mean(ok)),
+        "episodes": len(rows),
+    }
 
 
 def train(args: TrainArgs) -> Path:
@@ -177,22 +246,26 @@ def train(args: TrainArgs) -> Path:
     cfg = load_config(args)
     final = Path(args.out) / args.run_name()
     if args.export is not None:
-        check_output_folder(Path(args.export) / f"{args.algo}-{args.scenario}")
+        check_output_folder(Path(args.export) / f"{args.algo}-{args.target}")
     with output_folder(final) as run:
         result = _train(args, cfg, run)
     if args.export is not None:
         import shutil
 
-        dest = Path(args.export) / f"{args.algo}-{args.scenario}"
+        dest = Path(args.export) / f"{args.algo}-{args.target}"
         with output_folder(dest) as staging:
             for name in ("config.yaml", "model.zip", "normalization.npz", "summary.json"):
                 if (final / name).is_file():
                     shutil.copy2(final / name, staging / name)
         print(f"exported {dest}")
     ev = result["evaluation"]
+    where = f"{ev['episodes']} validation scenarios" if args.suite else args.scenario
+    median = "median " if args.suite else ""
     print(
-        f"{args.algo} on {args.scenario} (seed {args.seed}): evaluation return {ev['return']:.4f}, "
-        f"formation error RMS after 10 s {ev['formation_error_rms']:.4f} m, terminated {ev['terminated']}"
+        f"{args.algo} on {where} (seed {args.seed}, {result['wall_time_s'] / 60:.1f} min, "
+        f"{result['cpu_time_s'] / 60:.1f} CPU min): evaluation return "
+        f"{ev['return']:.4f}, {median}formation error RMS after 10 s {ev['formation_error_rms']:.4f} m, "
+        f"terminated {ev['terminated']}" + (f", success {ev['success_rate']:.0%}" if args.suite else "")
     )
     print(f"wrote {final}")
     return final
@@ -207,27 +280,31 @@ def _train(args: TrainArgs, cfg: dict[str, Any], run: Path) -> dict[str, Any]:
     from stable_baselines3.common.vec_env import VecNormalize
 
     from baselines import imitation
-    from baselines.policies import LearnedPolicy, save_normalization
+    from baselines.family import VALIDATION_SEED, family_scenarios
+    from baselines.policies import save_normalization
     from controllers import DistributedNMPC
     from formation_env import parallel_env
-    from formation_env.rollout import run_episode
 
-    (run / "config.yaml").write_text(
-        yaml.safe_dump({"algo": args.algo, "scenario": args.scenario, "seed": args.seed, **cfg}, sort_keys=False)
-    )
+    started, cpu_started = time.perf_counter(), time.process_time()
+    header = {"algo": args.algo, "scenario": args.scenario, "suite": args.suite, "seed": args.seed}
+    (run / "config.yaml").write_text(yaml.safe_dump({**header, **cfg}, sort_keys=False))
     torch.manual_seed(args.seed)  # training scripts seed globally; SB3's seed= covers the rest
+    torch.set_num_threads(1)  # one core per run (sweeps run several side by side); small MLPs gain little from more
     hyper = dict(cfg.get("hyperparams", {}))
     result: dict[str, Any] = {}
     if args.algo in ("bc", "dagger"):
-        model = PPO("MlpPolicy", make_vec(cfg, args.scenario, 1, args.seed), seed=args.seed, device="cpu", **hyper)
-        env = parallel_env(scenario=args.scenario)
-        expert = DistributedNMPC(env)
+        model = PPO("MlpPolicy", make_vec(cfg, args, 1, args.seed), seed=args.seed, device="cpu", **hyper)
+        if args.suite:  # episodes go round the team sizes and the pools' scenarios
+            tasks = imitation.ScenarioTasks(family_scenarios(cfg["pool_size"]), DistributedNMPC)
+        else:
+            env = parallel_env(scenario=args.scenario)
+            tasks = [(env, DistributedNMPC(env))]
         fit = imitation.behaviour_cloning if args.algo == "bc" else imitation.dagger
-        result["training"] = fit(model, env, expert, cfg, args.seed)
+        result["training"] = fit(model, tasks, cfg, args.seed)
     else:
         n_envs = int(cfg["n_envs"])
-        venv = make_vec(cfg, args.scenario, n_envs, args.seed)
-        eval_env = make_vec(cfg, args.scenario, 1, args.seed + 10_000)
+        venv = make_vec(cfg, args, n_envs, args.seed)
+        eval_env = make_vec(cfg, args, 1, args.seed + 10_000, first_seed=VALIDATION_SEED)
         if cfg.get("normalize"):  # the stage cost is ~1e-3 per step: normalise rewards (and observations)
             venv = VecNormalize(venv, gamma=float(hyper.get("gamma", 0.99)))
             eval_env = VecNormalize(eval_env, training=False, norm_reward=False)  # EvalCallback syncs its stats
@@ -256,9 +333,11 @@ def _train(args: TrainArgs, cfg: dict[str, Any], run: Path) -> dict[str, Any]:
     vec = model.get_env()
     if isinstance(vec, VecNormalize) and vec.norm_obs:  # plain arrays, not a pickle (baselines/policies.py)
         save_normalization(run / "normalization.npz", vec.obs_rms.mean, vec.obs_rms.var, vec.clip_obs, vec.epsilon)
-    env = parallel_env(scenario=args.scenario)
-    policy = LearnedPolicy.load(run, env.possible_agents)
-    result["evaluation"] = run_episode(env, policy, seed=args.seed + 20_000).summary()
+    # training, not the evaluation below; CPU seconds of this process too (one core: torch runs one thread), which
+    # a machine shared with other work does not inflate as it does the wall time
+    result["wall_time_s"] = time.perf_counter() - started
+    result["cpu_time_s"] = time.process_time() - cpu_started
+    result["evaluation"] = evaluate(args, run, int(cfg.get("validation_per_size", VALIDATION_PER_SIZE)))
     (run / "summary.json").write_text(json.dumps(result, indent=2, default=float))
     return result
 

@@ -7,7 +7,7 @@ policy of an SB3 ``PPO`` model, so it saves, loads and can be fine-tuned with PP
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -16,34 +16,64 @@ import torch as th
 from baselines.policies import LearnedPolicy
 from formation_env.parallel import FormationParallelEnv
 
+Task = tuple[FormationParallelEnv, Any]  # an env and the expert (reset/act) that labels it
+
+
+class ScenarioTasks(Sequence[Task]):
+    """Episode ``k``'s env and NMPC expert built from ``scenarios[k % len]`` on demand (the last one kept).
+
+    A family's training scenarios are too many to hold an NMPC each; building one takes ~0.2 s,
+    a labelled episode a few seconds.
+    """
+
+    def __init__(self, scenarios: Sequence[Any], expert: Callable[[FormationParallelEnv], Any]):
+        if not scenarios:
+            raise ValueError("scenarios: expected at least one scenario, got none")
+        self.scenarios = list(scenarios)
+        self.expert = expert
+        self._last: tuple[int, Task] | None = None
+
+    def __len__(self) -> int:
+        return len(self.scenarios)
+
+    def __getitem__(self, k: int) -> Task:  # type: ignore[override]
+        k %= len(self.scenarios)
+        if self._last is None or self._last[0] != k:
+            env = self.scenarios[k].make_env()
+            self._last = (k, (env, self.expert(env)))
+        return self._last[1]
+
 
 def collect(
-    env: FormationParallelEnv,
-    expert: Any,
+    tasks: Sequence[Task],
     episodes: int,
     seed: int,
-    learner: Callable[[dict], dict] | None = None,
+    learner: Any = None,
     beta: float = 1.0,
     rng: np.random.Generator | None = None,
     desc: str = "NMPC labelling",
+    first: int = 0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Observations and the expert's actions for them, one row per robot and step.
 
-    With a ``learner``, each step is driven by the expert with probability ``beta`` and by the
-    learner otherwise (DAgger); the expert labels every visited state either way.
+    Episode ``k`` (seed ``seed + k``) runs on ``tasks[(first + k) % len(tasks)]``. With a
+    ``learner`` (an SB3 model), each step is driven by the expert with probability ``beta`` and by
+    the learner otherwise (DAgger); the expert labels every visited state either way.
     """
     from tqdm import tqdm
 
     rng = rng or np.random.default_rng(seed)
     obs_rows, act_rows = [], []
     for ep in tqdm(range(episodes), desc=desc, unit="episode", leave=False):
+        env, expert = tasks[(first + ep) % len(tasks)]
+        student = None if learner is None else LearnedPolicy(learner, env.possible_agents).act
         obs, _ = env.reset(seed=seed + ep)
         expert.reset(seed=seed + ep)
         while env.agents:
             labels = expert.act(obs)
             obs_rows += [obs[a] for a in env.agents]
             act_rows += [labels[a] for a in env.agents]
-            drive = labels if learner is None or rng.random() < beta else learner(obs)
+            drive = labels if student is None or rng.random() < beta else student(obs)
             obs, *_ = env.step(drive)
     return np.asarray(obs_rows, dtype=np.float32), np.asarray(act_rows, dtype=np.float32)
 
@@ -74,36 +104,31 @@ def fit(
 
 
 def behaviour_cloning(
-    model: Any,
-    env: FormationParallelEnv,
-    expert: Any,
-    cfg: dict[str, Any],
-    seed: int,
-    log: Callable[[str], None] = print,
+    model: Any, tasks: Sequence[Task], cfg: dict[str, Any], seed: int, log: Callable[[str], None] = print
 ) -> dict[str, Any]:
-    """Label ``expert_episodes`` NMPC episodes and fit the model's policy to them."""
-    obs, act = collect(env, expert, cfg["expert_episodes"], seed)
+    """Label ``expert_episodes`` NMPC episodes (spread over ``tasks``) and fit the model's policy to them."""
+    obs, act = collect(tasks, cfg["expert_episodes"], seed)
     losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed)
     log(f"bc: {len(obs)} labelled robot-steps, loss {losses[0]:.4g} -> {losses[-1]:.4g}")
     return {"samples": len(obs), "loss_first": losses[0], "loss_last": losses[-1]}
 
 
 def dagger(
-    model: Any,
-    env: FormationParallelEnv,
-    expert: Any,
-    cfg: dict[str, Any],
-    seed: int,
-    log: Callable[[str], None] = print,
+    model: Any, tasks: Sequence[Task], cfg: dict[str, Any], seed: int, log: Callable[[str], None] = print
 ) -> dict[str, Any]:
-    """DAgger: BC on expert episodes, then rounds in which the learner drives and the NMPC labels."""
+    """DAgger: BC on expert episodes, then rounds in which the learner drives and the NMPC labels.
+
+    The episodes go round ``tasks`` in order across the expert episodes and the rounds, so a
+    family's scenarios are each visited before any is visited twice.
+    """
     rng = np.random.default_rng(seed)
-    obs, act = collect(env, expert, cfg["expert_episodes"], seed)
+    episodes = cfg["expert_episodes"]
+    obs, act = collect(tasks, episodes, seed)
     losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed)
-    learner = LearnedPolicy(model, env.possible_agents).act
     for r in range(1, cfg["rounds"] + 1):
         beta = 0.5**r
-        o, a = collect(env, expert, cfg["episodes_per_round"], seed + 1000 * r, learner, beta, rng)
+        o, a = collect(tasks, cfg["episodes_per_round"], seed + 1000 * r, model, beta, rng, first=episodes)
+        episodes += cfg["episodes_per_round"]
         obs, act = np.concatenate([obs, o]), np.concatenate([act, a])
         losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed + r)
         log(

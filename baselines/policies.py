@@ -177,6 +177,10 @@ class LearnedPolicy:
             )
         return policy
 
+    def for_agents(self, agents: list[str]) -> LearnedPolicy:
+        """The same model acting for another team (a shared policy fits any team size of its layout)."""
+        return type(self)(self.model, agents, central=self.central, normalizer=self.normalizer)
+
     @property
     def observation_size(self) -> int:
         return int(self.model.observation_space.shape[0])

@@ -20,6 +20,7 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
 from formation_env.batch import FormationBatch
+from formation_env.core.config import FormationConfig
 from formation_env.parallel import ACTION_DIM, FormationParallelEnv, _info_dict
 
 
@@ -36,21 +37,38 @@ class SharedPolicyVecEnv(VecEnv):
     answers ``get_attr``, ``set_attr`` and ``env_method`` for every slot; the copies' state lives in
     ``self.batch``.
 
+    With a ``pool`` of configs (one team size and observation layout; a scenario family's training
+    pool), each copy runs one of them and draws another at each reset (``FormationBatch`` with
+    ``assignment="sample"``); the observation space's bounds are then the union of the pool's.
+
     Args:
-        env_fn: makes one parallel env (for example ``lambda: formation_env.parallel_env()``).
+        env_fn: makes one parallel env (for example ``lambda: formation_env.parallel_env()``); with a
+            ``pool`` it may be None (an env of ``pool[0]``).
         n_envs: number of copies.
+        pool: configs the copies draw their scenario from (default: ``env_fn()``'s only).
     """
 
-    def __init__(self, env_fn: Callable[[], FormationParallelEnv], n_envs: int = 1):
+    def __init__(
+        self,
+        env_fn: Callable[[], FormationParallelEnv] | None,
+        n_envs: int = 1,
+        pool: Sequence[FormationConfig] | None = None,
+    ):
         if not (isinstance(n_envs, int) and n_envs >= 1):
             raise ValueError(f"n_envs: expected a positive integer, got {n_envs!r}")
-        self.env = env_fn()
+        if env_fn is None and not pool:
+            raise ValueError("env_fn: expected a callable making a parallel env (or a non-empty pool), got None")
+        self.env = env_fn() if env_fn is not None else FormationParallelEnv(config=pool[0])
         self.n_copies = n_envs
-        self.batch = FormationBatch(self.env.config, n_envs)
+        if pool is None:
+            self.batch = FormationBatch(self.env.config, n_envs)
+        else:
+            self.batch = FormationBatch(list(pool), n_envs, assignment="sample")
         self.agents = list(self.env.possible_agents)
         self.n_agents = len(self.agents)
         first = self.agents[0]
-        super().__init__(n_envs * self.n_agents, self.env.observation_space(first), self.env.action_space(first))
+        space = self.env.observation_space(first) if pool is None else _union_space(pool, first)
+        super().__init__(n_envs * self.n_agents, space, self.env.action_space(first))
         self._actions: np.ndarray | None = None
         self._renderer: Any = None
 
@@ -150,3 +168,11 @@ class SharedPolicyVecEnv(VecEnv):
             self._renderer.draw(SimpleNamespace(pose=sim.pose[e : e + 1], s=sim.s[e : e + 1]), int(step))
             for e, step in enumerate(self.batch.steps)
         ]
+
+
+def _union_space(pool: Sequence[FormationConfig], agent: str) -> gym.spaces.Box:
+    """The smallest box holding every observation space of the pool's envs."""
+    spaces = [FormationParallelEnv(config=cfg).observation_space(agent) for cfg in pool]
+    low = np.min([s.low for s in spaces], axis=0)
+    high = np.max([s.high for s in spaces], axis=0)
+    return gym.spaces.Box(low, high, dtype=spaces[0].dtype)

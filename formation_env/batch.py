@@ -21,18 +21,28 @@ from formation_env.core.config import FormationConfig
 from formation_env.core.config_checks import check_reset_options
 from formation_env.core.faults import FaultModel
 from formation_env.core.layout import METRIC_FIELDS, N_TERM
+from formation_env.core.mixed import MixedSim
 from formation_env.core.sim import FormationSim
 from formation_env.parallel import INFO_KEYS, REWARD_KEYS
 
-__all__ = ["FormationBatch"]
+__all__ = ["ASSIGNMENTS", "FormationBatch"]
+
+
+ASSIGNMENTS = ("cycle", "sample")
 
 
 class FormationBatch:
     """``batch`` copies of the formation task with per-copy episodes.
 
     Args:
-        config: the episode definition (the same for every copy).
+        config: the episode definition of every copy, or a pool of them (a sequence of configs of one
+            team size, observation layout, ``dt`` and faults: a scenario family's training pool; see
+            :class:`formation_env.core.mixed.MixedSim`).
         batch: number of copies ``B``.
+        assignment: with a pool, which scenario a copy runs: ``"cycle"``, copy ``b`` always runs
+            ``config[b % P]``; ``"sample"``, each reset of a copy draws one uniformly, from a generator
+            of the copy's own seeded apart from its episode's (so copy ``b`` seeded ``s`` on scenario
+            ``c`` runs exactly as a single env of ``config[c]`` seeded ``s``).
 
     Attributes (arrays shaped ``(B, ...)``, rewritten by :meth:`reset` and :meth:`step`):
         obs: ``(B, N, obs_dim)`` float32, what the robots observe (after the faults, if any).
@@ -40,12 +50,27 @@ class FormationBatch:
         terminated, truncated: ``(B,)`` bool, the episode ends of the last step.
         penalty: ``(B,)`` float64, ``termination_penalty`` where the last step terminated, else 0.
         steps: ``(B,)`` int64, steps since each copy's reset.
+        scenario: ``(B,)`` int64, the pool index each copy runs (zeros without a pool).
     """
 
-    def __init__(self, config: FormationConfig, batch: int):
-        self.config = config
+    def __init__(self, config: FormationConfig | Sequence[FormationConfig], batch: int, assignment: str = "cycle"):
+        if assignment not in ASSIGNMENTS:
+            raise ValueError(f"assignment: expected one of {ASSIGNMENTS}, got {assignment!r}")
+        self.assignment = assignment
         self.batch = batch
-        self.sim = FormationSim(config, batch=batch)
+        if isinstance(config, FormationConfig):
+            self.sim = FormationSim(config, batch=batch)
+            self.pool = [config]
+            self.scenario = np.zeros(batch, dtype=np.int64)
+        else:
+            self.sim = MixedSim(config, batch=batch)
+            self.pool = self.sim.configs
+            self.scenario = self.sim.scenario  # the simulator's array, shared
+        self.config = self.pool[0]
+        config = self.config
+        self._max_steps = np.array([c.max_steps for c in self.pool], dtype=np.int64)
+        self._penalty = np.array([float(c.termination_penalty) for c in self.pool])
+        self._pickers: list[np.random.Generator | None] = [None] * batch
         self.n = self.sim.n
         self.out = self.sim.new_output()
         self.rngs: list[np.random.Generator | None] = [None] * batch
@@ -82,7 +107,11 @@ class FormationBatch:
         for b, seed in zip(idx.tolist(), seeds):
             if seed is not None or self.rngs[b] is None:
                 self.rngs[b] = np.random.default_rng(seed)
-        states = [{**st, **given} for st in self.sim.initial_states([self.rngs[b] for b in idx.tolist()])]
+                self._pickers[b] = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1,)))
+        if self.assignment == "sample" and len(self.pool) > 1:
+            self.sim.assign(idx, [self._pickers[b].integers(len(self.pool)) for b in idx.tolist()])
+        rngs = [self.rngs[b] for b in idx.tolist()]
+        states = [{**st, **given} for st in self.sim.initial_states(rngs, idx)]
         out = self.sim.reset(states, out=self.out, copies=idx)
         self.steps[idx] = 0
         self.terminated[idx] = False
@@ -113,10 +142,14 @@ class FormationBatch:
             out = self.sim.step(second, out=self.out, first=first, fraction=np.array([p[2] for p in parts]))
         self.steps += 1
         np.copyto(self.terminated, out.terminated)
-        np.greater_equal(self.steps, self.config.max_steps, out=self.truncated)
-        if self.sim.path_end != np.inf:
+        if len(self.pool) == 1:
+            np.greater_equal(self.steps, self.config.max_steps, out=self.truncated)
+            np.multiply(self.terminated, float(self.config.termination_penalty), out=self.penalty)
+        else:
+            np.greater_equal(self.steps, self._max_steps[self.scenario], out=self.truncated)
+            np.multiply(self.terminated, self._penalty[self.scenario], out=self.penalty)
+        if np.any(self.sim.path_end != np.inf):
             self.truncated |= self.sim.s.max(axis=1) >= self.sim.path_end
-        np.multiply(self.terminated, float(self.config.termination_penalty), out=self.penalty)
         np.subtract(out.reward, self.penalty[:, None], out=self.reward)
         if self._faults is None:
             self.obs[:] = out.obs

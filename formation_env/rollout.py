@@ -13,6 +13,16 @@ from formation_env.parallel import FormationParallelEnv
 
 METRICS = METRIC_FIELDS  # the scalar metrics in every robot's info
 SETTLE_TIME = 10.0  # [s] episode summaries report errors after this time (the transient is left out)
+SUCCESS_ERROR = 0.1  # [m] a successful episode keeps formation and cross-track errors below this after SETTLE_TIME
+
+
+def succeeded(summary: dict[str, Any]) -> bool:
+    """An episode (its :meth:`Episode.summary`) that never terminated and kept both errors below ``SUCCESS_ERROR``."""
+    return (
+        not summary["terminated"]
+        and summary["formation_error_max"] < SUCCESS_ERROR
+        and summary["cross_track_error_max"] < SUCCESS_ERROR
+    )
 
 
 @dataclass

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from formation_env.families import FAMILIES, TEAM_SIZES, Scenario, generate
 
-__all__ = ["SUITES", "TEST_SEED_BASE", "train_scenario", "build_suite", "load_suite", "write_suite"]
+__all__ = ["SUITES", "TEST_SEED_BASE", "train_scenario", "train_pool", "build_suite", "load_suite", "write_suite"]
 
 SUITES = ("test",)
 TEST_SEED_BASE = 1_000_000_000  # generator seeds from here on are the test suite's
@@ -32,6 +32,18 @@ def train_scenario(seed: int, family: str | None = None) -> Scenario:
             f"suite's), got {seed!r}"
         )
     return generate(family, seed)
+
+
+def train_pool(n_robots: int, size: int, first_seed: int = 0) -> list[Scenario]:
+    """``size`` training scenarios of ``n_robots`` robots, families drawn: generator seeds ``first_seed + k``."""
+    if isinstance(size, bool) or not isinstance(size, int) or size < 1:
+        raise ValueError(f"size: expected a positive integer, got {size!r}")
+    if isinstance(first_seed, bool) or not isinstance(first_seed, int) or not 0 <= first_seed <= TEST_SEED_BASE - size:
+        raise ValueError(
+            f"first_seed: expected an integer in [0, {TEST_SEED_BASE - size}] (the pool stays below the test "
+            f"suite's seeds), got {first_seed!r}"
+        )
+    return [generate(None, first_seed + k, n_robots) for k in range(size)]
 
 
 def build_suite(name: str = "test") -> list[Scenario]:

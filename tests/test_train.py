@@ -87,3 +87,40 @@ def test_config_errors_and_overrides(tmp_path):
     assert cfg["hyperparams"]["n_steps"] == 64 and cfg["n_envs"] == 2
     with pytest.raises(ValueError, match="KEY=VALUE"):
         parse_overrides(["n_envs"])
+
+
+TINY_SUITE = {
+    "ppo": {**TINY["ppo"], "pool_size": 1, "validation_per_size": 1, "hyperparams.batch_size": 704},
+    "dagger": {**TINY["dagger"], "pool_size": 1, "validation_per_size": 1},
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", sorted(TINY_SUITE))
+def test_train_across_the_families(algo, tmp_path):
+    """One shared policy trained over every team size, evaluated on validation scenarios, acting for 3 to 8 robots."""
+    args = TrainArgs(algo=algo, suite="train", out=tmp_path, overrides=TINY_SUITE[algo], progress=False)
+    args.export = tmp_path / "models"
+    run = train(args)
+    assert run.name == f"{algo}-suite-s0" and (tmp_path / "models" / f"{algo}-suite" / "model.zip").is_file()
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["evaluation"]["episodes"] == 6 and 0.0 <= summary["evaluation"]["success_rate"] <= 1.0
+    assert summary["wall_time_s"] > 0
+    from formation_env.splits import load_suite
+
+    for scenario in load_suite("test")[:6]:  # the held-out suite: one policy fits every team size
+        env = scenario.make_env()
+        policy = LearnedPolicy.load(run, env.possible_agents)
+        obs, _ = env.reset(seed=0)
+        assert policy.fits(len(obs["robot_0"]))
+        env.step(policy.act(obs))
+
+
+def test_suite_errors():
+    with pytest.raises(ValueError, match="suite: expected one of .*never sees the test suite"):
+        load_config(TrainArgs(algo="ppo", suite="test"))
+    with pytest.raises(ValueError, match="suite: .*shared policy"):
+        load_config(TrainArgs(algo="ppo-central", suite="train"))
+    with pytest.raises(ValueError, match="--set pool_size: expected a positive integer"):
+        load_config(TrainArgs(algo="dagger", suite="train", overrides={"pool_size": 0}))
+    assert load_config(TrainArgs(algo="bc", suite="train"))["pool_size"] >= 1

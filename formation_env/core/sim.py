@@ -146,11 +146,13 @@ class FormationSim:
         """Seeded initial poses and virtual vehicles for one copy: near the formation at the start."""
         return self.initial_states([rng])[0]
 
-    def initial_states(self, rngs: list[np.random.Generator]) -> list[dict[str, FloatArray]]:
+    def initial_states(self, rngs: list[np.random.Generator], copies: Any = None) -> list[dict[str, FloatArray]]:
         """:meth:`initial_state` of several copies, copy ``k`` drawn from ``rngs[k]`` (one vectorised pass).
 
         Each generator draws exactly what it draws for a single copy (the spread of the virtual
-        vehicles, then of the poses), so a copy starts as a single env seeded alike.
+        vehicles, then of the poses), so a copy starts as a single env seeded alike. ``copies``
+        names the copies the states are for (every copy runs the same scenario here, so only a
+        :class:`formation_env.core.mixed.MixedSim` reads it).
         """
         cfg, path, n = self.config, self.path, self.n
         sc = self._formation_positions
@@ -177,7 +179,7 @@ class FormationSim:
             raise ValueError(f"states: expected one per copy reset ({len(idx)}), got {len(states)}")
         for b, st in zip(idx.tolist(), states):
             self.pose[b] = st["poses"]
-            self.s[b] = self.path.wrap(st["s"])
+            self.s[b] = self._wrap(b, st["s"])
             self.twist[b] = st.get("twists", 0.0)
         if copies is None:
             self.wheels[:] = self.geometry.wheels_from_twist(self.twist)
@@ -186,10 +188,7 @@ class FormationSim:
             self.wheels[idx] = self.geometry.wheels_from_twist(self.twist[idx])
             self.s_dot[idx] = 0.0
         out = self.new_output() if out is None else out
-        if copies is None:
-            _reset_kernel(*self._kernel_args(out))
-        elif len(idx):
-            _reset_some_kernel(idx, *self._kernel_args(out))
+        self._reset_outputs(idx, out, copies is None)
         return out
 
     # ------------------------------------------------------------------ step
@@ -216,15 +215,34 @@ class FormationSim:
             fractions = np.broadcast_to(np.asarray(fraction, dtype=np.float64), (self.batch,))
             if fractions.any():
                 first = np.ascontiguousarray(first, dtype=np.float64)
-                _split_step_kernel(first, actions, np.ascontiguousarray(fractions), *self._kernel_args(out))
+                self._split_step(first, actions, np.ascontiguousarray(fractions), out)
                 return out
-        _step_kernel(actions, *self._kernel_args(out))
+        self._step(actions, out)
         return out
+
+    # the kernel calls and scenario constants, overridden by formation_env.core.mixed.MixedSim
+    def _wrap(self, b: int, s: FloatArray) -> FloatArray:
+        return self.path.wrap(s)
+
+    def _reset_outputs(self, idx: NDArray[np.int64], out: Outputs, every: bool) -> None:
+        if every:
+            _reset_kernel(*self._kernel_args(out))
+        elif len(idx):
+            _reset_some_kernel(idx, *self._kernel_args(out))
+
+    def _step(self, actions: FloatArray, out: Outputs) -> None:
+        _step_kernel(actions, *self._kernel_args(out))
+
+    def _split_step(self, first: FloatArray, actions: FloatArray, fractions: FloatArray, out: Outputs) -> None:
+        _split_step_kernel(first, actions, fractions, *self._kernel_args(out))
+
+    def _constants(self) -> tuple:
+        return (*self.actuation, *self.path.tables, *self.task)
 
     def _kernel_args(self, out: Outputs) -> tuple:
         """The kernels' flat argument list (see ``_unpack``), kept while ``out`` stays the same."""
         if self._args[0] is not out:
-            self._args = (out, (*self.state_arrays, *self.actuation, *self.path.tables, *self.task, *out))
+            self._args = (out, (*self.state_arrays, *self._constants(), *out))
         return self._args[1]
 
     def new_output(self) -> StepOutput:

@@ -1,0 +1,238 @@
+"""A batch whose copies follow different scenarios of one team size: the pool of a training family.
+
+:class:`MixedSim` is a :class:`formation_env.core.sim.FormationSim` over a *pool* of configs (the
+same team size, observation layout, ``dt`` and faults; any path, offsets, graph, spacings and
+speed): copy ``b`` runs scenario ``scenario[b]``, and a copy can move to another scenario of the
+pool at a reset. The scenarios' constants are stacked along a leading pool axis (path tables
+padded to the longest, the task and actuation per scenario); the step kernel picks copy ``b``'s
+slices and runs the very per-copy physics and task of the single-scenario kernels, so copy ``b``
+steps exactly as a single-scenario simulator of ``scenario[b]``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from formation_env.core._jit import inline, jit
+from formation_env.core.config import FormationConfig
+from formation_env.core.path_tables import PathTables
+from formation_env.core.physics import Actuation, State, advance_copy
+from formation_env.core.sim import FormationSim
+from formation_env.core.task import Outputs, Task, observe_copy
+
+__all__ = ["MixedSim", "check_pool"]
+
+
+class PathStack(NamedTuple):
+    """:class:`PathTables` of ``P`` paths, padded along the table and search axes."""
+
+    table: np.ndarray  # (P, n_max + 1, 4)
+    delta: np.ndarray  # (P, n_max, 4)
+    h: np.ndarray  # (P,)
+    n: np.ndarray  # (P,) int64
+    length: np.ndarray  # (P,)
+    closed: np.ndarray  # (P,) bool
+    search_idx: np.ndarray  # (P, m_max) int64
+    search_count: np.ndarray  # (P,) int64: the used part of search_idx and search_xy
+    search_xy: np.ndarray  # (P, 2, m_max)
+
+
+def _stack(arrays: list[np.ndarray], dtype: Any = np.float64) -> np.ndarray:
+    """``arrays`` (same rank) stacked on a new first axis, each zero-padded to the largest shape."""
+    shape = tuple(max(a.shape[k] for a in arrays) for k in range(arrays[0].ndim))
+    out = np.zeros((len(arrays), *shape), dtype=dtype)
+    for p, a in enumerate(arrays):
+        out[(p, *(slice(0, m) for m in a.shape))] = a
+    return out
+
+
+def stack_paths(tables: Sequence[PathTables]) -> PathStack:
+    return PathStack(
+        _stack([t.table for t in tables]),
+        _stack([t.delta for t in tables]),
+        np.array([t.h for t in tables], dtype=np.float64),
+        np.array([t.n for t in tables], dtype=np.int64),
+        np.array([t.length for t in tables], dtype=np.float64),
+        np.array([t.closed for t in tables], dtype=np.bool_),
+        _stack([np.asarray(t.search_idx, dtype=np.int64) for t in tables], np.int64),
+        np.array([len(t.search_idx) for t in tables], dtype=np.int64),
+        _stack([t.search_xy for t in tables]),
+    )
+
+
+def stack_tuples(kind: type, items: Sequence[NamedTuple]) -> NamedTuple:
+    """Named tuples of one ``kind`` stacked field by field: scalars to ``(P,)``, arrays to ``(P, ...)``."""
+    fields = []
+    for name in kind._fields:
+        values = [np.asarray(getattr(t, name)) for t in items]
+        fields.append(_stack(values, values[0].dtype) if values[0].ndim else np.array(values))
+    return kind(*fields)
+
+
+@inline
+def path_of(p: PathStack, c: int) -> PathTables:
+    m = p.search_count[c]
+    return PathTables(
+        p.table[c], p.delta[c], p.h[c], p.n[c], p.length[c], p.closed[c], p.search_idx[c, :m], p.search_xy[c, :, :m]
+    )
+
+
+@inline
+def task_of(t: Task, c: int) -> Task:
+    return Task(
+        t.q[c],
+        t.state_w[c],
+        t.input_w[c],
+        t.formation_w[c],
+        t.speed[c],
+        t.dt[c],
+        t.lookahead[c],
+        t.nbr_idx[c],
+        t.nbr_mask[c],
+        t.nbr_p[c],
+        t.max_error[c],
+    )
+
+
+@inline
+def actuation_of(a: Actuation, c: int) -> Actuation:
+    return Actuation(a.twist_per_action[c], a.wheel_limit[c], a.s_dot_scale[c], a.dt[c])
+
+
+# flat argument bounds, as in formation_env.core.sim (numba types a tuple argument field by field)
+_STATE_END = len(State._fields)
+_ACTUATION_END = _STATE_END + len(Actuation._fields)
+_PATH_END = _ACTUATION_END + len(PathStack._fields)
+_TASK_END = _PATH_END + len(Task._fields)
+_OUTPUTS_END = _TASK_END + len(Outputs._fields)
+
+
+@jit
+def _unpack(args):
+    return (
+        State(*args[:_STATE_END]),
+        Actuation(*args[_STATE_END:_ACTUATION_END]),
+        PathStack(*args[_ACTUATION_END:_PATH_END]),
+        Task(*args[_PATH_END:_TASK_END]),
+        Outputs(*args[_TASK_END:_OUTPUTS_END]),
+    )
+
+
+@jit
+def _mixed_step_kernel(actions, scenario, *args):
+    state, acts, paths, tasks, out = _unpack(args)
+    for b in range(state.pose.shape[0]):
+        c = scenario[b]
+        act = actuation_of(acts, c)
+        path = path_of(paths, c)
+        advance_copy(state, act, path, actions, b, act.dt)
+        observe_copy(state, path, task_of(tasks, c), out, False, b)
+
+
+@jit
+def _mixed_split_step_kernel(first, second, fractions, scenario, *args):
+    state, acts, paths, tasks, out = _unpack(args)
+    for b in range(state.pose.shape[0]):
+        c = scenario[b]
+        act = actuation_of(acts, c)
+        path = path_of(paths, c)
+        f = fractions[b]
+        if f > 0.0:
+            advance_copy(state, act, path, first, b, f * act.dt)
+        advance_copy(state, act, path, second, b, (1.0 - f) * act.dt)
+        observe_copy(state, path, task_of(tasks, c), out, False, b)
+
+
+@jit
+def _mixed_reset_kernel(copies, scenario, *args):
+    state, _, paths, tasks, out = _unpack(args)
+    for b in copies:
+        c = scenario[b]
+        observe_copy(state, path_of(paths, c), task_of(tasks, c), out, True, b)
+
+
+def check_pool(configs: Sequence[FormationConfig]) -> list[FormationConfig]:
+    """The configs of a pool, checked to share what one batch's arrays and spaces need."""
+    configs = list(configs)
+    if not configs:
+        raise ValueError("configs: expected at least one FormationConfig, got an empty sequence")
+    for k, cfg in enumerate(configs):
+        if not isinstance(cfg, FormationConfig):
+            raise TypeError(f"configs[{k}]: expected a FormationConfig, got {type(cfg).__name__}")
+    first = configs[0]
+    shared = {
+        "n_robots": lambda c: c.n_robots,
+        "observation_degree": lambda c: c.observation_degree,
+        "preview": lambda c: tuple(c.preview),
+        "dt": lambda c: c.dt,
+        "faults": lambda c: c.faults,
+    }
+    for k, cfg in enumerate(configs[1:], start=1):
+        for name, get in shared.items():
+            if get(cfg) != get(first):
+                raise ValueError(
+                    f"configs[{k}].{name}: expected {get(first)!r} as in configs[0] (one batch shares the team "
+                    f"size, observation layout, dt and faults), got {get(cfg)!r}"
+                )
+    return configs
+
+
+class MixedSim(FormationSim):
+    """:class:`FormationSim` whose copies run scenarios of a pool: copy ``b`` runs ``configs[scenario[b]]``.
+
+    Args:
+        configs: the pool (checked by :func:`check_pool`).
+        batch: number of copies.
+        scenario: the initial scenario of each copy (default ``b % len(configs)``); change it with
+            :meth:`assign`, then reset the copies moved.
+
+    ``config`` (the base class's) is ``configs[0]``; ``path_end`` is per copy, ``(B,)``.
+    """
+
+    def __init__(self, configs: Sequence[FormationConfig], batch: int = 1, scenario: Any = None):
+        self.configs = check_pool(configs)
+        super().__init__(self.configs[0], batch)
+        self.members = [FormationSim(cfg, batch=1) for cfg in self.configs]
+        self._paths = stack_paths([m.path.tables for m in self.members])
+        self._tasks = stack_tuples(Task, [m.task for m in self.members])
+        self._actuations = stack_tuples(Actuation, [m.actuation for m in self.members])
+        self._pool_end = np.array([m.path_end for m in self.members])
+        self.scenario = np.zeros(batch, dtype=np.int64)
+        self.assign(np.arange(batch), np.arange(batch) % len(self.configs) if scenario is None else scenario)
+
+    @property
+    def pool_size(self) -> int:
+        return len(self.configs)
+
+    def assign(self, copies: Any, scenario: Any) -> None:
+        """Move ``copies`` to the pool's scenarios ``scenario`` (reset them before stepping)."""
+        idx = np.asarray(copies, dtype=np.int64).reshape(-1)
+        which = np.broadcast_to(np.asarray(scenario, dtype=np.int64), idx.shape)
+        if which.size and (which.min() < 0 or which.max() >= self.pool_size):
+            raise ValueError(f"scenario: expected indices in [0, {self.pool_size}), got {which.tolist()}")
+        self.scenario[idx] = which
+        self.path_end = self._pool_end[self.scenario]
+
+    def initial_states(self, rngs: list[np.random.Generator], copies: Any = None) -> list[dict[str, Any]]:
+        """Copy ``copies[k]``'s initial state (its own scenario's rule), drawn from ``rngs[k]``."""
+        idx = np.arange(len(rngs)) if copies is None else np.asarray(copies, dtype=np.int64).reshape(-1)
+        return [self.members[self.scenario[b]].initial_states([rng])[0] for b, rng in zip(idx.tolist(), rngs)]
+
+    def _wrap(self, b: int, s: np.ndarray) -> np.ndarray:
+        return self.members[self.scenario[b]].path.wrap(s)
+
+    def _reset_outputs(self, idx: np.ndarray, out: Outputs, every: bool) -> None:
+        if len(idx):
+            _mixed_reset_kernel(idx, self.scenario, *self._kernel_args(out))
+
+    def _step(self, actions: np.ndarray, out: Outputs) -> None:
+        _mixed_step_kernel(actions, self.scenario, *self._kernel_args(out))
+
+    def _split_step(self, first: np.ndarray, actions: np.ndarray, fractions: np.ndarray, out: Outputs) -> None:
+        _mixed_split_step_kernel(first, actions, fractions, self.scenario, *self._kernel_args(out))
+
+    def _constants(self) -> tuple:
+        return (*self._actuations, *self._paths, *self._tasks)
