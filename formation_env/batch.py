@@ -1,6 +1,6 @@
 """Episodes of many copies at once: the batched path behind the vector envs.
 
-:class:`FormationBatch` keeps, for ``B`` copies of one episode definition, what
+:class:`FormationBatch` keeps, for ``B`` copies of one episode definition (or of a pool of them), what
 :class:`formation_env.parallel.FormationParallelEnv` keeps for one: a seeded generator per copy,
 the step counter, the episode-end rules (termination, ``max_steps``, the end of an open path) and
 the ``termination_penalty``. A step is one call of the compiled simulator over ``(B, N, ...)``
