@@ -67,7 +67,7 @@ class SharedPolicyVecEnv(VecEnv):
         self.agents = list(self.env.possible_agents)
         self.n_agents = len(self.agents)
         first = self.agents[0]
-        space = self.env.observation_space(first) if pool is None else _union_space(pool, first)
+        space = self.env.observation_space(first) if pool is None else self.batch.observation_space()
         super().__init__(n_envs * self.n_agents, space, self.env.action_space(first))
         self._actions: np.ndarray | None = None
         self._renderer: Any = None
@@ -168,11 +168,3 @@ class SharedPolicyVecEnv(VecEnv):
             self._renderer.draw(SimpleNamespace(pose=sim.pose[e : e + 1], s=sim.s[e : e + 1]), int(step))
             for e, step in enumerate(self.batch.steps)
         ]
-
-
-def _union_space(pool: Sequence[FormationConfig], agent: str) -> gym.spaces.Box:
-    """The smallest box holding every observation space of the pool's envs."""
-    spaces = [FormationParallelEnv(config=cfg).observation_space(agent) for cfg in pool]
-    low = np.min([s.low for s in spaces], axis=0)
-    high = np.max([s.high for s in spaces], axis=0)
-    return gym.spaces.Box(low, high, dtype=spaces[0].dtype)

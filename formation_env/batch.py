@@ -23,7 +23,7 @@ from formation_env.core.faults import FaultModel
 from formation_env.core.layout import METRIC_FIELDS, N_TERM
 from formation_env.core.mixed import MixedSim
 from formation_env.core.sim import FormationSim
-from formation_env.parallel import INFO_KEYS, REWARD_KEYS
+from formation_env.parallel import INFO_KEYS, REWARD_KEYS, FormationParallelEnv
 
 __all__ = ["ASSIGNMENTS", "FormationBatch"]
 
@@ -156,6 +156,18 @@ class FormationBatch:
         else:
             for b, fm in enumerate(self._faults):
                 self.obs[b] = fm.observe(out.obs[b : b + 1])[0]
+
+    def observation_space(self) -> Any:
+        """One robot's observation space: the parallel env's, or the smallest box holding every pool entry's."""
+        from gymnasium import spaces
+
+        envs = [FormationParallelEnv(config=cfg) for cfg in self.pool]
+        boxes = [env.observation_space(env.possible_agents[0]) for env in envs]
+        if len(boxes) == 1:
+            return boxes[0]
+        low = np.min([b.low for b in boxes], axis=0)
+        high = np.max([b.high for b in boxes], axis=0)
+        return spaces.Box(low, high, dtype=boxes[0].dtype)
 
     def info_arrays(self) -> dict[str, np.ndarray]:
         """The flat info keys (``formation_env.parallel.INFO_KEYS``) as new arrays ``(B, N)`` or ``(B, N, 3)``."""

@@ -12,6 +12,7 @@ the package's ``__init__`` does not.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -21,6 +22,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from formation_env.batch import FormationBatch
+from formation_env.core.config import FormationConfig
 from formation_env.parallel import ACTION_DIM, INFO_KEYS, FormationParallelEnv
 
 __all__ = ["GROUP", "FormationTorchRLEnv"]
@@ -52,26 +54,41 @@ class FormationTorchRLEnv(EnvBase):
     Args:
         num_envs: number of copies ``B``.
         device: only ``"cpu"`` (the simulator runs on numpy).
+        pool: configs of one team size (a scenario family's training pool, see
+            :class:`formation_env.batch.FormationBatch`): each copy draws one at every reset, and the
+            observation bounds are the union of the pool's. Without it every copy runs ``kwargs``' env.
         **kwargs: the keyword arguments of the parallel env (``scenario``, ``max_steps``, ``config``, ...),
             the same for every copy; an unknown keyword is an error that names it.
     """
 
-    def __init__(self, num_envs: int = 1, *, device: str | torch.device = "cpu", **kwargs: Any):
+    def __init__(
+        self,
+        num_envs: int = 1,
+        *,
+        device: str | torch.device = "cpu",
+        pool: Sequence[FormationConfig] | None = None,
+        **kwargs: Any,
+    ):
         if not (isinstance(num_envs, int | np.integer) and not isinstance(num_envs, bool) and num_envs >= 1):
             raise ValueError(f"num_envs: expected a positive integer, got {num_envs!r}")
         if torch.device(device).type != "cpu":
             raise ValueError(f"device: only 'cpu' is supported (the simulator runs on numpy), got {device!r}")
         if kwargs.get("render_mode") is not None:
             raise ValueError("render_mode: the batched env does not render; render a single parallel env")
-        view = FormationParallelEnv(**kwargs)  # validates the keywords and defines the per-robot spaces
+        if pool is not None and kwargs:
+            raise ValueError(f"pool: give either a pool or the env's keyword arguments, got both ({', '.join(kwargs)})")
+        view = FormationParallelEnv(**kwargs) if pool is None else None  # validates the keywords
         super().__init__(batch_size=torch.Size([int(num_envs)]), device="cpu")
-        self.config = view.config
         self.num_envs = int(num_envs)
-        self.batch = FormationBatch(self.config, self.num_envs)
+        if pool is None:
+            self.batch = FormationBatch(view.config, self.num_envs)
+            view.close()
+        else:
+            self.batch = FormationBatch(list(pool), self.num_envs, assignment="sample")
+        self.config = self.batch.config
         self.n_robots = self.batch.n
         self._seeds: list[int | None] = [None] * self.num_envs  # applied at each copy's next reset
-        self._make_specs(view.observation_spaces[view.possible_agents[0]])
-        view.close()
+        self._make_specs(self.batch.observation_space())
 
     def _make_specs(self, obs_space: Any) -> None:
         b, n = self.num_envs, self.n_robots

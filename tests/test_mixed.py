@@ -123,3 +123,19 @@ def test_family_vec_env_trains_one_policy_for_every_team_size():
     model = PPO("MlpPolicy", VecNormalize(VecMonitor(venv)), n_steps=32, batch_size=112, seed=0, device="cpu")
     model.learn(224)
     assert model.num_timesteps >= 224
+
+
+def test_torchrl_env_over_a_pool(pool):
+    pytest.importorskip("torchrl")
+    from torchrl.envs.utils import check_env_specs
+
+    from formation_env.torchrl_env import FormationTorchRLEnv
+
+    env = FormationTorchRLEnv(num_envs=6, pool=[dataclasses.replace(c, max_steps=20) for c in pool])
+    check_env_specs(env)
+    env.set_seed(0)
+    rollout = env.rollout(60, break_when_any_done=False)  # every copy ends and draws a scenario again twice
+    assert rollout["next", "robot", "observation"].shape == (6, 60, 5, 32)
+    assert rollout["next", "done"].sum() == 6 * 3
+    with pytest.raises(ValueError, match="pool: give either a pool or the env's keyword arguments"):
+        FormationTorchRLEnv(num_envs=2, pool=pool, max_steps=5)
