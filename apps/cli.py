@@ -1,4 +1,5 @@
-"""Command line: ``formation-env experiment`` (the paper's), ``demo``, ``train``, ``bench``, ``faults``, ``stability``.
+"""Command line: ``formation-env experiment`` (the paper's), ``demo``, ``train``, ``sweep``, ``bench``, ``faults``,
+``stability``.
 
 Every option is checked before any work (argparse errors naming the option, exit code 2); an
 output folder is written whole or not at all; Ctrl-C exits with code 130 (``bench`` first writes
@@ -69,6 +70,29 @@ def _train(args: argparse.Namespace) -> int:
 
     train(_train_args(args))
     return 0
+
+
+def _sweep_args(args: argparse.Namespace) -> object:
+    from apps.sweep import SweepArgs
+
+    return SweepArgs(
+        algos=args.algos,
+        seeds=args.seeds,
+        scenarios=args.scenarios,
+        suites=args.suites,
+        overrides=dict(args.set),
+        out=Path(args.out),
+        workers=args.workers,
+        ray_address=args.ray_address,
+        resume=args.resume,
+    )
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from apps.sweep import sweep
+
+    rows = sweep(_sweep_args(args), progress=not args.no_progress)
+    return 1 if any(r["status"] == "failed" for r in rows) else 0
 
 
 def _bench_args(args: argparse.Namespace) -> object:
@@ -153,6 +177,16 @@ def _check(args: argparse.Namespace) -> None:
             check_fault_policies(resolved)
         except ValueError as exc:
             raise ValueError(f"--policies: {str(exc).removeprefix('policies: ')}") from None
+    elif args.command == "sweep":
+        try:
+            _sweep_args(args).runs()
+        except ValueError as exc:
+            msg = str(exc)
+            if msg.split(":")[0] in ("algos", "seeds", "scenarios", "suites", "workers"):
+                msg = f"--{msg}"
+            elif not msg.startswith(("--", "config:")):
+                msg = f"--out: {msg}"
+            raise ValueError(msg) from None
     elif args.command == "stability":
         if not args.r < args.rho_max:
             raise ValueError(f"--r: expected less than --rho-max = {args.rho_max:g} (Theorem 1), got {args.r:g}")
@@ -231,6 +265,28 @@ def build_parser() -> argparse.ArgumentParser:
         help="copy the trained model to <EXPORT>/<algo>-<scenario>/ (e.g. models)",
     )
     tr.set_defaults(func=_train, parser=tr)
+
+    sw = sub.add_parser("sweep", help="train runs over algorithms x seeds x scenarios or suites, in processes or Ray")
+    sw.add_argument("--algos", nargs="+", required=True, choices=ALGOS)
+    sw.add_argument("--seeds", nargs="+", type=opt.nonneg_int, default=[0], help="training seeds (default: 0)")
+    sw.add_argument("--scenarios", nargs="+", default=["paper-triangle"], choices=sorted(SCENARIOS))
+    sw.add_argument("--suites", nargs="+", default=None, help="train on these suites instead of --scenarios")
+    sw.add_argument(
+        "--set",
+        type=opt.key_value,
+        action="append",
+        default=[],
+        metavar="[ALGO:]KEY=VALUE",
+        help="override a config entry of every algorithm (or of ALGO's only), e.g. --set ppo:total_timesteps=5000",
+    )
+    sw.add_argument("--out", type=opt.parent_folder, default="runs/sweep", help="parent of the run folders")
+    sw.add_argument(
+        "--workers", type=opt.nonneg_int, default=0, help="worker processes (0: one per core, 1: in this process)"
+    )
+    sw.add_argument("--ray-address", default=None, help="run on this Ray cluster ('local' starts one here)")
+    sw.add_argument("--resume", action="store_true", help="keep complete run folders instead of training again")
+    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sw.set_defaults(func=_sweep, parser=sw)
 
     be = sub.add_parser("bench", help="NMPC, feedback, random and learned policies on the same episodes")
     be.add_argument(

@@ -3,7 +3,10 @@
 Every (policy, scenario, seed) episode starts from ``env.reset(seed=seed)``, so all policies see
 the same initial conditions. Episodes run in parallel worker processes (one thread each), or on a
 Ray cluster given its address. Results: one row per episode (``episodes.csv``), means with 95%
-confidence intervals over seeds (``summary.csv``, ``summary.md``, ``summary.json``) and bar plots.
+confidence intervals over seeds (``summary.csv``, ``summary.md``, ``summary.json``), and per policy
+over all its episodes the table and figures of :mod:`apps.bench_report` (``policies.csv``, first
+in ``summary.md``; ``tradeoff.png``, ``families.png`` or ``scenarios.png``). The compute per
+action is the mean wall time of ``act()`` (the median is in ``episodes.csv``).
 
 Model folders are checked whole before any episode runs. Ctrl-C stops the run within about a
 second (pending episodes cancelled, workers terminated); the episodes finished so far are
@@ -24,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from apps.bench_report import TABLE_FIELDS, group_table, policy_table, table_markdown, write_figures
 from apps.options import default_settle
 from apps.pool import run_pool, run_ray
 from apps.records import check_output_folder, output_folder, write_text
@@ -210,7 +214,8 @@ def run_task(
         "return": s["return"],
         **{m: s[m] for m in METRICS[1:6]},
         "success": float(success and k < len(ep.reward)),
-        "act_ms": float(np.median(ep.act_seconds) * 1e3),
+        "act_ms": float(np.mean(ep.act_seconds) * 1e3),
+        "act_ms_median": float(np.median(ep.act_seconds) * 1e3),
     }
 
 
@@ -289,40 +294,13 @@ def markdown(summary: list[dict[str, Any]], args: BenchArgs) -> str:
         f"Episodes of {args.duration:g} s, {args.seeds} seeds, errors after {args.settle:g} s; mean ± 95% CI.",
         "",
         "| scenario | policy | return | formation RMS [m] | formation max [m] | cross-track RMS [m] | "
-        "cross-track max [m] | wheel saturation | success | ms per action |",
+        "cross-track max [m] | wheel saturation | success | mean ms per action |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for e in summary:
         cells = [f"{e[m]:.4g} ± {e[m + '_ci95']:.2g}" for m in METRICS]
         lines.append(f"| {e['scenario']} | {e['policy']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
-
-
-def plot(summary: list[dict[str, Any]], path: Path) -> Path:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(11, 3.6), dpi=110, layout="constrained")
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(1, 3)
-    labels = [f"{e['policy']}\n{e['scenario']}" for e in summary]
-    for ax, (m, title, log) in zip(
-        axes,
-        [
-            ("formation_error_rms", "formation error RMS [m]", True),
-            ("cross_track_error_rms", "cross-track error RMS [m]", True),
-            ("act_ms", "compute per action [ms]", True),
-        ],
-    ):
-        vals = [e[m] for e in summary]
-        err = [0.0 if np.isnan(e[m + "_ci95"]) else e[m + "_ci95"] for e in summary]
-        ax.bar(range(len(vals)), vals, yerr=err, capsize=3, color="tab:blue")
-        ax.set_xticks(range(len(vals)), labels, fontsize=6, rotation=60)
-        ax.set_title(title, fontsize=9)
-        if log:
-            ax.set_yscale("log")
-    fig.savefig(path)
-    return path
 
 
 def bench(args: BenchArgs, progress: bool = True) -> list[dict[str, Any]]:
@@ -344,26 +322,34 @@ def bench(args: BenchArgs, progress: bool = True) -> list[dict[str, Any]]:
             "interrupted (Ctrl-C)" if isinstance(stopped, KeyboardInterrupt) else f"{type(stopped).__name__}: {stopped}"
         )
         status["stopped_by"] = why
+    group_key = "family" if args.suite is not None else "scenario"
+    policies, groups = policy_table(rows), group_table(rows, group_key)
+    if args.suite is not None:
+        what = f"the scenarios of suite {args.suite!r} (one episode of {args.duration:g} s each)"
+    else:
+        what = f"{', '.join(args.scenarios)} x seeds 0-{args.seeds - 1} ({args.duration:g} s episodes)"
     table = markdown(summary, args)
     families = None
-    if args.suite is not None:  # per family, over scenarios: the table a reader of a suite wants first
+    if args.suite is not None:  # per family, over scenarios
         from apps.suite_bench import family_markdown, family_summary
 
         families = family_summary(rows, METRICS)
         table = family_markdown(families, args.suite, args.duration, args.settle) + "\n" + table
+    table = table_markdown(policies, what) + "\n" + table  # the table a reader wants first
     if status["partial"]:
         table = f"**Partial**: {status['stopped_by']} after {len(rows)} of {planned} episodes.\n\n" + table
     out = Path(args.out)
     with output_folder(out) as staging:
         fields = ["policy", "scenario", *(["family"] if families is not None else []), "seed", "skipped", "steps"]
-        fields += METRICS
+        fields += [*METRICS, "act_ms_median"]
         write_text(_csv(rows, fields), staging / "episodes.csv")
         write_text(
             _csv(summary, ["scenario", "policy", "episodes", *(k for m in METRICS for k in (m, m + "_ci95"))]),
             staging / "summary.csv",
         )
         write_text(table, staging / "summary.md")
-        record = {**status, "args": {**asdict(args), "out": str(args.out)}, "summary": summary}
+        record = {**status, "args": {**asdict(args), "out": str(args.out)}, "policies": policies, "summary": summary}
+        record["groups"] = groups
         if families is not None:
             record["families"] = families
         write_text(json.dumps(record, indent=2), staging / "summary.json")
@@ -372,9 +358,11 @@ def bench(args: BenchArgs, progress: bool = True) -> list[dict[str, Any]]:
             keys = ["family", "policy", "scenarios", "skipped", *(k for m in METRICS for k in (m, m + "_ci95"))]
             write_text(_csv(families, keys), staging / "families.csv")
             names.append("families.csv")
-        if summary:
-            plot(summary, staging / "summary.png")
-            names.append("summary.png")
+        write_text(_csv(policies, list(TABLE_FIELDS)), staging / "policies.csv")
+        names.append("policies.csv")
+        if policies:
+            title = f"suite {args.suite!r}" if args.suite is not None else ", ".join(args.scenarios)
+            names += write_figures(policies, groups, group_key, staging, title)
     print("\n" + table)
     print(f"wrote {out}/" + ", ".join(names))
     if isinstance(stopped, BaseException):

@@ -22,11 +22,14 @@ def test_quick_bench_in_processes_writes_tables_and_ranks_policies(tmp_path):
     assert summary["nmpc"]["success"] == 1.0 and summary["random"]["success"] == 0.0
     assert summary["nmpc"]["formation_error_rms"] < summary["random"]["formation_error_rms"]
     assert summary["nmpc"]["act_ms"] > summary["feedback"]["act_ms"]
-    for name in ("episodes.csv", "summary.csv", "summary.md", "summary.png"):
+    for name in ("episodes.csv", "summary.csv", "summary.md", "policies.csv", "tradeoff.png", "scenarios.png"):
         assert (tmp_path / name).stat().st_size > 100
     assert "± " in (tmp_path / "summary.md").read_text()
     data = json.loads((tmp_path / "summary.json").read_text())
     assert len(data["summary"]) == 3
+    table = {e["policy"]: e for e in data["policies"]}
+    assert table["nmpc"]["cost_ratio_median"] == 1.0 and table["random"]["cost_ratio_median"] > 10
+    assert table["nmpc"]["act_ms_mean"] == summary["nmpc"]["act_ms"]  # two seeds of equal length
 
 
 @pytest.mark.slow
@@ -67,6 +70,11 @@ def test_quick_suite_bench_runs_every_family_and_writes_a_family_summary(tmp_pat
     assert len(rows) == 2 * 6 and {r["family"] for r in rows} == set(FAMILIES)
     families = list(csv.DictReader((out / "families.csv").open()))
     assert {(f["family"], f["policy"]) for f in families} >= {("all", "feedback"), ("all", "nmpc")}
-    assert "Suite 'test'" in (out / "summary.md").read_text()
+    text = (out / "summary.md").read_text()
+    assert text.startswith("Per policy over the scenarios of suite 'test'") and "Suite 'test'" in text
+    table = {r["policy"]: r for r in csv.DictReader((out / "policies.csv").open())}
+    assert table["nmpc"]["episodes"] == "6" and float(table["nmpc"]["cost_ratio_median"]) == 1.0
+    assert float(table["feedback"]["act_ms_mean"]) < float(table["nmpc"]["act_ms_mean"])
+    assert (out / "tradeoff.png").stat().st_size > 10_000 and (out / "families.png").stat().st_size > 10_000
     kept = {f["policy"]: float(f["success"]) for f in families if f["family"] == "all"}
     assert kept["feedback"] >= 0.8 and kept["nmpc"] >= 0.8
