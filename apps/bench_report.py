@@ -157,9 +157,9 @@ def plot_tradeoff(entries: list[dict[str, Any]], path: Path, title: str) -> Path
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
+    colours = _colours(sorted(e["policy"] for e in entries if e["episodes"]))  # as in plot_groups
     entries = [e for e in entries if e["episodes"]]
-    colours = _colours([e["policy"] for e in entries])
-    fig = Figure(figsize=(7.5, 5.0), dpi=120, layout="constrained")
+    fig = Figure(figsize=(10.0, 5.0), dpi=120, layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.subplots()
     markers = "osD^vP*Xhp<>"
@@ -175,9 +175,6 @@ def plot_tradeoff(entries: list[dict[str, Any]], path: Path, title: str) -> Path
             capsize=3,
             label=f"{e['policy']} (success {e['success']:.0%})",
         )
-        ax.annotate(
-            e["policy"], (e["act_ms_mean"], e["formation_error_rms"]), (6, 4), textcoords="offset points", fontsize=7
-        )
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.axhline(0.1, color="grey", linestyle="--", linewidth=1)
@@ -186,7 +183,7 @@ def plot_tradeoff(entries: list[dict[str, Any]], path: Path, title: str) -> Path
     ax.set_ylabel("formation error RMS after settling [m]")
     ax.set_title(title, fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8, loc="best")
+    fig.legend(fontsize=8, loc="outside right upper")
     fig.savefig(path)
     return path
 
@@ -197,9 +194,9 @@ def plot_groups(groups: list[dict[str, Any]], key: str, path: Path, title: str) 
     from matplotlib.figure import Figure
 
     names = list(dict.fromkeys(g[key] for g in groups))
-    policies = list(dict.fromkeys(g["policy"] for g in groups))
+    policies = list(dict.fromkeys(g["policy"] for g in sorted(groups, key=lambda g: g["policy"])))
     colours = _colours(policies)
-    fig = Figure(figsize=(max(8.0, 1.1 * len(names) * max(len(policies), 2) / 2.5), 6.4), dpi=120, layout="constrained")
+    fig = Figure(figsize=(max(10.0, 2.0 + 0.25 * len(names) * len(policies)), 6.4), dpi=120, layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(2, 1, sharex=True)
     width = 0.8 / len(policies)
@@ -228,7 +225,7 @@ def plot_groups(groups: list[dict[str, Any]], key: str, path: Path, title: str) 
     axes[1].set_xlabel(key)
     fig.suptitle(title, fontsize=10)
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, fontsize=8, ncols=min(len(policies), 5), loc="outside upper center")
+    fig.legend(handles, labels, fontsize=8, loc="outside right upper")
     fig.savefig(path)
     return path
 

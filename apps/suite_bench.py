@@ -64,7 +64,7 @@ def family_markdown(summary: list[dict[str, Any]], suite: str, duration: float, 
         f"Suite {suite!r}: one episode of {duration:g} s per scenario, errors after {settle:g} s; "
         "mean ± 95% CI over scenarios.",
         "",
-        "| family | policy | scenarios | success | formation RMS [m] | cross-track RMS [m] | return | ms per action |",
+        "| family | policy | scenarios | success | formation RMS [m] | cross-track RMS [m] | return | mean ms per action |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for e in summary:

@@ -263,7 +263,13 @@ def test_bench_interrupted_before_any_episode_writes_an_empty_partial_set(tmp_pa
         apps.compare.bench(bench_args(tmp_path), progress=False)
     data = json.loads((tmp_path / "bench" / "summary.json").read_text())
     assert data["partial"] is True and data["episodes_done"] == 0 and data["summary"] == []
-    assert contents_names(tmp_path / "bench") == ["episodes.csv", "summary.csv", "summary.json", "summary.md"]
+    assert contents_names(tmp_path / "bench") == [
+        "episodes.csv",
+        "policies.csv",
+        "summary.csv",
+        "summary.json",
+        "summary.md",
+    ]
 
 
 def test_bench_cli_exits_130_after_writing_partial_results(tmp_path, monkeypatch, capsys):
