@@ -6,8 +6,8 @@ folder is complete or absent: each run trains into a hidden sibling that is move
 when training and its evaluation have finished, so a run that fails or is interrupted leaves no
 folder (and its hidden sibling is removed), while the others are complete. A failing run does
 not stop the others; Ctrl-C stops all at once. The sweep ends with a table per run (algorithm,
-seed, scenario, status, wall time, the final evaluation's return and formation RMS), printed and
-written to ``<out>/sweep.md``, ``sweep.csv`` and ``sweep.json``.
+seed, scenario, status, wall time, the final evaluation's return, formation RMS and, for a suite,
+success rate), printed and written to ``<out>/sweep.md``, ``sweep.csv`` and ``sweep.json``.
 
 ``--set KEY=VALUE`` overrides a config entry of every algorithm of the sweep (it must be an entry
 of each); ``--set ALGO:KEY=VALUE`` of one of them.
@@ -32,7 +32,18 @@ from apps.pool import run_pool, run_ray
 from apps.records import check_output_folder, write_text
 from apps.train import ALGOS, TrainArgs, load_config
 
-SUMMARY_FIELDS = ("algo", "seed", "target", "run", "status", "wall_s", "eval_return", "eval_formation_rms", "error")
+SUMMARY_FIELDS = (
+    "algo",
+    "seed",
+    "target",
+    "run",
+    "status",
+    "wall_s",
+    "eval_return",
+    "eval_formation_rms",
+    "eval_success",
+    "error",
+)
 
 
 @dataclass
@@ -108,6 +119,7 @@ def _result(run: TrainArgs, status: str, wall: float, error: str = "") -> dict[s
         "wall_s": wall,
         "eval_return": math.nan,
         "eval_formation_rms": math.nan,
+        "eval_success": math.nan,  # the validation scenarios' success rate of a suite's run
         "error": error,
     }
     folder = Path(run.out) / run.run_name()
@@ -115,6 +127,7 @@ def _result(run: TrainArgs, status: str, wall: float, error: str = "") -> dict[s
         ev = json.loads((folder / "summary.json").read_text()).get("evaluation", {})
         row["eval_return"] = float(ev.get("return", math.nan))
         row["eval_formation_rms"] = float(ev.get("formation_error_rms", math.nan))
+        row["eval_success"] = float(ev.get("success_rate", math.nan))
     return row
 
 
@@ -167,14 +180,14 @@ def remove_staging(out: Path, runs: list[TrainArgs]) -> None:
 def markdown(rows: list[dict[str, Any]], partial: str | None) -> str:
     lines = [f"**Partial**: {partial}.", ""] if partial else []
     lines += [
-        "| algo | seed | scenario or suite | status | wall [s] | eval return | eval formation RMS [m] |",
-        "|---|---|---|---|---|---|---|",
+        "| algo | seed | scenario or suite | status | wall [s] | eval return | eval formation RMS [m] | eval success |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         status = r["status"] if not r["error"] else f"{r['status']}: {r['error'][:120]}"
         lines.append(
             f"| {r['algo']} | {r['seed']} | {r['target']} | {status} | {r['wall_s']:.1f} | "
-            f"{r['eval_return']:.4g} | {r['eval_formation_rms']:.4g} |"
+            f"{r['eval_return']:.4g} | {r['eval_formation_rms']:.4g} | {r['eval_success']:.0%} |"
         )
     return "\n".join(lines) + "\n"
 

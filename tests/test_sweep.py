@@ -39,7 +39,8 @@ def fake_train(fail_seed=None, hang_seed=None):
             (run / "model.zip").write_text("half")
             time.sleep(60)
         (run / "model.zip").write_text("model")
-        result = {"evaluation": {"return": -0.5 - args.seed, "formation_error_rms": 0.01, "terminated": False}}
+        evaluation = {"return": -0.5 - args.seed, "formation_error_rms": 0.01, "terminated": False}
+        result = {"evaluation": evaluation, "wall_time_s": 0.1, "cpu_time_s": 0.1}
         (run / "summary.json").write_text(json.dumps(result))
         return result
 
