@@ -185,6 +185,8 @@ def _check(args: argparse.Namespace) -> None:
             msg = str(exc)
             if msg.split(":")[0] in ("algos", "seeds", "scenarios", "suites", "workers"):
                 msg = f"--{msg}"
+            elif msg.startswith("suite:"):  # from the training config's check
+                msg = f"--suites:{msg.removeprefix('suite:')}"
             elif not msg.startswith(("--", "config:")):
                 msg = f"--out: {msg}"
             raise ValueError(msg) from None
@@ -282,7 +284,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--algos", nargs="+", required=True, choices=ALGOS)
     sw.add_argument("--seeds", nargs="+", type=opt.nonneg_int, default=[0], help="training seeds (default: 0)")
     sw.add_argument("--scenarios", nargs="+", default=["paper-triangle"], choices=sorted(SCENARIOS))
-    sw.add_argument("--suites", nargs="+", default=None, help="train on these suites instead of --scenarios")
+    sw.add_argument(
+        "--suites", nargs="+", default=None, help="train across the families of these splits (train) instead"
+    )
     sw.add_argument(
         "--set",
         type=opt.key_value,

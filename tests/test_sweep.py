@@ -108,6 +108,7 @@ def test_resume_keeps_complete_runs_and_trains_the_rest(tmp_path, monkeypatch):
         (["--algos", "bc", "ppo", "--set", "epochs=2"], "--set epochs: not an entry of the config"),
         (["--algos", "bc", "--set", "bc:epochs=many"], "--set epochs: expected an integer"),
         (["--algos", "alphago"], "--algos: invalid choice"),
+        (["--algos", "bc", "--suites", "test"], "--suites: expected one of ('train',)"),
     ],
 )
 def test_bad_sweep_options_are_one_line_before_any_work(tmp_path, capsys, argv, message):
