@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from formation_env.rollout import SUCCESS_ERROR
+
 BOOTSTRAP = 10_000  # resamples per interval
 REFERENCE = "nmpc"  # the policy costs are divided by
 Z95 = 1.959963984540054  # the standard normal's 97.5% quantile
@@ -177,8 +179,14 @@ def plot_tradeoff(entries: list[dict[str, Any]], path: Path, title: str) -> Path
         )
     ax.set_xscale("log")
     ax.set_yscale("log")
-    ax.axhline(0.1, color="grey", linestyle="--", linewidth=1)
-    ax.annotate("0.1 m (success bound)", (0.01, 0.1), xycoords=("axes fraction", "data"), va="bottom", fontsize=8)
+    ax.axhline(SUCCESS_ERROR, color="grey", linestyle="--", linewidth=1)
+    ax.annotate(
+        f"{SUCCESS_ERROR:g} m (success bound)",
+        (0.01, SUCCESS_ERROR),
+        xycoords=("axes fraction", "data"),
+        va="bottom",
+        fontsize=8,
+    )
     ax.set_xlabel("mean compute per action [ms] (whole team, one core)")
     ax.set_ylabel("formation error RMS after settling [m]")
     ax.set_title(title, fontsize=10)

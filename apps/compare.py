@@ -190,7 +190,7 @@ def run_task(
     """One episode of a named preset or of a suite's scenario (its dict); returns its row (``skipped`` when a
     learned model does not fit the scenario)."""
     from formation_env import Scenario, make_config, parallel_env
-    from formation_env.rollout import run_episode
+    from formation_env.rollout import run_episode, succeeded
 
     if isinstance(scenario, dict):
         sc = Scenario.from_dict(scenario)
@@ -206,7 +206,7 @@ def run_task(
     ep = run_episode(env, policy, seed=seed)
     s = ep.summary(settle=settle)
     k = min(int(round(settle / env.config.dt)), len(ep.reward))
-    success = (not s["terminated"]) and s["formation_error_max"] < 0.1 and s["cross_track_error_max"] < 0.1
+    success = succeeded(s)
     return {
         **row,
         "skipped": False,
