@@ -6,14 +6,17 @@
     from baselines.benchmarl_task import FormationTask
 
     task = FormationTask.from_kwargs(scenario="paper-triangle", max_steps=250)
+    config = ExperimentConfig.get_from_yaml()
+    config.loggers = ["csv"]  # BenchMARL's default adds wandb, which is not installed with it
     Experiment(task=task, algorithm_config=MappoConfig.get_from_yaml(), model_config=MlpConfig.get_from_yaml(),
-               critic_model_config=MlpConfig.get_from_yaml(), seed=0, config=ExperimentConfig.get_from_yaml()).run()
+               critic_model_config=MlpConfig.get_from_yaml(), seed=0, config=config).run()
 
-BenchMARL builds its envs with TorchRL's ``PettingZooWrapper`` over :func:`formation_env.parallel_env`
-(``num_envs`` copies in a TorchRL ``SerialEnv`` when more than one); the robots form one group
-``"robot"``, whose flat infos (``formation_env.parallel.INFO_KEYS``) become ``("robot", "info", key)``.
-BenchMARL 1.5 cannot be installed beside torchrl 0.15 (this project's ``torchrl`` extra): install it in
-an environment of its own (``pip install benchmarl`` brings torchrl 0.11).
+BenchMARL's envs are :class:`formation_env.torchrl_env.FormationTorchRLEnv`: ``num_envs`` copies stepped as
+one batch of the compiled core (a vectorised env, as BenchMARL's VMAS tasks are, so BenchMARL adds no
+``SerialEnv``), copy ``k`` seeded with ``seed + k``. The robots form one group ``"robot"``, whose flat infos
+(``formation_env.parallel.INFO_KEYS``) are ``("robot", "info", key)``. BenchMARL 1.5 pins ``torchrl<0.12``,
+so it cannot be installed beside this project's ``torchrl`` extra: install it in an environment of its own,
+with the ``stacks`` extra (README, "BenchMARL and RLlib").
 """
 
 from __future__ import annotations
@@ -24,17 +27,19 @@ from typing import Any
 
 from benchmarl.environments.common import TaskClass
 from torchrl.data import Composite
-from torchrl.envs import EnvBase, PettingZooWrapper, SerialEnv
+from torchrl.envs import EnvBase
 
 import formation_env
+from formation_env.torchrl_env import GROUP, FormationTorchRLEnv
 
 __all__ = ["FormationTask", "GROUP"]
 
-GROUP = "robot"  # TorchRL groups robot_0 .. robot_{N-1} by their names' prefix
 
-
-def _make(config: dict[str, Any], seed: int | None, device: Any) -> EnvBase:
-    return PettingZooWrapper(env=formation_env.parallel_env(**config), use_mask=False, seed=seed, device=device)
+def _make(num_envs: int, config: dict[str, Any], seed: int | None, device: Any) -> EnvBase:
+    env = FormationTorchRLEnv(num_envs, device=device, **config)
+    if seed is not None:
+        env.set_seed(seed)  # copy k: seed + k
+    return env
 
 
 class FormationTask(TaskClass):
@@ -52,11 +57,7 @@ class FormationTask(TaskClass):
         if not continuous_actions:
             raise ValueError("continuous_actions: the formation task has continuous actions only")
         config = copy.deepcopy(self.config)
-        if num_envs == 1:
-            return lambda: _make(config, seed, device)
-        # copy k seeded with seed + k (as Gymnasium's vector envs do), so the copies differ
-        makers = [lambda k=k: _make(config, None if seed is None else seed + k, device) for k in range(num_envs)]
-        return lambda: SerialEnv(num_envs, makers, device=device)
+        return lambda: _make(num_envs, config, seed, device)
 
     def supports_continuous_actions(self) -> bool:
         return True
@@ -82,21 +83,23 @@ class FormationTask(TaskClass):
     def action_mask_spec(self, env: EnvBase) -> Composite | None:
         return None
 
+    # BenchMARL builds its models from the specs of one copy: the env's specs lead with the copies' dimension,
+    # so these read the unbatched specs (as BenchMARL's VMAS task does).
     def observation_spec(self, env: EnvBase) -> Composite:
-        spec = env.observation_spec.clone()
+        spec = env.full_observation_spec_unbatched.clone()
         for group in self.group_map(env):
             if "info" in spec[group].keys():
                 del spec[(group, "info")]
         return spec
 
     def info_spec(self, env: EnvBase) -> Composite | None:
-        spec = env.observation_spec.clone()
+        spec = env.full_observation_spec_unbatched.clone()
         for group in self.group_map(env):
             del spec[(group, "observation")]
         return spec
 
     def action_spec(self, env: EnvBase) -> Composite:
-        return env.full_action_spec
+        return env.full_action_spec_unbatched
 
     @staticmethod
     def env_name() -> str:

@@ -1,22 +1,104 @@
-"""The BenchMARL task class: specs and a few hundred frames (skipped where benchmarl is absent: it pins torchrl<0.12)."""
+"""The BenchMARL task class: specs, and a MAPPO experiment of a few hundred frames.
+
+BenchMARL pins ``torchrl<0.12``, so these run in the second environment of ``.ci/run``
+(``pip install -c constraints/cpu.txt -c constraints/stacks.txt -e ".[stacks]"``) and skip elsewhere.
+"""
+
+import math
 
 import pytest
 
+pytest.importorskip("benchmarl", reason="benchmarl is not installed (it pins torchrl<0.12: see the stacks extra)")
+
+import torch  # noqa: E402
+from benchmarl.algorithms import MappoConfig  # noqa: E402
+from benchmarl.experiment import Experiment, ExperimentConfig  # noqa: E402
+from benchmarl.experiment.callback import Callback  # noqa: E402
+from benchmarl.models.mlp import MlpConfig  # noqa: E402
+from torchrl.envs.utils import check_env_specs  # noqa: E402
+
+import formation_env  # noqa: E402
+from baselines.benchmarl_task import GROUP, FormationTask  # noqa: E402
+
 
 def test_benchmarl_task_class_specs_and_frames():
-    pytest.importorskip("benchmarl", reason="benchmarl is not installed (it pins torchrl<0.12; install it apart)")
-    from torchrl.envs.utils import check_env_specs
-
-    from baselines.benchmarl_task import GROUP, FormationTask
-
     task = FormationTask.from_kwargs(max_steps=50)
     env = task.get_env_fun(num_envs=2, continuous_actions=True, seed=0, device="cpu")()
     check_env_specs(env, seed=0)
+    assert env.batch_size == (2,)  # vectorised: BenchMARL steps the copies as one batch
     assert task.group_map(env) == {GROUP: ["robot_0", "robot_1", "robot_2"]}
     assert task.max_steps(env) == 50 and not task.has_state() and not task.supports_discrete_actions()
     assert "formation_error" in task.info_spec(env)[GROUP, "info"].keys()
     assert (GROUP, "info") not in task.observation_spec(env).keys(include_nested=True)
+    # the specs of one copy, as BenchMARL builds its models from them (the SerialEnv's lead with the copies)
+    obs_dim = formation_env.parallel_env(max_steps=50).observation_space("robot_0").shape[0]
+    assert task.observation_spec(env)[GROUP, "observation"].shape == (3, obs_dim)
+    assert task.action_spec(env)[GROUP, "action"].shape == (3, 4)
+    assert task.info_spec(env)[GROUP, "info", "pose"].shape == (3, 3)
     frames = env.rollout(150, break_when_any_done=False)
     assert frames.numel() == 300
+    # the copies are seeded seed + k, so they start apart
+    assert not torch.equal(frames[0, 0][GROUP, "observation"], frames[1, 0][GROUP, "observation"])
     with pytest.raises(TypeError, match="bogus"):
         FormationTask.from_kwargs(bogus=1)
+    with pytest.raises(ValueError, match="continuous_actions"):
+        task.get_env_fun(num_envs=1, continuous_actions=False, seed=0, device="cpu")
+
+
+class _Record(Callback):
+    """Keeps what the experiment trained on and evaluated."""
+
+    def __init__(self):
+        super().__init__()
+        self.losses: list[dict[str, float]] = []
+        self.episode_rewards: list[torch.Tensor] = []
+        self.eval_returns: list[float] = []
+
+    def on_batch_collected(self, batch):
+        done = batch["next", GROUP, "done"].squeeze(-1)
+        self.episode_rewards.append(batch["next", GROUP, "episode_reward"].squeeze(-1)[done])
+
+    def on_train_end(self, training_td, group):
+        assert group == GROUP
+        self.losses.append({k: float(training_td[k].mean()) for k in training_td.keys() if k.startswith("loss_")})
+
+    def on_evaluation_end(self, rollouts):
+        self.eval_returns += [float(r["next", GROUP, "reward"].sum()) for r in rollouts]
+
+
+def test_benchmarl_mappo_experiment_a_few_hundred_frames(tmp_path):
+    config = ExperimentConfig.get_from_yaml()
+    config.max_n_frames = 300
+    config.on_policy_collected_frames_per_batch = 100
+    config.on_policy_n_envs_per_worker = 2  # a batch of two copies, 50 steps each per collected batch
+    config.on_policy_n_minibatch_iters = 2
+    config.on_policy_minibatch_size = 50
+    config.evaluation_episodes = 2
+    config.evaluation_interval = 100
+    config.render = False
+    config.loggers = ["csv"]
+    config.create_json = False
+    config.save_folder = str(tmp_path)
+    config.checkpoint_at_end = False
+    mlp = MlpConfig(num_cells=[16], layer_class=torch.nn.Linear, activation_class=torch.nn.Tanh)
+    record = _Record()
+    experiment = Experiment(
+        task=FormationTask.from_kwargs(max_steps=50),
+        algorithm_config=MappoConfig.get_from_yaml(),
+        model_config=mlp,
+        critic_model_config=mlp,
+        seed=0,
+        config=config,
+        callbacks=[record],
+    )
+    experiment.run()
+
+    assert experiment.total_frames == 300 and len(record.losses) == 3
+    for losses in record.losses:
+        assert {"loss_objective", "loss_critic", "loss_entropy"} <= losses.keys()
+        assert all(math.isfinite(v) for v in losses.values()), losses
+    # episodes end at 50 steps or earlier, when a robot strays past max_tracking_error: all robots at once
+    rewards = torch.cat(record.episode_rewards)
+    assert rewards.numel() >= 3 * 2 * 3 and rewards.numel() % 3 == 0 and torch.isfinite(rewards).all()
+    assert len(record.eval_returns) >= 2 and all(math.isfinite(r) for r in record.eval_returns)
+    assert any(tmp_path.rglob("*.csv"))  # the csv logger wrote its scalars

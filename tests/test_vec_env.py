@@ -1,5 +1,8 @@
 """The parameter-sharing SB3 VecEnv: the VecEnv contract, seeding, episode ends, PPO reproducibility."""
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -81,3 +84,17 @@ def test_bad_arguments():
     venv.reset()
     with pytest.raises(RuntimeError, match="step_async"):
         venv.step_wait()
+
+
+def test_baselines_loads_sb3_on_first_use_only():
+    # baselines.benchmarl_task is used where stable-baselines3 is absent (the stacks environment)
+    code = (
+        "import sys, baselines; assert 'stable_baselines3' not in sys.modules; "
+        "assert baselines.SharedPolicyVecEnv.__module__ == 'baselines.vec_env'; "
+        "assert 'stable_baselines3' in sys.modules; "
+        "from baselines import imitation\n"
+        "try: baselines.bogus\n"
+        "except AttributeError as e: assert 'bogus' in str(e)\n"
+        "else: raise SystemExit('no AttributeError')"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)

@@ -1,10 +1,8 @@
-"""Working examples with TorchRL (MAPPO-style collection and update) and RLlib, a few hundred frames each.
+"""Working examples with TorchRL: its PettingZoo wrapper with a MAPPO-style collection and update, and GymEnv.
 
-Skipped when the library is absent: ``pip install -e ".[torchrl]"``; RLlib (``ray[rllib]``) pins an
-older gymnasium, so it is not in an extra and its test runs only where it is installed.
+Skipped when TorchRL is absent: ``pip install -e ".[torchrl]"``. RLlib's example is in tests/test_rllib.py.
 """
 
-import numpy as np
 import pytest
 
 import formation_env
@@ -91,18 +89,3 @@ def test_torchrl_gym_env_probes_keywords():
     env = GymEnv(formation_env.ENV_ID)  # probes frameskip=..., which must fail as a TypeError
     check_env_specs(env, seed=0)
     assert env.rollout(20)["next", "reward"].shape == (20, 1)
-
-
-def test_rllib_parallel_pettingzoo_env():
-    pytest.importorskip("ray.rllib", reason="ray[rllib] is not installed (it pins gymnasium 1.2.2)")
-    from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
-
-    env = ParallelPettingZooEnv(formation_env.parallel_env(max_steps=40, render_mode="rgb_array"))
-    obs, infos = env.reset(seed=0)
-    assert set(obs) == {"robot_0", "robot_1", "robot_2"}
-    rng = np.random.default_rng(0)
-    for _ in range(100):
-        obs, rew, term, trunc, infos = env.step({a: rng.uniform(-1, 1, 4).astype(np.float32) for a in obs})
-        if term["__all__"] or trunc["__all__"]:
-            obs, infos = env.reset()
-    assert env.render().ndim == 3
