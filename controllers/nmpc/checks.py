@@ -18,6 +18,7 @@ __all__ = ["check_weights", "check_sqp_options", "check_policy_options", "check_
 MAX_GAIN = 1e3  # terminal-controller gains K of Sec. III-A
 MAX_HORIZON = 100  # intervals; the NLP grows linearly and its construction takes seconds at 100
 MAX_ITER = 10_000
+HPIPM_MODES = ("speed_abs", "speed", "balance", "robust")  # the presets of HPIPM's interior-point method
 MAX_RK4_STEPS = 100
 MAX_WORKERS = 256
 MAX_DELAY = 10_000  # control periods
@@ -56,6 +57,8 @@ def check_sqp_options(o: Any, qp_solvers: tuple[str, ...]) -> None:
 
     if not (isinstance(o.qpsol, str) and o.qpsol in qp_solvers):
         raise ValueError(f"qpsol: expected one of {qp_solvers}, got {o.qpsol!r}")
+    if not (isinstance(o.hpipm_mode, str) and o.hpipm_mode in HPIPM_MODES):
+        raise ValueError(f"hpipm_mode: expected one of {HPIPM_MODES}, got {o.hpipm_mode!r}")
     put("max_iter", integer("max_iter", o.max_iter, 1, MAX_ITER))
     put("qp_max_iter", integer("qp_max_iter", o.qp_max_iter, 1, MAX_ITER))
     for name in ("tol_pr", "tol_du", "min_step_size"):

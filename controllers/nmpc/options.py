@@ -58,10 +58,13 @@ class SqpOptions:
     qpsol: str = "auto"  # "qrqp", "hpipm", or "auto": qrqp up to QRQP_MAX_HORIZON intervals, HPIPM beyond
     max_iter: int = 25  # SQP iterations before the update is handed to IPOPT
     tol_pr: float = 1e-6  # primal infeasibility tolerance (constraint units: m, m/s)
-    tol_du: float = 1e-6  # dual infeasibility tolerance (of the COST_SCALE-d objective)
+    tol_du: float = 1e-4  # dual infeasibility tolerance (of the COST_SCALE-d objective)
     min_step_size: float = 1e-10  # a smaller step ends the SQP (CasADi reports it as not converged)
     hessian_shift: float = 1e-9  # added to the Gauss-Newton Hessian: strictly convex QPs
     qp_max_iter: int = 100  # qrqp active-set iterations per QP
+    # HPIPM's preset: "speed" solves this QP to the SQP's tolerances at about half the time of
+    # "robust", CasADi's default (bench_nmpc.py at horizon 20)
+    hpipm_mode: str = "speed"
 
     def __post_init__(self) -> None:
         check_sqp_options(self, ("auto", *QP_SOLVERS))  # ranges in controllers/nmpc/checks.py
@@ -82,4 +85,6 @@ class SqpOptions:
                 "print_info": False,
                 "max_iter": self.qp_max_iter,
             }
+        if self.qp_solver(horizon) == "hpipm":
+            return {**common, "hpipm": {"mode": self.hpipm_mode}}
         return common

@@ -17,10 +17,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import casadi as ca
 import numpy as np
 
+from controllers.nmpc.buffers import Buffered, arrays
 from controllers.nmpc.model import (
     ERROR_STATE,
     ETA,
@@ -51,7 +53,7 @@ class ParameterLayout:
     horizon: int
     n_slots: int
 
-    @property
+    @cached_property
     def fields(self) -> tuple[tuple[str, tuple[int, int]], ...]:
         H1, D = self.horizon + 1, self.n_slots
         return (
@@ -79,15 +81,19 @@ class ParameterLayout:
 
     def pack(self, **values: np.ndarray | float) -> np.ndarray:
         """Numeric ``p`` from every field (shapes as in :attr:`fields`)."""
-        if set(values) != {name for name, _ in self.fields}:
+        if values.keys() != self._names:
             raise ValueError(f"parameters: expected {[n for n, _ in self.fields]}, got {sorted(values)}")
         parts = []
         for name, (r, c) in self.fields:
             v = np.asarray(values[name], dtype=np.float64)
             if v.size != r * c:
                 raise ValueError(f"parameters: {name} needs {r}x{c} values, got shape {v.shape}")
-            parts.append(v.reshape(r, c).ravel(order="F"))
+            parts.append(v.ravel(order="F") if v.ndim == 2 and v.shape == (r, c) else v.reshape(r, c).ravel(order="F"))
         return np.concatenate(parts)
+
+    @cached_property
+    def _names(self) -> set[str]:
+        return {name for name, _ in self.fields}
 
 
 @dataclass
@@ -213,22 +219,12 @@ class LocalProblem:
         lbg.append([-np.inf])
         ubg.append([np.inf])
         # one step of the terminal controller u^L = -K x_e beyond node H, for the assumed trajectory
-        # of Algorithm 1 (1b): free rows of g, so the solver returns it with the solution
+        # of Algorithm 1 (1b)
         u_term = -ca.DM(weights.K) * ca.vertcat(*(zN[i] for i in TERMINAL))
-        g.append(F(zN, u_term, KL[:, H], q, u_o))
-        lbg.append(np.full(NX, -np.inf))
-        ubg.append(np.full(NX, np.inf))
+        z_beyond = F(zN, u_term, KL[:, H], q, u_o)
         cost += 0.5 * ca.bilin(Pm, zN[ERROR_STATE], zN[ERROR_STATE])  # eq. (12)
         res.append(np.sqrt(0.5 * np.asarray(weights.P)) * zN[ERROR_STATE])
         true_cost = cost  # J_i of (11), what Lemma 1 and Theorem 1 speak about
-        # J_i and its first interval, also as free rows of g: the solver returns them evaluated at
-        # its solution, which saves a CasADi call (~40 us of Python overhead) per robot and update.
-        # Not for HPIPM: a row that spans every stage breaks the block structure it needs
-        n_cost_rows = 0 if stagewise else 2
-        if n_cost_rows:
-            g.append(ca.vertcat(true_cost, first_stage))
-            lbg.append(np.full(2, -np.inf))
-            ubg.append(np.full(2, np.inf))
         kapN = curvature(zN[S], KL[:, H])
         n_nb = ca.fmax(ca.sum1(mask), 1.0)
         s_c = ca.sum1(mask * (S_nb[H, :].T - p_ij)) / n_nb  # where the neighbours' plans put robot i
@@ -246,12 +242,14 @@ class LocalProblem:
         self.n_w, self.n_p, self.n_g = w.numel(), p.numel(), g.numel()
         self._lbg, self._ubg = np.concatenate(lbg), np.concatenate(ubg)
         self._compat = np.array(compat_rows)
-        self._tail_rows = slice(self.n_g - NX - n_cost_rows, self.n_g - n_cost_rows)
-        self._cost_rows = slice(self.n_g - 2, self.n_g) if n_cost_rows else None
         nlp = {"x": w, "p": p, "f": cost, "g": g}
         # the true cost and its first interval, evaluated once per update on the solution
         self.cost_function = ca.Function("true_cost", [w, p], [true_cost, first_stage], ["x", "p"], ["J", "L_0"])
-        self.solver = ca.nlpsol("local_ocp", "ipopt", nlp, self._options(max_iter))
+        ipopt = ca.nlpsol("local_ocp", "ipopt", nlp, self._options(max_iter))
+        # every solver reads and writes one set of numpy arrays (no DM conversions per call):
+        # inputs x0, p, lbx, ubx, lbg, ubg, lam_x0, lam_g0; outputs x, f, g, lam_x, lam_g, lam_p
+        self._in, self._out = arrays(ipopt, "in"), arrays(ipopt, "out")
+        self.solver = Buffered(ipopt, self._in, self._out)
         self.fast = self.rescue = None
         if solver == "gauss-newton":
             # SQP whose Hessian is the Gauss-Newton one of the cost, 2 J'J: positive semi-definite
@@ -264,7 +262,7 @@ class LocalProblem:
             hess_fn = ca.Function(
                 "nlp_hess_l", [w, p, lam_f, lam_g], [hess], ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"]
             )
-            self.fast = ca.nlpsol(
+            fast = ca.nlpsol(
                 "local_ocp_gn",
                 "sqpmethod",
                 nlp,
@@ -287,14 +285,20 @@ class LocalProblem:
             )
             # the hand-off has no multipliers worth keeping: IPOPT from its default barrier, not
             # the warm-start settings above (which, with zero multipliers, take 10x longer)
-            self.rescue = ca.nlpsol("local_ocp_rescue", "ipopt", nlp, self._options(max_iter, warm=False))
+            rescue = ca.nlpsol("local_ocp_rescue", "ipopt", nlp, self._options(max_iter, warm=False))
+            self.fast, self.rescue = Buffered(fast, self._in, self._out), Buffered(rescue, self._in, self._out)
         self.rollout = F
+        # after each solve, on the solver's own output and parameter arrays: the terminal
+        # controller's step beyond node H, J_i and its first interval (outside the NLP, whose
+        # Jacobian and QPs they would otherwise enlarge at every SQP iteration)
+        post = ca.Function("post", [w, p], [z_beyond, true_cost, first_stage], ["x", "p"], ["z_beyond", "J", "L_0"])
+        self.post = Buffered(post, [self._out[0], self._in[1]])
         stride = NX + NU
         self._z_index = np.array([[k * stride + i for k in range(H + 1)] for i in range(NX)])  # (NX, H+1)
         self._u_index = np.array([[k * stride + NX + i for k in range(H)] for i in range(NU)])  # (NU, H)
         # bounds prepared once: each solve only writes node 0 and the compatibility rows
-        self._lbx, self._ubx = np.full(self.n_w, -np.inf), np.full(self.n_w, np.inf)
-        self._zero_lam = (np.zeros(self.n_w), np.zeros(self.n_g))
+        self._in[2][:], self._in[3][:] = -np.inf, np.inf
+        self._in[4][:], self._in[5][:] = self._lbg, self._ubg
 
     @staticmethod
     def _options(max_iter: int, warm: bool = True) -> dict:
@@ -332,6 +336,46 @@ class LocalProblem:
         """Pack the parameter vector (``kappa_lin`` (3, H+1), ``s_nb`` (H+1, D)) by :class:`ParameterLayout`."""
         return self.layout.pack(q=q, u_o=u_o, kappa_lin=kappa_lin, s_own=s_own, mask=mask, p_ij=p_ij, s_nb=s_nb)
 
+    def _run(self, solver: Buffered) -> dict | None:
+        """Run one solver on the input arrays: its statistics, or ``None`` if it raised."""
+        try:
+            solver()
+        except Exception:  # a CasADi error inside the solver
+            return None
+        return solver.stats()
+
+    def _run_chain(self) -> tuple[int, dict, bool]:
+        """The solver chain on the prepared inputs: ``(iterations, last stats, rescued)``.
+
+        IPOPT alone; or the SQP, and if it does not converge IPOPT warm-started from the SQP's last
+        iterate and multipliers (close to the solution after its iteration cap: 2-5 iterations),
+        and if that fails too IPOPT from a cold start at the original warm start.
+        """
+        if self.fast is None:
+            stats = self._run(self.solver)
+            if stats is None:
+                self.solver()  # raise the solver's own error
+            return int(stats.get("iter_count", 0)), stats, False
+        w0, lam_x0, lam_g0 = self._in[0], self._in[6], self._in[7]
+        guess = w0.copy()
+        stats = self._run(self.fast)
+        iterations = int(stats.get("iter_count", 0)) if stats else 0
+        if stats is not None and stats.get("success", False):
+            return iterations, stats, False
+        x, _, _, lam_x, lam_g, _ = self._out
+        if stats is not None and np.isfinite(x.sum() + lam_x.sum() + lam_g.sum()):
+            w0[:], lam_x0[:], lam_g0[:] = x, lam_x, lam_g
+            stats = self._run(self.solver)
+            iterations += int(stats.get("iter_count", 0)) if stats else 0
+            if stats is not None and stats.get("success", False):
+                return iterations, stats, True
+        # from a cold start: IPOPT's default barrier, no multipliers (the warm-start settings with
+        # zero multipliers take 10x longer)
+        w0[:], lam_x0[:], lam_g0[:] = guess, 0.0, 0.0
+        self.rescue()  # raises if this last solver raises
+        stats = self.rescue.stats()
+        return iterations + int(stats.get("iter_count", 0)), stats, True
+
     def solve(
         self,
         z0: np.ndarray,
@@ -345,46 +389,25 @@ class LocalProblem:
 
         ``lam`` are multipliers of an earlier solve by the same (fast) solver; none: zeros.
         """
-        lbx, ubx = self._lbx, self._ubx  # CasADi copies its inputs: reusing the arrays is safe
+        w0, p, lbx, ubx, lbg, ubg, lam_x0, lam_g0 = self._in  # the solvers' input arrays, written in place
         lbx[:NX] = ubx[:NX] = z0  # x_e(t_k) is measured: node 0 is fixed
-        lbg, ubg = self._lbg, self._ubg
         lbg[self._compat], ubg[self._compat] = -compatibility, compatibility
-        w0 = np.empty(self.n_w)
         w0[self._z_index], w0[self._u_index] = guess_z, guess_u
         w0[:NX] = z0
-        lam_x, lam_g = lam if lam else self._zero_lam
+        p[:] = params
+        lam_x0[:], lam_g0[:] = lam if lam else (0.0, 0.0)
         start = time.perf_counter()
-        iterations, status, rescued = 0, "", False
-        chain = (self.solver,) if self.fast is None else (self.fast, self.rescue)
-        out, stats = None, {}
-        for solver in chain:
-            try:
-                out = solver(x0=w0, p=params, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, lam_x0=lam_x, lam_g0=lam_g)
-            except Exception:  # a CasADi error inside the SQP: IPOPT still gets its turn
-                if solver is chain[-1]:
-                    raise
-                rescued, lam_x, lam_g = True, *self._zero_lam
-                continue
-            stats = solver.stats()
-            iterations += int(stats.get("iter_count", 0))
-            status = str(stats.get("return_status", ""))
-            if stats.get("success", False) or solver is chain[-1]:
-                break
-            # the Gauss-Newton SQP did not converge: IPOPT from the same primal warm start (its
-            # multipliers belong to another algorithm's path, so they start from zero)
-            rescued = True
-            lam_x, lam_g = self._zero_lam
+        iterations, stats, rescued = self._run_chain()
+        status = str(stats.get("return_status", ""))
         seconds = time.perf_counter() - start
-        w = np.asarray(out["x"]).ravel()
+        x, _, _, lam_x, lam_g, _ = self._out  # overwritten by the next solve: copied below
+        w = x.copy()
         z, u = w[self._z_index], w[self._u_index]
-        converged = bool(stats.get("success", False))
-        lam = (np.asarray(out["lam_x"]).ravel(), np.asarray(out["lam_g"]).ravel())
-        ok = converged and bool(np.all(np.isfinite(w)) and np.all(np.isfinite(lam[0])) and np.all(np.isfinite(lam[1])))
-        g_out = np.asarray(out["g"]).ravel()
-        z_next = g_out[self._tail_rows]
+        lam = (lam_x.copy(), lam_g.copy())
+        # one sum is finite only if every entry is (a NaN or inf propagates)
+        ok = bool(stats.get("success", False)) and bool(np.isfinite(w.sum() + lam[0].sum() + lam[1].sum()))
+        z_next, cost, stage_cost = self.post()
         tail = (np.column_stack([z[:, -1], z_next]), terminal_control(z[:, -1], self.weights.K)[:, None])
-        if self._cost_rows is not None:
-            cost, stage_cost = g_out[self._cost_rows]
-        else:
-            cost, stage_cost = (float(v) for v in self.cost_function(w, params))
-        return Solution(z, u, ok, iterations, seconds, status, lam, tail, rescued, w, float(cost), float(stage_cost))
+        return Solution(
+            z, u, ok, iterations, seconds, status, lam, tail, rescued, w, float(cost[0]), float(stage_cost[0])
+        )
