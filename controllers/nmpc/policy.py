@@ -407,10 +407,13 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
 
     def _kappa_lin(self, s: np.ndarray) -> np.ndarray:
         """``(k_bar, dk/ds, s_bar)`` at arc lengths ``s``, shaped ``(3, len(s))``."""
-        h = 1e-3
-        k = self.path.curvature(np.concatenate([s, s - h, s + h]))
-        n = len(s)
-        return np.stack([k[:n], (k[2 * n :] - k[n : 2 * n]) / (2 * h), s])
+        h, n = 1e-3, len(s)
+        k = self.path.evaluate(np.concatenate([s, s - h, s + h]))[:, 3]  # one look-up for all three
+        out = np.empty((3, n))
+        out[0] = k[:n]
+        out[1] = (k[2 * n :] - k[n : 2 * n]) / (2 * h)
+        out[2] = s
+        return out
 
     def _unwrap(self, s: np.ndarray, s_ref: float) -> np.ndarray:
         return s_ref + self.path.wrap_difference(np.asarray(s) - s_ref) if self.path.closed else np.asarray(s)

@@ -268,6 +268,7 @@ class LocalProblem:
                 nlp,
                 {
                     "expand": True,
+                    "calc_lam_p": False,  # the multipliers of the parameters are never read (saves 10-15%)
                     "print_time": False,
                     "record_time": True,
                     "error_on_fail": False,
@@ -302,7 +303,7 @@ class LocalProblem:
 
     @staticmethod
     def _options(max_iter: int, warm: bool = True) -> dict:
-        common = {"expand": True, "print_time": False, "record_time": True, "error_on_fail": False}
+        common = {"expand": True, "print_time": False, "record_time": True, "error_on_fail": False, "calc_lam_p": False}
         if not warm:
             return {**common, "ipopt": {"print_level": 0, "sb": "yes", "max_iter": max_iter, "tol": 1e-6}}
         # warm-started interior point: small initial barrier and bound pushes, so that a good guess
