@@ -304,7 +304,12 @@ def test_the_cost_returned_with_a_solution_is_the_true_cost_at_it():
 def test_sqp_options_are_checked():
     from controllers.nmpc.problem import SqpOptions
 
-    for bad, match in (({"max_iter": -1}, "max_iter"), ({"tol_pr": float("nan")}, "tol_pr"), ({"qpsol": "x"}, "qpsol")):
+    for bad, match in (
+        ({"max_iter": -1}, "max_iter"),
+        ({"tol_pr": float("nan")}, "tol_pr"),
+        ({"qpsol": "x"}, "qpsol"),
+        ({"hpipm_mode": "fast"}, "hpipm_mode"),
+    ):
         with pytest.raises(ValueError, match=match):
             SqpOptions(**bad)
     with pytest.raises(ValueError, match="sqp"):

@@ -353,9 +353,8 @@ class LocalProblem:
         and if that fails too IPOPT from a cold start at the original warm start.
         """
         if self.fast is None:
-            stats = self._run(self.solver)
-            if stats is None:
-                self.solver()  # raise the solver's own error
+            self.solver()  # IPOPT alone: its errors are the caller's
+            stats = self.solver.stats()
             return int(stats.get("iter_count", 0)), stats, False
         w0, lam_x0, lam_g0 = self._in[0], self._in[6], self._in[7]
         guess = w0.copy()
