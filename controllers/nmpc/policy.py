@@ -71,9 +71,9 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
         horizon: intervals H of the prediction horizon; Tp = Tc = H dt (the paper: 3).
         solver: ``"gauss-newton"`` (Gauss-Newton SQP, IPOPT as its fallback), ``"ipopt"`` (IPOPT
             alone), or ``"auto"`` (the default, the same as ``"gauss-newton"``: with the QP solver
-            chosen by horizon, see :class:`~controllers.nmpc.options.SqpOptions`, its median update is
-            faster than IPOPT's at every horizon, its mean up to horizon 10, while the start-up
-            hand-offs to IPOPT make the means equal at 20; ``benchmarks/bench_nmpc.py`` measures both).
+            chosen by horizon, see :class:`~controllers.nmpc.options.SqpOptions`, its mean and median
+            updates are 3-10x faster than IPOPT's at horizons 3 to 20, start-up hand-offs to IPOPT
+            included; ``benchmarks/bench_nmpc.py`` measures both).
         weights: :class:`~controllers.nmpc.options.Weights`: ``Q``, ``R``, ``W`` from the env's config unless
             given, ``P``, ``K``, ``kappa`` the paper's Sec. IV values by default.
         network: the communication :class:`Network` (default: perfect, immediate delivery).
