@@ -57,8 +57,8 @@ class SqpOptions:
 
     qpsol: str = "auto"  # "qrqp", "hpipm", or "auto": qrqp up to QRQP_MAX_HORIZON intervals, HPIPM beyond
     max_iter: int = 25  # SQP iterations before the update is handed to IPOPT
-    tol_pr: float = 1e-6  # primal infeasibility tolerance (constraint units: m, m/s)
-    tol_du: float = 1e-4  # dual infeasibility tolerance (of the COST_SCALE-d objective)
+    tol_pr: float = 1e-5  # primal infeasibility tolerance (constraint units: m, m/s)
+    tol_du: float = 1e-3  # dual infeasibility tolerance (of the COST_SCALE-d objective)
     min_step_size: float = 1e-10  # a smaller step ends the SQP (CasADi reports it as not converged)
     hessian_shift: float = 1e-9  # added to the Gauss-Newton Hessian: strictly convex QPs
     qp_max_iter: int = 100  # qrqp active-set iterations per QP
