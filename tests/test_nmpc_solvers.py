@@ -91,3 +91,24 @@ def test_a_failed_warm_hand_off_falls_back_to_the_cold_start_ipopt():
     captured = first_update(policy, env)
     assert all(sol.rescued and sol.success for _, _, sol in captured)
     assert all(s["rescues"] == 1 and s["failures"] == 0 for s in policy.stats.values())
+
+
+def test_the_parameters_of_the_policy_s_arrays_are_packed_as_the_layout_packs_them():
+    problem = DistributedNMPC(parallel_env(), horizon=4).robots[1].problem  # robot 1: two neighbour slots
+    rng = np.random.default_rng(3)
+    H1, D = problem.horizon + 1, problem.n_slots
+    fields = dict(
+        q=0.3,
+        u_o=0.4,
+        kappa_lin=rng.normal(size=(3, H1)),
+        s_own=rng.normal(size=H1),
+        mask=np.array([1.0, 0.0]),
+        p_ij=rng.normal(size=D),
+        s_nb=rng.normal(size=(H1, D)),
+    )
+    fast = problem.parameters(**fields)
+    np.testing.assert_array_equal(fast, problem.layout.pack(**fields))
+    lists = {k: np.asarray(v).tolist() for k, v in fields.items()}  # not numpy arrays: the checked path
+    np.testing.assert_array_equal(problem.parameters(**lists), fast)
+    with pytest.raises(ValueError, match="s_nb needs 5x2"):
+        problem.parameters(**{**fields, "s_nb": np.zeros((H1, 3))})

@@ -334,8 +334,18 @@ class LocalProblem:
         p_ij: np.ndarray,
         s_nb: np.ndarray,
     ) -> np.ndarray:
-        """Pack the parameter vector (``kappa_lin`` (3, H+1), ``s_nb`` (H+1, D)) by :class:`ParameterLayout`."""
-        return self.layout.pack(q=q, u_o=u_o, kappa_lin=kappa_lin, s_own=s_own, mask=mask, p_ij=p_ij, s_nb=s_nb)
+        """Pack the parameter vector (``kappa_lin`` (3, H+1), ``s_nb`` (H+1, D)) by :class:`ParameterLayout`.
+
+        The policy's arrays (of these shapes, as numpy arrays) go straight into place; anything
+        else through :meth:`ParameterLayout.pack`, which checks every field by name.
+        """
+        H1, D = self.horizon + 1, self.n_slots
+        arrays = (kappa_lin, s_own, mask, p_ij, s_nb)
+        shapes = ((3, H1), (H1,), (D,), (D,), (H1, D))
+        if not all(isinstance(a, np.ndarray) and a.shape == shape for a, shape in zip(arrays, shapes)):
+            return self.layout.pack(q=q, u_o=u_o, kappa_lin=kappa_lin, s_own=s_own, mask=mask, p_ij=p_ij, s_nb=s_nb)
+        # column-major, as ParameterLayout.pack: the transposes' rows
+        return np.concatenate([(q, u_o), kappa_lin.T.ravel(), s_own, mask, p_ij, s_nb.T.ravel()]).astype(np.float64)
 
     def _run(self, solver: Buffered) -> dict | None:
         """Run one solver on the input arrays: its statistics, or ``None`` if it raised."""
