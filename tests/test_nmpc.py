@@ -309,6 +309,7 @@ def test_sqp_options_are_checked():
         ({"tol_pr": float("nan")}, "tol_pr"),
         ({"qpsol": "x"}, "qpsol"),
         ({"hpipm_mode": "fast"}, "hpipm_mode"),
+        ({"hpipm_tol": 0.0}, "hpipm_tol"),
     ):
         with pytest.raises(ValueError, match=match):
             SqpOptions(**bad)

@@ -61,7 +61,7 @@ def check_sqp_options(o: Any, qp_solvers: tuple[str, ...]) -> None:
         raise ValueError(f"hpipm_mode: expected one of {HPIPM_MODES}, got {o.hpipm_mode!r}")
     put("max_iter", integer("max_iter", o.max_iter, 1, MAX_ITER))
     put("qp_max_iter", integer("qp_max_iter", o.qp_max_iter, 1, MAX_ITER))
-    for name in ("tol_pr", "tol_du", "min_step_size"):
+    for name in ("tol_pr", "tol_du", "min_step_size", "hpipm_tol"):
         put(name, real(name, getattr(o, name), 0.0, 1.0, open="lo"))
     put("hessian_shift", real("hessian_shift", o.hessian_shift, 0.0, 1.0))
 

@@ -65,6 +65,10 @@ class SqpOptions:
     # HPIPM's preset: "speed" solves this QP to the SQP's tolerances at about half the time of
     # "robust", CasADi's default (bench_nmpc.py at horizon 20)
     hpipm_mode: str = "speed"
+    # HPIPM's residual tolerances (stationarity, equality, inequality, complementarity; its presets
+    # use 1e-6 to 1e-8): a QP step needs no more accuracy than the SQP's tolerances above (same SQP
+    # iterations and errors, one interior-point iteration fewer per QP)
+    hpipm_tol: float = 1e-5
 
     def __post_init__(self) -> None:
         check_sqp_options(self, ("auto", *QP_SOLVERS))  # ranges in controllers/nmpc/checks.py
@@ -86,5 +90,7 @@ class SqpOptions:
                 "max_iter": self.qp_max_iter,
             }
         if self.qp_solver(horizon) == "hpipm":
-            return {**common, "hpipm": {"mode": self.hpipm_mode}}
+            tol = self.hpipm_tol
+            hpipm = {"mode": self.hpipm_mode, "res_g_max": tol, "res_b_max": tol, "res_d_max": tol, "res_m_max": tol}
+            return {**common, "hpipm": hpipm}
         return common
