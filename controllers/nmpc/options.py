@@ -57,11 +57,18 @@ class SqpOptions:
 
     qpsol: str = "auto"  # "qrqp", "hpipm", or "auto": qrqp up to QRQP_MAX_HORIZON intervals, HPIPM beyond
     max_iter: int = 25  # SQP iterations before the update is handed to IPOPT
-    tol_pr: float = 1e-6  # primal infeasibility tolerance (constraint units: m, m/s)
-    tol_du: float = 1e-6  # dual infeasibility tolerance (of the COST_SCALE-d objective)
+    tol_pr: float = 1e-5  # primal infeasibility tolerance (constraint units: m, m/s)
+    tol_du: float = 1e-3  # dual infeasibility tolerance (of the COST_SCALE-d objective)
     min_step_size: float = 1e-10  # a smaller step ends the SQP (CasADi reports it as not converged)
     hessian_shift: float = 1e-9  # added to the Gauss-Newton Hessian: strictly convex QPs
     qp_max_iter: int = 100  # qrqp active-set iterations per QP
+    # HPIPM's preset: "speed" solves this QP to the SQP's tolerances at about half the time of
+    # "robust", CasADi's default (bench_nmpc.py at horizon 20)
+    hpipm_mode: str = "speed"
+    # HPIPM's residual tolerances (stationarity, equality, inequality, complementarity; its presets
+    # use 1e-6 to 1e-8): a QP step needs no more accuracy than the SQP's tolerances above (same SQP
+    # iterations and errors, one interior-point iteration fewer per QP)
+    hpipm_tol: float = 1e-5
 
     def __post_init__(self) -> None:
         check_sqp_options(self, ("auto", *QP_SOLVERS))  # ranges in controllers/nmpc/checks.py
@@ -82,4 +89,8 @@ class SqpOptions:
                 "print_info": False,
                 "max_iter": self.qp_max_iter,
             }
+        if self.qp_solver(horizon) == "hpipm":
+            tol = self.hpipm_tol
+            hpipm = {"mode": self.hpipm_mode, "res_g_max": tol, "res_b_max": tol, "res_d_max": tol, "res_m_max": tol}
+            return {**common, "hpipm": hpipm}
         return common

@@ -71,9 +71,9 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
         horizon: intervals H of the prediction horizon; Tp = Tc = H dt (the paper: 3).
         solver: ``"gauss-newton"`` (Gauss-Newton SQP, IPOPT as its fallback), ``"ipopt"`` (IPOPT
             alone), or ``"auto"`` (the default, the same as ``"gauss-newton"``: with the QP solver
-            chosen by horizon, see :class:`~controllers.nmpc.options.SqpOptions`, its median update is
-            faster than IPOPT's at every horizon, its mean up to horizon 10, while the start-up
-            hand-offs to IPOPT make the means equal at 20; ``benchmarks/bench_nmpc.py`` measures both).
+            chosen by horizon, see :class:`~controllers.nmpc.options.SqpOptions`, its mean and median
+            updates are 3-10x faster than IPOPT's at horizons 3 to 20, start-up hand-offs to IPOPT
+            included; ``benchmarks/bench_nmpc.py`` measures both).
         weights: :class:`~controllers.nmpc.options.Weights`: ``Q``, ``R``, ``W`` from the env's config unless
             given, ``P``, ``K``, ``kappa`` the paper's Sec. IV values by default.
         network: the communication :class:`Network` (default: perfect, immediate delivery).
@@ -407,10 +407,13 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
 
     def _kappa_lin(self, s: np.ndarray) -> np.ndarray:
         """``(k_bar, dk/ds, s_bar)`` at arc lengths ``s``, shaped ``(3, len(s))``."""
-        h = 1e-3
-        k = self.path.curvature(np.concatenate([s, s - h, s + h]))
-        n = len(s)
-        return np.stack([k[:n], (k[2 * n :] - k[n : 2 * n]) / (2 * h), s])
+        h, n = 1e-3, len(s)
+        k = self.path.evaluate(np.concatenate([s, s - h, s + h]))[:, 3]  # one look-up for all three
+        out = np.empty((3, n))
+        out[0] = k[:n]
+        out[1] = (k[2 * n :] - k[n : 2 * n]) / (2 * h)
+        out[2] = s
+        return out
 
     def _unwrap(self, s: np.ndarray, s_ref: float) -> np.ndarray:
         return s_ref + self.path.wrap_difference(np.asarray(s) - s_ref) if self.path.closed else np.asarray(s)
