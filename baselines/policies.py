@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from baselines.numpy_actor import numpy_actor
 from formation_env.parallel import ACTION_DIM
 
 NORMALIZATION = "normalization.npz"
@@ -155,6 +156,7 @@ class LearnedPolicy:
     ):
         self.model, self.agents, self.central = model, list(agents), central
         self.normalizer = normalizer
+        self._actor = numpy_actor(model)  # None: act through model.predict
 
     @classmethod
     def load(cls, run: str | Path, agents: list[str], observation_size: int | None = None) -> LearnedPolicy:
@@ -198,6 +200,8 @@ class LearnedPolicy:
     def _predict(self, obs: np.ndarray) -> np.ndarray:
         if self.normalizer is not None:
             obs = self.normalizer(obs)
+        if self._actor is not None:
+            return self._actor(obs)
         action, _ = self.model.predict(obs, deterministic=True)
         return np.asarray(action, dtype=np.float32)
 
