@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from formation_env.core._jit import jit
+from formation_env.core._jit import inline, jit
 
 FloatArray = NDArray[np.float64]
 
@@ -26,6 +26,7 @@ __all__ = [
     "offset_point",
     "reference_pose",
     "wrap_angle",
+    "wrap_angle1",
     "error_dynamics",
 ]
 
@@ -36,6 +37,19 @@ TWO_PI = 2.0 * np.pi
 def wrap_angle(a: Any) -> Any:
     """Wrap angles into ``[-pi, pi)`` (a float, or an array of any shape)."""
     return (a + np.pi) % TWO_PI - np.pi
+
+
+@inline
+def wrap_angle1(a: float) -> float:
+    """:func:`wrap_angle` of one float, bit for bit, for compiled kernels.
+
+    A float modulo is a ``fmod`` call (~10 ns); an angle that is already in range (nearly every
+    call in a step) skips it: ``x % y == x`` exactly for ``0 < x < y``.
+    """
+    x = a + np.pi
+    if 0.0 < x < TWO_PI:
+        return x - np.pi
+    return x % TWO_PI - np.pi
 
 
 @jit

@@ -33,6 +33,8 @@ class PathTables(NamedTuple):
 def wrap_s(length: float, closed: bool, s: float) -> float:
     """Arc length onto the path: modulo ``length`` if closed, clamped if open."""
     if closed:
+        if 0.0 < s < length:  # bit for bit the modulo, without its fmod call (~10 ns) in the common case
+            return s
         return s % length
     return min(max(s, 0.0), length)
 
@@ -41,7 +43,10 @@ def wrap_s(length: float, closed: bool, s: float) -> float:
 def wrap_ds(length: float, closed: bool, ds: float) -> float:
     """Shortest signed arc-length difference on a closed path (unchanged on an open one)."""
     if closed:
-        return (ds + 0.5 * length) % length - 0.5 * length
+        x = ds + 0.5 * length
+        if 0.0 < x < length:  # bit for bit the modulo, without its fmod call in the common case
+            return x - 0.5 * length
+        return x % length - 0.5 * length
     return ds
 
 
@@ -70,7 +75,7 @@ def _scan(
     return best, k
 
 
-@jit
+@inline
 def closest(path: PathTables, px: float, py: float, s_prev: float = 0.0, window: float = -1.0) -> float:
     """Arc length of the point of the path closest to ``(px, py)``: scan, then one Newton step.
 

@@ -10,7 +10,7 @@ from typing import NamedTuple
 import numpy as np
 
 from formation_env.core._jit import inline, jit
-from formation_env.core.kinematics import advance_pose, wrap_angle
+from formation_env.core.kinematics import advance_pose, wrap_angle1
 from formation_env.core.path_tables import PathTables, closest, wrap_s
 
 RESET_WINDOW = 3.0  # [m] arc length scanned around the virtual vehicle at a reset (its robot starts near it)
@@ -67,11 +67,11 @@ def advance_copy(state: State, act: Actuation, path: PathTables, actions: np.nda
         )
         pose[b, i, 0] = x
         pose[b, i, 1] = y
-        pose[b, i, 2] = wrap_angle(th)
+        pose[b, i, 2] = wrap_angle1(th)
         state.s[b, i] = wrap_s(path.length, path.closed, state.s[b, i] + state.s_dot[b, i] * dt)
 
 
-@jit
+@inline
 def project(state: State, path: PathTables, b: int, first: bool) -> None:
     """Each robot of copy ``b`` projected onto the path, tracked from the last step.
 

@@ -12,7 +12,7 @@ from typing import NamedTuple
 import numpy as np
 
 from formation_env.core._jit import inline, jit
-from formation_env.core.kinematics import offset_point, wrap_angle
+from formation_env.core.kinematics import offset_point, wrap_angle1
 from formation_env.core.layout import (
     CROSS_TRACK_ERROR,
     ETA,
@@ -83,7 +83,7 @@ def error_state(x, y, th, u, v, xp, yp, thp, qi):
     c, sn = np.cos(thp), np.sin(thp)
     u_f = np.sqrt(u * u + v * v)
     phi = th + np.arctan2(v, u)  # direction of motion (the heading when at rest)
-    return c * dx + sn * dy, -sn * dx + c * dy, wrap_angle(phi - thp), wrap_angle(th - thp), u_f, phi, dx, dy
+    return c * dx + sn * dy, -sn * dx + c * dy, wrap_angle1(phi - thp), wrap_angle1(th - thp), u_f, phi, dx, dy
 
 
 @inline
@@ -96,7 +96,7 @@ def realised_inputs(u_f, phi_e, phi, phi_prev, omega, eta, eta_prev, kp, scale, 
     """
     l_dot = s_dot * scale  # eq. (4)
     u1 = u_f * np.cos(phi_e) - l_dot
-    u2 = wrap_angle(phi - phi_prev) / dt - kp / scale * l_dot  # phi_dot - k(l) l_dot
+    u2 = wrap_angle1(phi - phi_prev) / dt - kp / scale * l_dot  # phi_dot - k(l) l_dot
     u3 = omega - kp * s_dot
     u4 = (eta - eta_prev) / dt  # a - u_r_dot
     return u1, u2, u3, u4
@@ -146,7 +146,7 @@ def geometric_metrics(state: State, path: PathTables, task: Task, b: int, i: int
     xq, yq, thq, kq = lookup(path, state.s_proj[b, i])
     lateral = -np.sin(thq) * (x - xq) + np.cos(thq) * (y - yq)
     m[CROSS_TRACK_ERROR] = abs(lateral - task.q[i])
-    m[HEADING_ERROR] = abs(wrap_angle(th - thq))
+    m[HEADING_ERROR] = abs(wrap_angle1(th - thq))
     m[SPEED_ERROR] = abs(u_f - task.speed * (1.0 - kq * task.q[i]))  # eq. (2) at the projection
     m[SPEED] = u_f
 
