@@ -82,8 +82,10 @@ class FormationBatch:
         for b, seed in zip(idx.tolist(), seeds):
             if seed is not None or self.rngs[b] is None:
                 self.rngs[b] = np.random.default_rng(seed)
-        states = [{**st, **given} for st in self.sim.initial_states([self.rngs[b] for b in idx.tolist()])]
-        out = self.sim.reset(states, out=self.out, copies=idx)
+        poses, s = self.sim.initial_arrays([self.rngs[b] for b in idx.tolist()])
+        out = self.sim.reset_arrays(
+            given.get("poses", poses), given.get("s", s), given.get("twists"), out=self.out, copies=idx
+        )
         self.steps[idx] = 0
         self.terminated[idx] = False
         self.truncated[idx] = False

@@ -147,21 +147,29 @@ class FormationSim:
         return self.initial_states([rng])[0]
 
     def initial_states(self, rngs: list[np.random.Generator]) -> list[dict[str, FloatArray]]:
-        """:meth:`initial_state` of several copies, copy ``k`` drawn from ``rngs[k]`` (one vectorised pass).
+        """:meth:`initial_state` of several copies, copy ``k`` drawn from ``rngs[k]`` (one vectorised pass)."""
+        poses, s = self.initial_arrays(rngs)
+        return [{"poses": poses[k], "s": s[k]} for k in range(len(rngs))]
+
+    def initial_arrays(self, rngs: list[np.random.Generator]) -> tuple[FloatArray, FloatArray]:
+        """:meth:`initial_states` as arrays: poses ``(K, N, 3)`` and virtual vehicles ``s`` ``(K, N)``.
 
         Each generator draws exactly what it draws for a single copy (the spread of the virtual
-        vehicles, then of the poses), so a copy starts as a single env seeded alike.
+        vehicles, then of the poses), so a copy starts as a single env seeded alike. It draws them in
+        one call: ``uniform(lo, hi, m)`` is ``lo + (hi - lo) * random(m)`` bit for bit, and two
+        uniform draws in a row read the generator's stream in order, as one draw of both does.
         """
         cfg, path, n = self.config, self.path, self.n
         sc = self._formation_positions
         lead = cfg.start_s if path.closed else cfg.start_s - sc.min() + cfg.init_s_noise
-        draws = [(rng.uniform(-cfg.init_s_noise, cfg.init_s_noise, n), rng.uniform(-1.0, 1.0, (n, 3))) for rng in rngs]
-        s = path.wrap(lead + sc + np.array([d[0] for d in draws]))  # (K, N)
+        u = np.array([rng.random(4 * n) for rng in rngs]).reshape(len(rngs), 4 * n)
+        w = float(cfg.init_s_noise)
+        s = path.wrap(lead + sc + (-w + (w - -w) * u[:, :n]))  # (K, N): uniform(-w, w, N)
         ref = reference_pose(path.evaluate(s), self.q)  # (K, N, 3)
         half_width = np.array([cfg.init_position_noise, cfg.init_position_noise, cfg.init_heading_noise])
-        poses = ref + np.array([d[1] for d in draws]) * half_width
+        poses = ref + (-1.0 + 2.0 * u[:, n:].reshape(-1, n, 3)) * half_width  # uniform(-1, 1, (N, 3))
         poses[..., 2] = wrap_angle(poses[..., 2])
-        return [{"poses": poses[k], "s": s[k]} for k in range(len(rngs))]
+        return poses, s
 
     def reset(self, states: list[dict[str, Any]], out: StepOutput | None = None, copies: Any = None) -> StepOutput:
         """Reset copies from ``states`` (keys ``poses`` (N, 3), ``s`` (N,), optional ``twists``).
@@ -172,19 +180,34 @@ class FormationSim:
             copies: indices ``(K,)`` of the copies reset, ``states[k]`` for copy ``copies[k]``; the
                 others keep their state and outputs. Default: every copy, in order.
         """
-        idx = np.arange(self.batch) if copies is None else np.asarray(copies, dtype=np.int64).reshape(-1)
-        if len(states) != len(idx):
-            raise ValueError(f"states: expected one per copy reset ({len(idx)}), got {len(states)}")
-        for b, st in zip(idx.tolist(), states):
-            self.pose[b] = st["poses"]
-            self.s[b] = self.path.wrap(st["s"])
-            self.twist[b] = st.get("twists", 0.0)
-        if copies is None:
-            self.wheels[:] = self.geometry.wheels_from_twist(self.twist)
-            self.s_dot[:] = 0.0
-        else:
-            self.wheels[idx] = self.geometry.wheels_from_twist(self.twist[idx])
-            self.s_dot[idx] = 0.0
+        k = self.batch if copies is None else np.asarray(copies).size
+        if len(states) != k:
+            raise ValueError(f"states: expected one per copy reset ({k}), got {len(states)}")
+        twists = None
+        if any("twists" in st for st in states):
+            twists = np.array([np.broadcast_to(st.get("twists", 0.0), (self.n, 3)) for st in states])
+        poses = np.array([st["poses"] for st in states]).reshape(k, self.n, 3)
+        s = np.array([st["s"] for st in states]).reshape(k, self.n)
+        return self.reset_arrays(poses, s, twists, out, copies)
+
+    def reset_arrays(
+        self,
+        poses: FloatArray,
+        s: FloatArray,
+        twists: FloatArray | None = None,
+        out: StepOutput | None = None,
+        copies: Any = None,
+    ) -> StepOutput:
+        """:meth:`reset` from arrays: ``poses`` ``(K, N, 3)``, ``s`` ``(K, N)``, ``twists`` ``(K, N, 3)`` (None: at rest).
+
+        Arrays that broadcast to those shapes (one state for every copy reset) are taken too.
+        """
+        idx = slice(None) if copies is None else np.asarray(copies, dtype=np.int64).reshape(-1)
+        self.pose[idx] = poses
+        self.s[idx] = self.path.wrap(s)
+        self.twist[idx] = 0.0 if twists is None else twists
+        self.wheels[idx] = self.geometry.wheels_from_twist(self.twist[idx])
+        self.s_dot[idx] = 0.0
         out = self.new_output() if out is None else out
         if copies is None:
             _reset_kernel(*self._kernel_args(out))
