@@ -14,13 +14,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from formation_env.core import threads
 from formation_env.core._jit import jit
 from formation_env.core.config import FormationConfig
 from formation_env.core.kinematics import WheelGeometry, reference_pose, wrap_angle
 from formation_env.core.layout import N_METRIC, N_STATE, N_TERM, ObservationLayout
 from formation_env.core.path_tables import PathTables
-from formation_env.core.physics import Actuation, State, advance, advance_copy
-from formation_env.core.task import Outputs, Task, observe, observe_reset
+from formation_env.core.physics import Actuation, State, advance_copy
+from formation_env.core.task import Outputs, Task, observe, observe_copy, observe_reset
 
 FloatArray = NDArray[np.float64]
 StepOutput = Outputs  # what :meth:`FormationSim.step` and :meth:`FormationSim.reset` return
@@ -47,10 +48,12 @@ def _unpack(args):
 
 
 @jit
-def _step_kernel(actions, *args):
-    state, actuation, path, task, out = _unpack(args)
-    advance(state, actuation, path, actions)
-    observe(state, path, task, out, False)
+def _step_kernel(lo, hi, actions, *args):
+    """Copies ``lo <= b < hi`` of a step (a range per thread, :mod:`formation_env.core.threads`)."""
+    state, act, path, task, out = _unpack(args)
+    for b in range(lo, hi):
+        advance_copy(state, act, path, actions, b, act.dt)
+        observe_copy(state, path, task, out, False, b)
 
 
 @jit
@@ -63,12 +66,6 @@ def _split_step_kernel(first, second, fractions, *args):
             advance_copy(state, act, path, first, b, f * act.dt)
         advance_copy(state, act, path, second, b, (1.0 - f) * act.dt)
     observe(state, path, task, out, False)
-
-
-@jit
-def _reset_kernel(*args):
-    state, _, path, task, out = _unpack(args)
-    observe(state, path, task, out, True)
 
 
 @jit
@@ -209,10 +206,9 @@ class FormationSim:
         self.wheels[idx] = self.geometry.wheels_from_twist(self.twist[idx])
         self.s_dot[idx] = 0.0
         out = self.new_output() if out is None else out
-        if copies is None:
-            _reset_kernel(*self._kernel_args(out))
-        elif len(idx):
-            _reset_some_kernel(idx, *self._kernel_args(out))
+        idx = np.arange(self.batch) if copies is None else idx
+        if len(idx):
+            threads.run_on_parts(_reset_some_kernel, idx, *self._kernel_args(out))
         return out
 
     # ------------------------------------------------------------------ step
@@ -241,7 +237,10 @@ class FormationSim:
                 first = np.ascontiguousarray(first, dtype=np.float64)
                 _split_step_kernel(first, actions, np.ascontiguousarray(fractions), *self._kernel_args(out))
                 return out
-        _step_kernel(actions, *self._kernel_args(out))
+        if self.batch < 2 * threads.MIN_COPIES_PER_THREAD:  # the single env's path: no thread planning
+            _step_kernel(0, self.batch, actions, *self._kernel_args(out))
+        else:
+            threads.run_on_ranges(_step_kernel, self.batch, actions, *self._kernel_args(out))
         return out
 
     def _kernel_args(self, out: Outputs) -> tuple:

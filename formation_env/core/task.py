@@ -110,8 +110,8 @@ def quadratic(w, a0, a1, a2, a3, a4):
 
 
 @inline
-def neighbour_slots(state: State, path: PathTables, task: Task, b: int, i: int, o: np.ndarray, base: int):
-    """Write robot ``i``'s neighbour slots into ``o``; return ``(sum_j e_ij^2, max_j |e_ij| geometric)``.
+def neighbour_slots(state: State, path: PathTables, task: Task, b: int, i: int, obs: np.ndarray, base: int):
+    """Write robot ``i``'s neighbour slots into ``obs[b, i]`` from ``base`` on; return ``(sum_j e_ij^2, max_j |e_ij| geometric)``.
 
     ``e_ij = s_i - s_j + p_ij`` on the virtual vehicles (eq. (10)) for the cost and the observation;
     on the robots' projections onto the path for the metric.
@@ -123,17 +123,17 @@ def neighbour_slots(state: State, path: PathTables, task: Task, b: int, i: int, 
         at = base + N_SLOT * k
         if task.nbr_mask[i, k] == 0.0:
             for f in range(N_SLOT):
-                o[at + f] = 0.0
+                obs[b, i, at + f] = 0.0
             continue
         j = task.nbr_idx[i, k]
         e = wrap_ds(path.length, path.closed, s[b, i] - s[b, j] + task.nbr_p[i, k])
         cost += e * e
         rx, ry = pose[b, j, 0] - pose[b, i, 0], pose[b, j, 1] - pose[b, i, 1]
-        o[at + SLOT_MASK] = 1.0
-        o[at + SLOT_ERROR] = e
-        o[at + SLOT_S_DOT] = state.s_dot[b, j]
-        o[at + SLOT_REL_X] = ct * rx + st * ry  # in robot i's body frame
-        o[at + SLOT_REL_Y] = -st * rx + ct * ry
+        obs[b, i, at + SLOT_MASK] = 1.0
+        obs[b, i, at + SLOT_ERROR] = e
+        obs[b, i, at + SLOT_S_DOT] = state.s_dot[b, j]
+        obs[b, i, at + SLOT_REL_X] = ct * rx + st * ry  # in robot i's body frame
+        obs[b, i, at + SLOT_REL_Y] = -st * rx + ct * ry
         ep = abs(wrap_ds(path.length, path.closed, state.s_proj[b, i] - state.s_proj[b, j] + task.nbr_p[i, k]))
         metric = max(metric, ep)
     return cost, metric
@@ -141,19 +141,25 @@ def neighbour_slots(state: State, path: PathTables, task: Task, b: int, i: int, 
 
 @inline
 def geometric_metrics(state: State, path: PathTables, task: Task, b: int, i: int, u_f: float, m: np.ndarray):
-    """Cross-track, heading and speed errors of robot ``i`` from its projection onto the path."""
+    """Cross-track, heading and speed errors of robot ``i`` from its projection onto the path, into ``m[b, i]``."""
     x, y, th = state.pose[b, i, 0], state.pose[b, i, 1], state.pose[b, i, 2]
     xq, yq, thq, kq = lookup(path, state.s_proj[b, i])
     lateral = -np.sin(thq) * (x - xq) + np.cos(thq) * (y - yq)
-    m[CROSS_TRACK_ERROR] = abs(lateral - task.q[i])
-    m[HEADING_ERROR] = abs(wrap_angle1(th - thq))
-    m[SPEED_ERROR] = abs(u_f - task.speed * (1.0 - kq * task.q[i]))  # eq. (2) at the projection
-    m[SPEED] = u_f
+    m[b, i, CROSS_TRACK_ERROR] = abs(lateral - task.q[i])
+    m[b, i, HEADING_ERROR] = abs(wrap_angle1(th - thq))
+    m[b, i, SPEED_ERROR] = abs(u_f - task.speed * (1.0 - kq * task.q[i]))  # eq. (2) at the projection
+    m[b, i, SPEED] = u_f
 
 
 @inline
 def observe_copy(state: State, path: PathTables, task: Task, out: Outputs, first: bool, b: int) -> None:
-    """:func:`observe` for copy ``b``."""
+    """:func:`observe` for copy ``b``.
+
+    Outputs are written element by element, ``out.obs[b, i, X_E]``, never through a view such as
+    ``out.obs[b, i]``: a view takes a reference to its array (an atomic count), which threads stepping
+    different copies would contend for.
+    """
+    o, terms = out.obs, out.reward_terms
     n_ahead = task.lookahead.shape[0]
     out.terminated[b] = False
     project(state, path, b, first)
@@ -166,12 +172,11 @@ def observe_copy(state: State, path: PathTables, task: Task, out: Outputs, first
         scale = 1.0 - kp * qi  # eq. (4): dl/ds
         u_r = task.speed * scale  # eq. (2)
         eta = u_f - u_r
-        o = out.obs[b, i]
-        o[X_E], o[Y_E], o[PHI_E], o[THETA_E], o[ETA] = x_e, y_e, phi_e, theta_e, eta
-        o[U_R], o[S_DOT], o[KAPPA] = u_r, state.s_dot[b, i], kp
-        o[PROGRESS] = wrap_s(path.length, path.closed, state.s[b, i]) / path.length
+        o[b, i, X_E], o[b, i, Y_E], o[b, i, PHI_E], o[b, i, THETA_E], o[b, i, ETA] = x_e, y_e, phi_e, theta_e, eta
+        o[b, i, U_R], o[b, i, S_DOT], o[b, i, KAPPA] = u_r, state.s_dot[b, i], kp
+        o[b, i, PROGRESS] = wrap_s(path.length, path.closed, state.s[b, i]) / path.length
         for k in range(n_ahead):
-            o[N_OWN + k] = lookup(path, state.s[b, i] + task.lookahead[k])[3]
+            o[b, i, N_OWN + k] = lookup(path, state.s[b, i] + task.lookahead[k])[3]
         if first:
             u1 = u2 = u3 = u4 = 0.0
         else:
@@ -179,13 +184,17 @@ def observe_copy(state: State, path: PathTables, task: Task, out: Outputs, first
                 u_f, phi_e, phi, state.phi[b, i], omega, eta, state.eta[b, i], kp, scale, state.s_dot[b, i], task.dt
             )
         form_cost, form_metric = neighbour_slots(state, path, task, b, i, o, N_OWN + n_ahead)
-        terms = out.reward_terms[b, i]
-        terms[TERM_STATE] = task.dt * quadratic(task.state_w, x_e, y_e, phi_e, theta_e, eta)  # eq. (10)
-        terms[TERM_INPUT] = task.dt * quadratic(task.input_w, u1, u2, u3, u4, 0.0)
-        terms[TERM_FORMATION] = task.dt * task.formation_w * form_cost
-        out.reward[b, i] = -(terms[TERM_STATE] + terms[TERM_INPUT] + terms[TERM_FORMATION])
+        term_state = task.dt * quadratic(task.state_w, x_e, y_e, phi_e, theta_e, eta)  # eq. (10)
+        term_input = task.dt * quadratic(task.input_w, u1, u2, u3, u4, 0.0)
+        term_formation = task.dt * task.formation_w * form_cost
+        terms[b, i, TERM_STATE], terms[b, i, TERM_INPUT], terms[b, i, TERM_FORMATION] = (
+            term_state,
+            term_input,
+            term_formation,
+        )
+        out.reward[b, i] = -(term_state + term_input + term_formation)
         out.metrics[b, i, FORMATION_ERROR] = form_metric
-        geometric_metrics(state, path, task, b, i, u_f, out.metrics[b, i])
+        geometric_metrics(state, path, task, b, i, u_f, out.metrics)
         state.phi[b, i] = phi
         state.eta[b, i] = eta
         if dx * dx + dy * dy > task.max_error * task.max_error:

@@ -1,0 +1,136 @@
+"""Large batches on threads, and the bit-for-bit shortcuts of the kernels (wraps, reset draws)."""
+
+import multiprocessing
+
+import gymnasium as gym
+import numba
+import numpy as np
+import pytest
+from test_core import trajectory
+from test_vector import assert_same, rollout
+
+import formation_env
+from formation_env import make_config
+from formation_env.core import threads
+from formation_env.core.kinematics import wrap_angle, wrap_angle1
+from formation_env.core.path_tables import wrap_ds, wrap_s
+from formation_env.core.sim import FormationSim
+
+
+@pytest.fixture
+def thread_count():
+    """Set the thread limit for one test, then give it back to NUMBA_NUM_THREADS."""
+    yield threads.set_threads
+    threads.set_threads(None)
+
+
+def test_threads_per_batch_follow_the_limit_and_the_batch_size(thread_count):
+    assert threads.threads_for(1) == 1
+    assert threads.threads_for(10_000) == numba.config.NUMBA_NUM_THREADS
+    thread_count(3)
+    assert threads.threads_for(2 * threads.MIN_COPIES_PER_THREAD) == 2
+    assert threads.threads_for(10_000) == 3
+    thread_count(1)
+    assert threads.threads_for(10_000) == 1
+    with pytest.raises(ValueError, match="threads"):
+        thread_count(0)
+
+
+def threaded_trajectory(n_threads: int, scenario: str) -> dict[str, np.ndarray]:
+    """Steps of 100 copies on ``n_threads`` threads, with a partial reset of every third copy midway."""
+    threads.set_threads(n_threads)
+    cfg = make_config(scenario)
+    sim = FormationSim(cfg, batch=100)
+    rng = np.random.default_rng(3)
+    states = sim.initial_states([np.random.default_rng(s) for s in range(sim.batch)])
+    actions = rng.uniform(-1, 1, (30, sim.batch, cfg.n_robots, 4))
+    first = trajectory(sim, states, actions[:15])
+    again = sim.initial_states([np.random.default_rng(100 + s) for s in range(0, sim.batch, 3)])
+    copies = np.arange(0, sim.batch, 3)
+    reset = [x[copies] for x in sim.reset(again, out=sim.new_output(), copies=copies)]  # the others: not written
+    rest = [[x.copy() for x in sim.step(a)] for a in actions[15:]]
+    second = {name: np.stack([r[k] for r in rest]) for k, name in enumerate(type(sim.new_output())._fields)}
+    return {**{f"first/{k}": v for k, v in first.items()}, **{f"second/{k}": v for k, v in second.items()}} | {
+        f"reset/{k}": v for k, v in zip(type(sim.new_output())._fields, reset)
+    }
+
+
+@pytest.mark.parametrize("scenario", ["paper-triangle", "figure8-column"])
+def test_a_batch_on_threads_equals_one_thread_bit_for_bit(thread_count, scenario):
+    one, three = threaded_trajectory(1, scenario), threaded_trajectory(3, scenario)
+    assert threads.threads_for(100) == 3
+    assert one.keys() == three.keys()
+    for name in one:
+        np.testing.assert_array_equal(three[name], one[name], err_msg=name)
+    assert not np.array_equal(one["first/obs"][:, 0], one["first/obs"][:, 50])  # the copies differ
+
+
+def test_make_vec_on_threads_equals_sync_across_autoresets(thread_count):
+    thread_count(2)
+    n = 2 * threads.MIN_COPIES_PER_THREAD + 3
+    batched = rollout("vector_entry_point", n=n, steps=40, max_steps=20)
+    assert_same(batched, rollout("sync", n=n, steps=40, max_steps=20))
+    assert np.array([s[2] for s in batched[1:]]).any()  # autoresets happened
+
+
+def _step_in_child(queue) -> None:
+    envs = gym.make_vec(formation_env.ENV_ID, num_envs=4 * threads.MIN_COPIES_PER_THREAD)
+    envs.reset(seed=0)
+    queue.put(float(envs.step(np.zeros(envs.action_space.shape, np.float32))[1].sum()))
+
+
+@pytest.mark.skipif("fork" not in multiprocessing.get_all_start_methods(), reason="needs fork")
+def test_a_forked_child_makes_its_own_worker_threads(thread_count):
+    thread_count(2)
+    envs = gym.make_vec(formation_env.ENV_ID, num_envs=4 * threads.MIN_COPIES_PER_THREAD)
+    envs.reset(seed=0)
+    expected = float(envs.step(np.zeros(envs.action_space.shape, np.float32))[1].sum())  # the pool exists now
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+    child = ctx.Process(target=_step_in_child, args=(queue,))
+    child.start()
+    child.join(timeout=120)
+    assert child.exitcode == 0
+    assert queue.get(timeout=1) == expected
+
+
+def test_reset_draws_are_the_uniform_draws_of_a_single_env():
+    """One ``random(4N)`` per copy, scaled, is bit for bit ``uniform(-w, w, N)`` then ``uniform(-1, 1, (N, 3))``."""
+    cfg = make_config("ellipse-chain-6", init_s_noise=0.37, init_position_noise=0.21, init_heading_noise=0.4)
+    sim = FormationSim(cfg, batch=1)
+    gens = [np.random.default_rng(seed) for seed in range(50)]
+    poses, s = sim.initial_arrays(gens)
+    for seed in range(50):
+        rng = np.random.default_rng(seed)
+        w, n = cfg.init_s_noise, cfg.n_robots
+        ds, unit = rng.uniform(-w, w, n), rng.uniform(-1.0, 1.0, (n, 3))
+        np.testing.assert_array_equal(s[seed], sim.path.wrap(cfg.start_s + sim._formation_positions + ds))
+        ref = sim.path.evaluate(s[seed])
+        expected = np.stack([ref[:, 0] - sim.q * np.sin(ref[:, 2]), ref[:, 1] + sim.q * np.cos(ref[:, 2])], axis=-1)
+        np.testing.assert_allclose(poses[seed, :, :2], expected + unit[:, :2] * cfg.init_position_noise, atol=1e-12)
+        assert gens[seed].random() == rng.random()  # both read the stream as far
+
+
+@numba.njit
+def _wraps(a, length):
+    out = np.empty((a.shape[0], 4))
+    for k in range(a.shape[0]):
+        out[k, 0] = wrap_angle1(a[k])
+        out[k, 1] = wrap_s(length, True, a[k])
+        out[k, 2] = wrap_ds(length, True, a[k])
+        out[k, 3] = wrap_s(length, False, a[k])
+    return out
+
+
+def test_the_scalar_wraps_are_the_modulo_bit_for_bit():
+    length = 7.25
+    edges = [0.0, -0.0, np.pi, -np.pi, 2 * np.pi, -3 * np.pi, length, -length, 0.5 * length, -0.5 * length]
+    a = np.concatenate([edges, np.nextafter(edges, np.inf), np.nextafter(edges, -np.inf)])
+    a = np.concatenate([a, np.random.default_rng(0).uniform(-30, 30, 1000), [np.inf, np.nan]])
+    got = _wraps(a, length)
+    with np.errstate(invalid="ignore"):
+        expected = [wrap_angle(a), np.mod(a, length), np.mod(a + 0.5 * length, length) - 0.5 * length]
+    for col, want in enumerate(expected):
+        np.testing.assert_array_equal(np.signbit(got[:, col]), np.signbit(want))  # -0.0 stays -0.0
+        np.testing.assert_array_equal(got[:, col], want)
+    np.testing.assert_array_equal(got[:, 3], np.clip(a, 0.0, length))
