@@ -9,6 +9,7 @@ nanoseconds.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -27,6 +28,25 @@ class PathTables(NamedTuple):
     closed: bool  # s wraps modulo L if closed, clamps to [0, L] if open
     search_idx: np.ndarray  # (m,): table rows scanned by the closest-point search
     search_xy: np.ndarray  # (2, m): their positions
+    search_cs: np.ndarray  # (2, m): cos and sin of their tangent angles (for the Newton step)
+    block_xy: np.ndarray  # (2, ceil(m / SEARCH_BLOCK)): centres of runs of SEARCH_BLOCK search samples
+    block_r: np.ndarray  # (ceil(m / SEARCH_BLOCK),): radius of each run about its centre [m]
+
+
+SEARCH_BLOCK = 8  # search samples per block of the scan's bounds
+_BOUND_MARGIN = 1e-9  # [m] slack of the bounds, far above their rounding (~1e-15 m)
+
+
+def search_tables(table: np.ndarray, search_idx: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The search fields of :class:`PathTables` (from ``search_xy`` on) for the rows ``search_idx`` of ``table``."""
+    xy = table[search_idx, :2].T.copy()  # (2, m)
+    # math.cos is the C library's, which compiled np.cos calls too: the same numbers, bit for bit, as
+    # computing them in the kernel
+    cs = np.array([[math.cos(t) for t in table[search_idx, 2]], [math.sin(t) for t in table[search_idx, 2]]])
+    starts = range(0, xy.shape[1], SEARCH_BLOCK)
+    centres = np.array([xy[:, j : j + SEARCH_BLOCK].mean(axis=1) for j in starts]).T.copy()
+    radii = np.array([np.hypot(*(xy[:, j : j + SEARCH_BLOCK] - centres[:, [k]])).max() for k, j in enumerate(starts)])
+    return xy, cs, centres, radii
 
 
 @inline
@@ -61,18 +81,33 @@ def lookup(path: PathTables, s: float) -> tuple[float, float, float, float]:
 
 
 @inline
-def _scan(
-    search_idx: np.ndarray, search_xy: np.ndarray, px: float, py: float, lo: int, hi: int, best: float, k: int
-) -> tuple[float, int]:
-    """The nearest of the search samples ``lo <= m < hi`` to ``(px, py)`` if nearer than ``best``: ``(d^2, row)``."""
-    for m in range(lo, hi):
-        dx = px - search_xy[0, m]
-        dy = py - search_xy[1, m]
-        d = dx * dx + dy * dy
-        if d < best:
-            best = d
-            k = search_idx[m]
-    return best, k
+def _scan(path: PathTables, px: float, py: float, lo: int, hi: int, best: float, k: int, bound: float):
+    """The nearest of the search samples ``lo <= m < hi`` to ``(px, py)`` if nearer than ``best``.
+
+    ``best`` is a squared distance and ``k`` its sample; ``bound`` [m] exceeds the distance of some
+    sample of the search. A block of samples whose bounding circle lies farther than ``bound`` is
+    skipped: each of its samples is strictly farther than the nearest sample, so the result is that
+    of scanning every sample, bit for bit, while a tracking scan reads ~2 of its ~13 blocks.
+
+    Returns:
+        ``(d^2, m, bound)``: the nearest so far, its index into the search samples, the bound tightened.
+    """
+    xy, centre, radius = path.search_xy, path.block_xy, path.block_r
+    for j in range(lo // SEARCH_BLOCK, (hi + SEARCH_BLOCK - 1) // SEARCH_BLOCK):
+        ex = px - centre[0, j]
+        ey = py - centre[1, j]
+        reach = radius[j] + bound
+        if ex * ex + ey * ey > reach * reach:
+            continue
+        for m in range(max(lo, j * SEARCH_BLOCK), min(hi, (j + 1) * SEARCH_BLOCK)):
+            dx = px - xy[0, m]
+            dy = py - xy[1, m]
+            d = dx * dx + dy * dy
+            if d < best:
+                best = d
+                k = m
+        bound = min(bound, np.sqrt(best) + _BOUND_MARGIN)
+    return best, k, bound
 
 
 @inline
@@ -81,34 +116,39 @@ def closest(path: PathTables, px: float, py: float, s_prev: float = 0.0, window:
 
     With ``window > 0`` only samples within ``window`` [m] of arc length of ``s_prev`` are scanned
     (tracking a previous projection, which keeps it continuous where a path crosses itself);
-    otherwise the whole path is.
+    otherwise the whole path is. When tracking, the distance of the sample at ``s_prev`` bounds the
+    scan from its start (see :func:`_scan`).
     """
-    search_idx, search_xy, table = path.search_idx, path.search_xy, path.table
-    count = search_idx.shape[0]
-    spacing = search_idx[1] * path.h if count > 1 else path.length
+    table = path.table
+    count = path.search_idx.shape[0]
+    spacing = path.search_idx[1] * path.h if count > 1 else path.length
+    bound = np.inf
     if window > 0.0:
         half = int(window / spacing) + 1
         centre = int(round(s_prev / spacing))
         first, last = centre - half, centre + half + 1
+        c = centre % count if path.closed else min(max(centre, max(first, 0)), min(last, count) - 1)
+        bound = np.sqrt((px - path.search_xy[0, c]) ** 2 + (py - path.search_xy[1, c]) ** 2) + _BOUND_MARGIN
     else:
         first, last = 0, count
     best = np.inf
-    k = 0
+    m = 0
     if not path.closed:
-        best, k = _scan(search_idx, search_xy, px, py, max(first, 0), min(last, count), best, k)
+        best, m, bound = _scan(path, px, py, max(first, 0), min(last, count), best, m, bound)
     elif -count <= first and last <= 2 * count:
         # the window in up to three contiguous runs, in the order of m (no modulo per sample: the scan
         # is most of a step's cost)
-        best, k = _scan(search_idx, search_xy, px, py, first + count, min(count, last + count), best, k)
-        best, k = _scan(search_idx, search_xy, px, py, max(first, 0), min(last, count), best, k)
-        best, k = _scan(search_idx, search_xy, px, py, max(first - count, 0), last - count, best, k)
-    else:
-        for m in range(first, last):
-            best, k = _scan(search_idx, search_xy, px, py, m % count, m % count + 1, best, k)
+        best, m, bound = _scan(path, px, py, first + count, min(count, last + count), best, m, bound)
+        best, m, bound = _scan(path, px, py, max(first, 0), min(last, count), best, m, bound)
+        best, m, bound = _scan(path, px, py, max(first - count, 0), last - count, best, m, bound)
+    else:  # a window longer than the path: sample by sample, modulo the count
+        for j in range(first, last):
+            best, m, _ = _scan(path, px, py, j % count, j % count + 1, best, m, np.inf)
+    k = path.search_idx[m]
     ex = px - table[k, 0]
     ey = py - table[k, 1]
-    c = np.cos(table[k, 2])
-    sn = np.sin(table[k, 2])
+    c = path.search_cs[0, m]
+    sn = path.search_cs[1, m]
     along = ex * c + ey * sn
     lateral = -ex * sn + ey * c
     step = along / max(1.0 - table[k, 3] * lateral, 0.1)  # Newton step on (p - c(s)) . t(s) = 0

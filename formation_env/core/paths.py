@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from formation_env.core import checks
-from formation_env.core.path_tables import PathTables, evaluate_many, project_many
+from formation_env.core.path_tables import PathTables, evaluate_many, project_many, search_tables
 
 __all__ = [
     "Path",
@@ -80,9 +80,10 @@ class Path(ABC):
         self._n = n
         stride = max(int(round(_SEARCH_SPACING / self._h)), 1)
         self._search_idx = np.arange(0, n + (0 if self.closed else 1), stride)
-        self._search_xy = self._table[self._search_idx, :2].T.copy()  # (2, m)
+        search = search_tables(self._table, self._search_idx)
+        self._search_xy = search[0]  # (2, m)
         self._tables = PathTables(
-            self._table, self._delta, self._h, self._n, self.length, self.closed, self._search_idx, self._search_xy
+            self._table, self._delta, self._h, self._n, self.length, self.closed, self._search_idx, *search
         )
         self.max_curvature = float(kappa.max())
         self.min_curvature = float(kappa.min())
