@@ -36,11 +36,14 @@ def test_threads_per_batch_follow_the_limit_and_the_batch_size(thread_count):
         thread_count(0)
 
 
+BIG = 3 * threads.MIN_COPIES_PER_THREAD + 5  # three threads' worth, in parts of unequal size
+
+
 def threaded_trajectory(n_threads: int, scenario: str) -> dict[str, np.ndarray]:
-    """Steps of 100 copies on ``n_threads`` threads, with a partial reset of every third copy midway."""
+    """Steps of ``BIG`` copies on ``n_threads`` threads, with a partial reset of every third copy midway."""
     threads.set_threads(n_threads)
     cfg = make_config(scenario)
-    sim = FormationSim(cfg, batch=100)
+    sim = FormationSim(cfg, batch=BIG)
     rng = np.random.default_rng(3)
     states = sim.initial_states([np.random.default_rng(s) for s in range(sim.batch)])
     actions = rng.uniform(-1, 1, (30, sim.batch, cfg.n_robots, 4))
@@ -58,11 +61,11 @@ def threaded_trajectory(n_threads: int, scenario: str) -> dict[str, np.ndarray]:
 @pytest.mark.parametrize("scenario", ["paper-triangle", "figure8-column"])
 def test_a_batch_on_threads_equals_one_thread_bit_for_bit(thread_count, scenario):
     one, three = threaded_trajectory(1, scenario), threaded_trajectory(3, scenario)
-    assert threads.threads_for(100) == 3
+    assert threads.threads_for(BIG) == 3
     assert one.keys() == three.keys()
     for name in one:
         np.testing.assert_array_equal(three[name], one[name], err_msg=name)
-    assert not np.array_equal(one["first/obs"][:, 0], one["first/obs"][:, 50])  # the copies differ
+    assert not np.array_equal(one["first/obs"][:, 0], one["first/obs"][:, -1])  # the copies differ
 
 
 def test_make_vec_on_threads_equals_sync_across_autoresets(thread_count):

@@ -28,7 +28,7 @@ from formation_env.core import checks
 
 __all__ = ["MIN_COPIES_PER_THREAD", "run_on_parts", "run_on_ranges", "set_threads", "threads_for"]
 
-MIN_COPIES_PER_THREAD = 32  # a thread's share must outweigh its start (~30 us; a copy's step is ~2 us)
+MIN_COPIES_PER_THREAD = 64  # a thread's share must outweigh handing it over (~30-50 us; a copy steps in ~1.5 us)
 
 _threads: int | None = None  # set_threads; None: numba.config.NUMBA_NUM_THREADS
 _pool: tuple[int, int, ThreadPoolExecutor] | None = None  # (process id, workers, pool)
