@@ -137,3 +137,20 @@ def test_the_scalar_wraps_are_the_modulo_bit_for_bit():
         np.testing.assert_array_equal(np.signbit(got[:, col]), np.signbit(want))  # -0.0 stays -0.0
         np.testing.assert_array_equal(got[:, col], want)
     np.testing.assert_array_equal(got[:, 3], np.clip(a, 0.0, length))
+
+
+def test_every_part_runs_once_and_an_error_reaches_the_caller(thread_count):
+    thread_count(2)
+    batch = 4 * threads.MIN_COPIES_PER_THREAD + 1
+    seen = []
+
+    def kernel(lo, hi):
+        seen.append((lo, hi))
+        if lo == 0:
+            raise RuntimeError("part 0 failed")
+
+    with pytest.raises(RuntimeError, match="part 0 failed"):
+        threads.run_on_ranges(kernel, batch)
+    assert len(seen) == 2 * threads.PARTS_PER_THREAD
+    covered = np.concatenate([np.arange(lo, hi) for lo, hi in sorted(seen)])
+    np.testing.assert_array_equal(covered, np.arange(batch))

@@ -1,11 +1,13 @@
 """Threads over the copies of a large batch.
 
 A compiled kernel releases the GIL (``nogil``) and each copy of a batch reads and writes only its
-own rows, so a large batch is cut into contiguous parts, one per thread, each run by the same
-serial kernel: the results are those of one call over the whole batch, bit for bit, whatever the
-number of threads. The calling thread runs the first part, a small pool of worker threads (made on
-first use) the others. Batches below ``2 * MIN_COPIES_PER_THREAD`` copies, the single env among
-them, run in the calling thread alone.
+own rows, so a large batch is cut into contiguous parts, each run by the same serial kernel: the
+results are those of one call over the whole batch, bit for bit, whichever thread runs which part.
+The calling thread and a small pool of worker threads (made on first use) take the parts in turn,
+``PARTS_PER_THREAD`` per thread, until none is left: a worker that the operating system starts late
+(on a busy machine) finds the parts taken and the call is no slower than on one thread. Batches
+below ``2 * MIN_COPIES_PER_THREAD`` copies, the single env among them, run in the calling thread
+alone.
 
 How many threads: ``numba.config.NUMBA_NUM_THREADS`` (the environment variable
 ``NUMBA_NUM_THREADS``, by default the number of cores), or what :func:`set_threads` sets.
@@ -16,7 +18,9 @@ lowers it, but writes through them go to the wrong arrays, numba issue 5872.)
 
 from __future__ import annotations
 
+import itertools
 import os
+import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
@@ -26,8 +30,9 @@ import numpy as np
 
 from formation_env.core import checks
 
-__all__ = ["MIN_COPIES_PER_THREAD", "run_on_parts", "run_on_ranges", "set_threads", "threads_for"]
+__all__ = ["MIN_COPIES_PER_THREAD", "PARTS_PER_THREAD", "run_on_parts", "run_on_ranges", "set_threads", "threads_for"]
 
+PARTS_PER_THREAD = 4  # parts taken in turn: a late thread leaves its share to the others
 MIN_COPIES_PER_THREAD = 64  # a thread's share must outweigh handing it over (~30-50 us; a copy steps in ~1.5 us)
 
 _threads: int | None = None  # set_threads; None: numba.config.NUMBA_NUM_THREADS
@@ -58,30 +63,46 @@ def _workers(n: int) -> ThreadPoolExecutor:
     return _pool[2]
 
 
-def _run(calls: list[tuple[Any, ...]], kernel: Callable[..., None]) -> None:
-    """``kernel(*calls[0])`` here and the others on worker threads; returns once all are done."""
-    futures = [_workers(len(calls) - 1).submit(kernel, *c) for c in calls[1:]]
-    try:
-        kernel(*calls[0])
-    finally:
-        for f in futures:
-            f.result()  # waits, and raises a worker's error here
+def _run(kernel: Callable[..., None], calls: list[tuple[Any, ...]], n_threads: int) -> None:
+    """``kernel(*c)`` for every ``c`` in ``calls``, taken in turn by this thread and ``n_threads - 1`` workers."""
+    claim = itertools.count()  # next() under the GIL: each part is taken once
+    done = [threading.Event() for _ in calls]
+    errors: list[BaseException] = []
+
+    def work() -> None:
+        while (c := next(claim)) < len(calls):
+            try:
+                kernel(*calls[c])
+            except BaseException as e:  # raised in the calling thread below
+                errors.append(e)
+            finally:
+                done[c].set()
+
+    pool = _workers(n_threads - 1)
+    for _ in range(n_threads - 1):
+        pool.submit(work)
+    work()
+    for event in done:  # the parts a worker took; not the workers themselves, which may start late
+        event.wait()
+    if errors:
+        raise errors[0]
 
 
 def run_on_ranges(kernel: Callable[..., None], batch: int, *args: Any) -> None:
-    """``kernel(lo, hi, *args)`` over ``[0, batch)`` cut into one contiguous range per thread."""
+    """``kernel(lo, hi, *args)`` over ``[0, batch)`` cut into contiguous ranges (``PARTS_PER_THREAD`` per thread)."""
     t = threads_for(batch)
     if t == 1:
         kernel(0, batch, *args)
         return
-    bounds = [batch * k // t for k in range(t + 1)]
-    _run([(bounds[k], bounds[k + 1], *args) for k in range(t)], kernel)
+    parts = t * PARTS_PER_THREAD
+    bounds = [batch * k // parts for k in range(parts + 1)]
+    _run(kernel, [(bounds[k], bounds[k + 1], *args) for k in range(parts)], t)
 
 
 def run_on_parts(kernel: Callable[..., None], copies: np.ndarray, *args: Any) -> None:
-    """``kernel(part, *args)`` over the index array ``copies`` cut into one contiguous part per thread."""
+    """``kernel(part, *args)`` over the index array ``copies`` cut into contiguous parts (as many as ranges)."""
     t = threads_for(len(copies))
     if t == 1:
         kernel(copies, *args)
         return
-    _run([(part, *args) for part in np.array_split(copies, t)], kernel)
+    _run(kernel, [(part, *args) for part in np.array_split(copies, t * PARTS_PER_THREAD)], t)
