@@ -1,6 +1,7 @@
 """Steps per second with random actions: formation_env against MPE2 (single env) and VMAS (1,000 envs), in one run.
 
-    python benchmarks/bench_step.py [--steps 20000] [--repeats 3] [--envs 1000] [--out runs/bench_step.json]
+    python benchmarks/bench_step.py [--steps 20000] [--repeats 3] [--envs 1000] [--threads N] [--vmas-threads 1]
+                                    [--out runs/bench_step.json]
 
 Both envs get the same treatment: 3 agents, continuous actions drawn beforehand from a seeded
 generator (so sampling is not timed), a reset whenever the episode ends, a warm-up before the
@@ -9,8 +10,10 @@ the ``dev`` extra; ``simple_formation_v2`` in mpe2 1.2, ``simple_formation_v1`` 
 
 Batched: ``--envs`` copies of the paper scenario through ``gymnasium.make_vec(...,
 vectorization_mode="vector_entry_point")`` (autoresets included) against VMAS's ``navigation`` with 3
-agents and as many envs on CPU with one torch thread (``pip install -e ".[bench]"``), timed in
-alternation so that both see the same machine load; best and mean of ``--repeats``.
+agents and as many envs on CPU with ``--vmas-threads`` torch threads (default one; ``pip install -e
+".[bench]"``), timed in alternation so that both see the same machine load; best and mean of
+``--repeats``. Ours runs on ``--threads`` threads (default ``NUMBA_NUM_THREADS``, see
+:mod:`formation_env.core.threads`).
 """
 
 from __future__ import annotations
@@ -60,7 +63,7 @@ def batched_steps_per_second(batch: int, steps: int) -> float:
     return batch * steps / (time.perf_counter() - start)
 
 
-def vector_rates(n_envs: int, steps: int, repeats: int) -> dict[str, list[float]]:
+def vector_rates(n_envs: int, steps: int, repeats: int, vmas_threads: int = 1) -> dict[str, list[float]]:
     """Env-steps/s of ``make_vec`` (n_envs copies) and of VMAS navigation (n_envs envs), alternating."""
     import gymnasium as gym
 
@@ -85,7 +88,7 @@ def vector_rates(n_envs: int, steps: int, repeats: int) -> dict[str, list[float]
     except ImportError:
         print("vmas is not installed (pip install -e '.[bench]'): skipping the batched side-by-side figure")
     else:
-        torch.set_num_threads(1)
+        torch.set_num_threads(vmas_threads)
         venv = vmas.make_env("navigation", num_envs=n_envs, device="cpu", continuous_actions=True, n_agents=3, seed=0)
         venv.reset()
         gen = torch.Generator().manual_seed(0)
@@ -113,13 +116,20 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=20_000, help="timed steps per repeat")
     parser.add_argument("--repeats", type=int, default=3, help="timed repeats (best is kept)")
     parser.add_argument("--envs", type=int, default=1000, help="copies for the batched figures")
+    parser.add_argument("--threads", type=int, default=None, help="threads of our batch (default NUMBA_NUM_THREADS)")
+    parser.add_argument("--vmas-threads", type=int, default=1, help="torch threads of VMAS")
     parser.add_argument("--out", type=Path, default=None, help="write the figures to this JSON file")
     args = parser.parse_args()
 
     import formation_env
     from apps.records import write_json
+    from formation_env.core import threads
+
+    threads.set_threads(args.threads)
 
     results: dict[str, float | str] = {"python": platform.python_version(), "machine": platform.machine()}
+    results["threads"] = str(threads.threads_for(args.envs))
+    results["vmas_threads"] = str(args.vmas_threads)
     results["formation_env"] = steps_per_second(formation_env.parallel_env(), args.steps, args.repeats)
     mpe_module = None
     for name in ("simple_formation_v2", "simple_formation_v1"):  # mpe2 1.2 renamed v1 to v2
@@ -135,7 +145,7 @@ def main() -> None:
         mpe = mpe_module.parallel_env(N=3, continuous_actions=True)
         results[mpe_name] = steps_per_second(mpe, args.steps, args.repeats)
         results["ratio_single"] = results["formation_env"] / results[mpe_name]
-    runs = vector_rates(args.envs, max(args.steps // 200, 20), args.repeats)
+    runs = vector_rates(args.envs, max(args.steps // 200, 20), args.repeats, args.vmas_threads)
     for key, values in runs.items():
         results[f"{key}_vector_{args.envs}_best"] = max(values)
         results[f"{key}_vector_{args.envs}_mean"] = float(np.mean(values))
@@ -151,8 +161,9 @@ def main() -> None:
         print(f"single env, formation_env / mpe2: {results['ratio_single']:.1f}x (target: at least 10x)")
     if "ratio_vector_best" in results:
         print(
-            f"{args.envs} envs, make_vec / VMAS navigation: best {results['ratio_vector_best']:.2f}x, "
-            f"mean {results['ratio_vector_mean']:.2f}x (target: at least 10x)"
+            f"{args.envs} envs, make_vec ({results['threads']} threads) / VMAS navigation ({args.vmas_threads} torch "
+            f"threads): best {results['ratio_vector_best']:.2f}x, mean {results['ratio_vector_mean']:.2f}x "
+            "(target: at least 10x)"
         )
     if args.out:
         print(f"wrote {write_json(results, args.out)}")
