@@ -110,9 +110,10 @@ class FormationBatch:
                 self._pickers[b] = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1,)))
         if self.assignment == "sample" and len(self.pool) > 1:
             self.sim.assign(idx, [self._pickers[b].integers(len(self.pool)) for b in idx.tolist()])
-        rngs = [self.rngs[b] for b in idx.tolist()]
-        states = [{**st, **given} for st in self.sim.initial_states(rngs, idx)]
-        out = self.sim.reset(states, out=self.out, copies=idx)
+        poses, s = self.sim.initial_arrays([self.rngs[b] for b in idx.tolist()], idx)
+        out = self.sim.reset_arrays(
+            given.get("poses", poses), given.get("s", s), given.get("twists"), out=self.out, copies=idx
+        )
         self.steps[idx] = 0
         self.terminated[idx] = False
         self.truncated[idx] = False

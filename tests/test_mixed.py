@@ -139,3 +139,25 @@ def test_torchrl_env_over_a_pool(pool):
     assert rollout["next", "done"].sum() == 6 * 3
     with pytest.raises(ValueError, match="pool: give either a pool or the env's keyword arguments"):
         FormationTorchRLEnv(num_envs=2, pool=pool, max_steps=5)
+
+
+def test_a_large_pool_batch_on_threads_equals_one_thread(pool):
+    from formation_env.core import threads
+
+    results = []
+    for n_threads in (1, 3):
+        threads.set_threads(n_threads)
+        try:
+            batch = FormationBatch(pool, 160, assignment="sample")
+            batch.reset(seeds=range(160))
+            rng = np.random.default_rng(1)
+            for _ in range(30):
+                batch.step(rng.uniform(-0.5, 0.5, (160, 5, 4)))
+                ended = np.flatnonzero(batch.terminated | batch.truncated)
+                if len(ended):
+                    batch.reset(ended)
+            results.append((batch.obs.copy(), batch.reward.copy(), batch.scenario.copy()))
+        finally:
+            threads.set_threads(None)
+    for a, b in zip(*results):
+        assert np.array_equal(a, b)

@@ -16,6 +16,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from formation_env.core import threads
 from formation_env.core._jit import inline, jit
 from formation_env.core.config import FormationConfig
 from formation_env.core.path_tables import PathTables
@@ -36,8 +37,12 @@ class PathStack(NamedTuple):
     length: np.ndarray  # (P,)
     closed: np.ndarray  # (P,) bool
     search_idx: np.ndarray  # (P, m_max) int64
-    search_count: np.ndarray  # (P,) int64: the used part of search_idx and search_xy
+    search_count: np.ndarray  # (P,) int64: the used part of search_idx, search_xy and search_cs
     search_xy: np.ndarray  # (P, 2, m_max)
+    search_cs: np.ndarray  # (P, 2, m_max)
+    block_count: np.ndarray  # (P,) int64: the used part of block_xy and block_r
+    block_xy: np.ndarray  # (P, 2, k_max)
+    block_r: np.ndarray  # (P, k_max)
 
 
 def _stack(arrays: list[np.ndarray], dtype: Any = np.float64) -> np.ndarray:
@@ -60,6 +65,10 @@ def stack_paths(tables: Sequence[PathTables]) -> PathStack:
         _stack([np.asarray(t.search_idx, dtype=np.int64) for t in tables], np.int64),
         np.array([len(t.search_idx) for t in tables], dtype=np.int64),
         _stack([t.search_xy for t in tables]),
+        _stack([t.search_cs for t in tables]),
+        np.array([len(t.block_r) for t in tables], dtype=np.int64),
+        _stack([t.block_xy for t in tables]),
+        _stack([t.block_r for t in tables]),
     )
 
 
@@ -74,9 +83,19 @@ def stack_tuples(kind: type, items: Sequence[NamedTuple]) -> NamedTuple:
 
 @inline
 def path_of(p: PathStack, c: int) -> PathTables:
-    m = p.search_count[c]
+    m, k = p.search_count[c], p.block_count[c]
     return PathTables(
-        p.table[c], p.delta[c], p.h[c], p.n[c], p.length[c], p.closed[c], p.search_idx[c, :m], p.search_xy[c, :, :m]
+        p.table[c],
+        p.delta[c],
+        p.h[c],
+        p.n[c],
+        p.length[c],
+        p.closed[c],
+        p.search_idx[c, :m],
+        p.search_xy[c, :, :m],
+        p.search_cs[c, :, :m],
+        p.block_xy[c, :, :k],
+        p.block_r[c, :k],
     )
 
 
@@ -122,9 +141,10 @@ def _unpack(args):
 
 
 @jit
-def _mixed_step_kernel(actions, scenario, *args):
+def _mixed_step_kernel(lo, hi, actions, scenario, *args):
+    """Copies ``lo <= b < hi`` of a step (a range per thread, :mod:`formation_env.core.threads`)."""
     state, acts, paths, tasks, out = _unpack(args)
-    for b in range(state.pose.shape[0]):
+    for b in range(lo, hi):
         c = scenario[b]
         act = actuation_of(acts, c)
         path = path_of(paths, c)
@@ -216,20 +236,22 @@ class MixedSim(FormationSim):
         self.scenario[idx] = which
         self.path_end = self._pool_end[self.scenario]
 
-    def initial_states(self, rngs: list[np.random.Generator], copies: Any = None) -> list[dict[str, Any]]:
-        """Copy ``copies[k]``'s initial state (its own scenario's rule), drawn from ``rngs[k]``."""
+    def initial_arrays(self, rngs: list[np.random.Generator], copies: Any = None) -> tuple[np.ndarray, np.ndarray]:
+        """Copy ``copies[k]``'s initial poses and ``s`` (its own scenario's rule), drawn from ``rngs[k]``."""
         idx = np.arange(len(rngs)) if copies is None else np.asarray(copies, dtype=np.int64).reshape(-1)
-        return [self.members[self.scenario[b]].initial_states([rng])[0] for b, rng in zip(idx.tolist(), rngs)]
+        drawn = [self.members[self.scenario[b]].initial_arrays([rng]) for b, rng in zip(idx.tolist(), rngs)]
+        n = self.n
+        poses = np.array([d[0][0] for d in drawn]).reshape(len(drawn), n, 3)
+        return poses, np.array([d[1][0] for d in drawn]).reshape(len(drawn), n)
 
-    def _wrap(self, b: int, s: np.ndarray) -> np.ndarray:
-        return self.members[self.scenario[b]].path.wrap(s)
+    def _wrap(self, copies: np.ndarray, s: np.ndarray) -> np.ndarray:
+        return np.array([self.members[self.scenario[b]].path.wrap(row) for b, row in zip(copies.tolist(), s)])
 
-    def _reset_outputs(self, idx: np.ndarray, out: Outputs, every: bool) -> None:
-        if len(idx):
-            _mixed_reset_kernel(idx, self.scenario, *self._kernel_args(out))
+    def _reset_outputs(self, copies: np.ndarray, out: Outputs) -> None:
+        threads.run_on_parts(_mixed_reset_kernel, copies, self.scenario, *self._kernel_args(out))
 
     def _step(self, actions: np.ndarray, out: Outputs) -> None:
-        _mixed_step_kernel(actions, self.scenario, *self._kernel_args(out))
+        threads.run_on_ranges(_mixed_step_kernel, self.batch, actions, self.scenario, *self._kernel_args(out))
 
     def _split_step(self, first: np.ndarray, actions: np.ndarray, fractions: np.ndarray, out: Outputs) -> None:
         _mixed_split_step_kernel(first, actions, fractions, self.scenario, *self._kernel_args(out))

@@ -14,13 +14,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from formation_env.core import threads
 from formation_env.core._jit import jit
 from formation_env.core.config import FormationConfig
 from formation_env.core.kinematics import WheelGeometry, reference_pose, wrap_angle
 from formation_env.core.layout import N_METRIC, N_STATE, N_TERM, ObservationLayout
 from formation_env.core.path_tables import PathTables
-from formation_env.core.physics import Actuation, State, advance, advance_copy
-from formation_env.core.task import Outputs, Task, observe, observe_reset
+from formation_env.core.physics import Actuation, State, advance_copy
+from formation_env.core.task import Outputs, Task, observe, observe_copy, observe_reset
 
 FloatArray = NDArray[np.float64]
 StepOutput = Outputs  # what :meth:`FormationSim.step` and :meth:`FormationSim.reset` return
@@ -47,10 +48,12 @@ def _unpack(args):
 
 
 @jit
-def _step_kernel(actions, *args):
-    state, actuation, path, task, out = _unpack(args)
-    advance(state, actuation, path, actions)
-    observe(state, path, task, out, False)
+def _step_kernel(lo, hi, actions, *args):
+    """Copies ``lo <= b < hi`` of a step (a range per thread, :mod:`formation_env.core.threads`)."""
+    state, act, path, task, out = _unpack(args)
+    for b in range(lo, hi):
+        advance_copy(state, act, path, actions, b, act.dt)
+        observe_copy(state, path, task, out, False, b)
 
 
 @jit
@@ -63,12 +66,6 @@ def _split_step_kernel(first, second, fractions, *args):
             advance_copy(state, act, path, first, b, f * act.dt)
         advance_copy(state, act, path, second, b, (1.0 - f) * act.dt)
     observe(state, path, task, out, False)
-
-
-@jit
-def _reset_kernel(*args):
-    state, _, path, task, out = _unpack(args)
-    observe(state, path, task, out, True)
 
 
 @jit
@@ -147,23 +144,31 @@ class FormationSim:
         return self.initial_states([rng])[0]
 
     def initial_states(self, rngs: list[np.random.Generator], copies: Any = None) -> list[dict[str, FloatArray]]:
-        """:meth:`initial_state` of several copies, copy ``k`` drawn from ``rngs[k]`` (one vectorised pass).
+        """:meth:`initial_state` of several copies, copy ``k`` drawn from ``rngs[k]`` (one vectorised pass)."""
+        poses, s = self.initial_arrays(rngs, copies)
+        return [{"poses": poses[k], "s": s[k]} for k in range(len(rngs))]
+
+    def initial_arrays(self, rngs: list[np.random.Generator], copies: Any = None) -> tuple[FloatArray, FloatArray]:
+        """:meth:`initial_states` as arrays: poses ``(K, N, 3)`` and virtual vehicles ``s`` ``(K, N)``.
 
         Each generator draws exactly what it draws for a single copy (the spread of the virtual
-        vehicles, then of the poses), so a copy starts as a single env seeded alike. ``copies``
-        names the copies the states are for (every copy runs the same scenario here, so only a
-        :class:`formation_env.core.mixed.MixedSim` reads it).
+        vehicles, then of the poses), so a copy starts as a single env seeded alike. It draws them in
+        one call: ``uniform(lo, hi, m)`` is ``lo + (hi - lo) * random(m)`` bit for bit, and two
+        uniform draws in a row read the generator's stream in order, as one draw of both does.
+        ``copies`` names the copies the states are for (every copy runs the same scenario here, so
+        only a :class:`formation_env.core.mixed.MixedSim` reads it).
         """
         cfg, path, n = self.config, self.path, self.n
         sc = self._formation_positions
         lead = cfg.start_s if path.closed else cfg.start_s - sc.min() + cfg.init_s_noise
-        draws = [(rng.uniform(-cfg.init_s_noise, cfg.init_s_noise, n), rng.uniform(-1.0, 1.0, (n, 3))) for rng in rngs]
-        s = path.wrap(lead + sc + np.array([d[0] for d in draws]))  # (K, N)
+        u = np.array([rng.random(4 * n) for rng in rngs]).reshape(len(rngs), 4 * n)
+        w = float(cfg.init_s_noise)
+        s = path.wrap(lead + sc + (-w + (w - -w) * u[:, :n]))  # (K, N): uniform(-w, w, N)
         ref = reference_pose(path.evaluate(s), self.q)  # (K, N, 3)
         half_width = np.array([cfg.init_position_noise, cfg.init_position_noise, cfg.init_heading_noise])
-        poses = ref + np.array([d[1] for d in draws]) * half_width
+        poses = ref + (-1.0 + 2.0 * u[:, n:].reshape(-1, n, 3)) * half_width  # uniform(-1, 1, (N, 3))
         poses[..., 2] = wrap_angle(poses[..., 2])
-        return [{"poses": poses[k], "s": s[k]} for k in range(len(rngs))]
+        return poses, s
 
     def reset(self, states: list[dict[str, Any]], out: StepOutput | None = None, copies: Any = None) -> StepOutput:
         """Reset copies from ``states`` (keys ``poses`` (N, 3), ``s`` (N,), optional ``twists``).
@@ -174,21 +179,38 @@ class FormationSim:
             copies: indices ``(K,)`` of the copies reset, ``states[k]`` for copy ``copies[k]``; the
                 others keep their state and outputs. Default: every copy, in order.
         """
+        k = self.batch if copies is None else np.asarray(copies).size
+        if len(states) != k:
+            raise ValueError(f"states: expected one per copy reset ({k}), got {len(states)}")
+        twists = None
+        if any("twists" in st for st in states):
+            twists = np.array([np.broadcast_to(st.get("twists", 0.0), (self.n, 3)) for st in states])
+        poses = np.array([st["poses"] for st in states]).reshape(k, self.n, 3)
+        s = np.array([st["s"] for st in states]).reshape(k, self.n)
+        return self.reset_arrays(poses, s, twists, out, copies)
+
+    def reset_arrays(
+        self,
+        poses: FloatArray,
+        s: FloatArray,
+        twists: FloatArray | None = None,
+        out: StepOutput | None = None,
+        copies: Any = None,
+    ) -> StepOutput:
+        """:meth:`reset` from arrays: ``poses`` ``(K, N, 3)``, ``s`` ``(K, N)``, ``twists`` ``(K, N, 3)`` (None: at rest).
+
+        Arrays that broadcast to those shapes (one state for every copy reset) are taken too.
+        """
         idx = np.arange(self.batch) if copies is None else np.asarray(copies, dtype=np.int64).reshape(-1)
-        if len(states) != len(idx):
-            raise ValueError(f"states: expected one per copy reset ({len(idx)}), got {len(states)}")
-        for b, st in zip(idx.tolist(), states):
-            self.pose[b] = st["poses"]
-            self.s[b] = self._wrap(b, st["s"])
-            self.twist[b] = st.get("twists", 0.0)
-        if copies is None:
-            self.wheels[:] = self.geometry.wheels_from_twist(self.twist)
-            self.s_dot[:] = 0.0
-        else:
-            self.wheels[idx] = self.geometry.wheels_from_twist(self.twist[idx])
-            self.s_dot[idx] = 0.0
+        sel = slice(None) if copies is None else idx
+        self.pose[sel] = poses
+        self.s[sel] = self._wrap(idx, np.broadcast_to(s, (len(idx), self.n)))
+        self.twist[sel] = 0.0 if twists is None else twists
+        self.wheels[sel] = self.geometry.wheels_from_twist(self.twist[sel])
+        self.s_dot[sel] = 0.0
         out = self.new_output() if out is None else out
-        self._reset_outputs(idx, out, copies is None)
+        if len(idx):
+            self._reset_outputs(idx, out)
         return out
 
     # ------------------------------------------------------------------ step
@@ -221,17 +243,18 @@ class FormationSim:
         return out
 
     # the kernel calls and scenario constants, overridden by formation_env.core.mixed.MixedSim
-    def _wrap(self, b: int, s: FloatArray) -> FloatArray:
+    def _wrap(self, copies: NDArray[np.int64], s: FloatArray) -> FloatArray:
+        """Arc lengths ``s`` ``(K, N)`` of the copies ``copies`` onto their paths."""
         return self.path.wrap(s)
 
-    def _reset_outputs(self, idx: NDArray[np.int64], out: Outputs, every: bool) -> None:
-        if every:
-            _reset_kernel(*self._kernel_args(out))
-        elif len(idx):
-            _reset_some_kernel(idx, *self._kernel_args(out))
+    def _reset_outputs(self, copies: NDArray[np.int64], out: Outputs) -> None:
+        threads.run_on_parts(_reset_some_kernel, copies, *self._kernel_args(out))
 
     def _step(self, actions: FloatArray, out: Outputs) -> None:
-        _step_kernel(actions, *self._kernel_args(out))
+        if self.batch < 2 * threads.MIN_COPIES_PER_THREAD:  # the single env's path: no thread planning
+            _step_kernel(0, self.batch, actions, *self._kernel_args(out))
+        else:
+            threads.run_on_ranges(_step_kernel, self.batch, actions, *self._kernel_args(out))
 
     def _split_step(self, first: FloatArray, actions: FloatArray, fractions: FloatArray, out: Outputs) -> None:
         _split_step_kernel(first, actions, fractions, *self._kernel_args(out))
