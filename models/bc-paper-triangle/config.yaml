@@ -1,5 +1,6 @@
 algo: bc
 scenario: paper-triangle
+suite: null
 seed: 0
 env: shared
 expert_episodes: 20

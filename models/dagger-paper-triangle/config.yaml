@@ -1,5 +1,6 @@
 algo: dagger
 scenario: paper-triangle
+suite: null
 seed: 0
 env: shared
 expert_episodes: 5
