@@ -2,11 +2,11 @@
 # episodes go round the team sizes 3..8 and each size's pool of training scenarios.
 algo: dagger
 env: shared
-pool_size: 24          # training scenarios per team size (formation_env.splits.train_pool)
+pool_size: 48          # training scenarios per team size (formation_env.splits.train_pool)
 validation_per_size: 2  # validation scenarios per team size in the final evaluation (never the test suite)
-expert_episodes: 36    # initial BC data from the NMPC's own episodes
-rounds: 6              # round r lets the expert act with probability beta = 0.5^r
-episodes_per_round: 18
+expert_episodes: 72    # initial BC data from the NMPC's own episodes
+rounds: 8              # round r lets the expert act with probability beta = 0.5^r
+episodes_per_round: 36
 epochs: 30
 batch_size: 1024
 learning_rate: 1.0e-3
