@@ -205,7 +205,6 @@ def run_task(
         return {**row, "skipped": True}
     ep = run_episode(env, policy, seed=seed)
     s = ep.summary(settle=settle)
-    k = min(int(round(settle / env.config.dt)), len(ep.reward))
     success = succeeded(s)
     return {
         **row,
@@ -213,7 +212,7 @@ def run_task(
         "steps": s["steps"],
         "return": s["return"],
         **{m: s[m] for m in METRICS[1:6]},
-        "success": float(success and k < len(ep.reward)),
+        "success": float(success),
         "act_ms": float(np.mean(ep.act_seconds) * 1e3),
         "act_ms_median": float(np.median(ep.act_seconds) * 1e3),
     }

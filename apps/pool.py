@@ -16,6 +16,9 @@ def init_worker() -> None:
     """A worker process: one thread, and Ctrl-C left to the parent."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent stops the workers
     os.environ["OMP_NUM_THREADS"] = "1"
+    from formation_env.core import threads
+
+    threads.set_threads(1)  # the core's threads over large batches, as torch's below
     try:
         import torch
 

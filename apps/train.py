@@ -130,6 +130,14 @@ def load_config(args: TrainArgs) -> dict[str, Any]:
             raise ValueError(f"{where}: expected a positive integer, got {cfg[key]!r}")
     if cfg["env"] not in ("shared", "central"):
         raise ValueError(f"env: expected 'shared' or 'central' in the config, got {cfg['env']!r}")
+    if args.suite:
+        from baselines.family import VALIDATION_SEED
+
+        if cfg["pool_size"] > VALIDATION_SEED:  # the validation pools start there
+            where = "--set pool_size" if "pool_size" in args.overrides else f"config: {path}: pool_size"
+            raise ValueError(
+                f"{where}: expected at most {VALIDATION_SEED} (the validation scenarios' seeds start there)"
+            )
     return cfg
 
 

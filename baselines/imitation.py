@@ -37,6 +37,8 @@ class ScenarioTasks(Sequence[Task]):
         return len(self.scenarios)
 
     def __getitem__(self, k: int) -> Task:  # type: ignore[override]
+        if not -len(self.scenarios) <= k < len(self.scenarios):
+            raise IndexError(f"task {k} of {len(self.scenarios)}")
         k %= len(self.scenarios)
         if self._last is None or self._last[0] != k:
             env = self.scenarios[k].make_env()

@@ -21,6 +21,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 
 from formation_env.batch import FormationBatch
 from formation_env.core.config import FormationConfig
+from formation_env.core.mixed import check_pool
 from formation_env.parallel import ACTION_DIM, FormationParallelEnv, _info_dict
 
 
@@ -63,7 +64,12 @@ class SharedPolicyVecEnv(VecEnv):
         if pool is None:
             self.batch = FormationBatch(self.env.config, n_envs)
         else:
-            self.batch = FormationBatch(list(pool), n_envs, assignment="sample")
+            if env_fn is not None and self.env.config.n_robots != pool[0].n_robots:
+                raise ValueError(
+                    f"pool: expected configs of env_fn()'s {self.env.config.n_robots} robots, "
+                    f"got {pool[0].n_robots} in pool[0]"
+                )
+            self.batch = FormationBatch(check_pool(pool), n_envs, assignment="sample")
         self.agents = list(self.env.possible_agents)
         self.n_agents = len(self.agents)
         first = self.agents[0]

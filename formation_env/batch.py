@@ -63,7 +63,7 @@ class FormationBatch:
             self.pool = [config]
             self.scenario = np.zeros(batch, dtype=np.int64)
         else:
-            self.sim = MixedSim(config, batch=batch)
+            self.sim = MixedSim(config, batch=batch, name="config")
             self.pool = self.sim.configs
             self.scenario = self.sim.scenario  # the simulator's array, shared
         self.config = self.pool[0]

@@ -17,9 +17,11 @@ SUCCESS_ERROR = 0.1  # [m] a successful episode keeps formation and cross-track 
 
 
 def succeeded(summary: dict[str, Any]) -> bool:
-    """An episode (its :meth:`Episode.summary`) that never terminated and kept both errors below ``SUCCESS_ERROR``."""
+    """An episode (its :meth:`Episode.summary`) that outlasted the settling time, never terminated and kept
+    both errors below ``SUCCESS_ERROR`` after it."""
     return (
-        not summary["terminated"]
+        summary["settled"]
+        and not summary["terminated"]
         and summary["formation_error_max"] < SUCCESS_ERROR
         and summary["cross_track_error_max"] < SUCCESS_ERROR
     )
@@ -62,6 +64,7 @@ class Episode:
             "terminated": bool(self.terminated),
             "return": float(self.reward.sum(axis=0).mean()),
             "formation_time_s": self.formation_time(),
+            "settled": bool(int(round(settle / self.dt)) < len(self.reward)),  # steps after the settling time
         }
         for name in ("formation_error", "cross_track_error", "heading_error", "speed_error"):
             tail = self.metrics[name][k:]

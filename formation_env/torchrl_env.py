@@ -23,6 +23,7 @@ from torchrl.envs import EnvBase
 
 from formation_env.batch import FormationBatch
 from formation_env.core.config import FormationConfig
+from formation_env.core.mixed import check_pool
 from formation_env.parallel import ACTION_DIM, INFO_KEYS, FormationParallelEnv
 
 __all__ = ["GROUP", "FormationTorchRLEnv"]
@@ -84,7 +85,7 @@ class FormationTorchRLEnv(EnvBase):
             self.batch = FormationBatch(view.config, self.num_envs)
             view.close()
         else:
-            self.batch = FormationBatch(list(pool), self.num_envs, assignment="sample")
+            self.batch = FormationBatch(check_pool(pool), self.num_envs, assignment="sample")
         self.config = self.batch.config
         self.n_robots = self.batch.n
         self._seeds: list[int | None] = [None] * self.num_envs  # applied at each copy's next reset

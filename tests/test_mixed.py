@@ -82,14 +82,20 @@ def test_sampled_assignment_is_seeded(pool):
 
 def test_pool_errors_name_the_field(pool):
     other = train_pool(6, 1)[0].config()
-    with pytest.raises(ValueError, match=r"configs\[1\]\.n_robots: expected 5"):
+    with pytest.raises(ValueError, match=r"pool\[1\]\.n_robots: expected 5"):
         check_pool([pool[0], other])
-    with pytest.raises(ValueError, match=r"configs\[1\]\.dt"):
+    with pytest.raises(ValueError, match=r"pool\[1\]\.dt"):
         check_pool([pool[0], dataclasses.replace(pool[1], dt=0.05)])
-    with pytest.raises(ValueError, match="configs: expected at least one"):
+    with pytest.raises(ValueError, match=r"pool\[2\]\.wheel_speed_limit"):
+        check_pool([pool[0], pool[1], dataclasses.replace(pool[2], wheel_speed_limit=0.5)])
+    with pytest.raises(ValueError, match="pool: expected at least one"):
         check_pool([])
-    with pytest.raises(TypeError, match=r"configs\[0\]: expected a FormationConfig"):
+    with pytest.raises(TypeError, match=r"pool\[0\]: expected a FormationConfig"):
         check_pool(["paper-triangle"])
+    with pytest.raises(TypeError, match="config: expected a sequence of FormationConfig, got str"):
+        FormationBatch("paper-triangle", 2)
+    with pytest.raises(ValueError, match=r"config\[1\]\.n_robots"):
+        FormationBatch([pool[0], other], 2)
     with pytest.raises(ValueError, match="assignment: expected one of"):
         FormationBatch(pool, 2, assignment="random")
     with pytest.raises(ValueError, match=r"scenario: expected indices in \[0, 4\)"):
@@ -144,15 +150,17 @@ def test_torchrl_env_over_a_pool(pool):
 def test_a_large_pool_batch_on_threads_equals_one_thread(pool):
     from formation_env.core import threads
 
+    copies = 3 * threads.MIN_COPIES_PER_THREAD + 5
     results = []
     for n_threads in (1, 3):
         threads.set_threads(n_threads)
         try:
-            batch = FormationBatch(pool, 160, assignment="sample")
-            batch.reset(seeds=range(160))
+            assert threads.threads_for(copies) == n_threads
+            batch = FormationBatch(pool, copies, assignment="sample")
+            batch.reset(seeds=range(copies))
             rng = np.random.default_rng(1)
             for _ in range(30):
-                batch.step(rng.uniform(-0.5, 0.5, (160, 5, 4)))
+                batch.step(rng.uniform(-0.5, 0.5, (copies, 5, 4)))
                 ended = np.flatnonzero(batch.terminated | batch.truncated)
                 if len(ended):
                     batch.reset(ended)
@@ -161,3 +169,20 @@ def test_a_large_pool_batch_on_threads_equals_one_thread(pool):
             threads.set_threads(None)
     for a, b in zip(*results):
         assert np.array_equal(a, b)
+
+
+def test_scenario_tasks_build_an_env_and_expert_per_scenario():
+    pytest.importorskip("stable_baselines3")
+    from baselines.imitation import ScenarioTasks
+
+    scenarios = train_pool(3, 2)
+    built = []
+    tasks = ScenarioTasks(scenarios, lambda env: built.append(env) or "expert")
+    assert len(tasks) == 2 and len(list(tasks)) == 2  # a finite sequence
+    built.clear()
+    env, expert = tasks[1]
+    assert expert == "expert" and env.config.scenario == scenarios[1].name
+    assert tasks[1][0] is env and len(built) == 0  # the last task is kept, not built again
+    assert tasks[-2][0].config.scenario == scenarios[0].name
+    with pytest.raises(IndexError):
+        tasks[2]

@@ -104,8 +104,10 @@ def test_train_across_the_families(algo, tmp_path):
     run = train(args)
     assert run.name == f"{algo}-suite-s0" and (tmp_path / "models" / f"{algo}-suite" / "model.zip").is_file()
     summary = json.loads((run / "summary.json").read_text())
-    assert summary["evaluation"]["episodes"] == 6 and 0.0 <= summary["evaluation"]["success_rate"] <= 1.0
-    assert summary["wall_time_s"] > 0
+    evaluation = summary["evaluation"]
+    assert set(evaluation) == {"return", "formation_error_rms", "terminated", "success_rate", "episodes"}
+    assert evaluation["episodes"] == 6 and evaluation["success_rate"] in {k / 6 for k in range(7)}
+    assert summary["wall_time_s"] > 0 and summary["cpu_time_s"] > 0
     from formation_env.splits import load_suite
 
     for scenario in load_suite("test")[:6]:  # the held-out suite: one policy fits every team size
@@ -123,4 +125,6 @@ def test_suite_errors():
         load_config(TrainArgs(algo="ppo-central", suite="train"))
     with pytest.raises(ValueError, match="--set pool_size: expected a positive integer"):
         load_config(TrainArgs(algo="dagger", suite="train", overrides={"pool_size": 0}))
+    with pytest.raises(ValueError, match="--set pool_size: expected at most 500000"):
+        load_config(TrainArgs(algo="ppo", suite="train", overrides={"pool_size": 500_001}))
     assert load_config(TrainArgs(algo="bc", suite="train"))["pool_size"] >= 1

@@ -72,7 +72,7 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
         solver: ``"gauss-newton"`` (Gauss-Newton SQP, IPOPT as its fallback), ``"ipopt"`` (IPOPT
             alone), or ``"auto"`` (the default, the same as ``"gauss-newton"``: with the QP solver
             chosen by horizon, see :class:`~controllers.nmpc.options.SqpOptions`, its mean and median
-            updates are 3-10x faster than IPOPT's at horizons 3 to 20, start-up hand-offs to IPOPT
+            updates are 3-20x faster than IPOPT's at horizons 3 to 20, start-up hand-offs to IPOPT
             included; ``benchmarks/bench_nmpc.py`` measures both).
         weights: :class:`~controllers.nmpc.options.Weights`: ``Q``, ``R``, ``W`` from the env's config unless
             given, ``P``, ``K``, ``kappa`` the paper's Sec. IV values by default.

@@ -174,14 +174,19 @@ def _mixed_reset_kernel(copies, scenario, *args):
         observe_copy(state, path_of(paths, c), task_of(tasks, c), out, True, b)
 
 
-def check_pool(configs: Sequence[FormationConfig]) -> list[FormationConfig]:
-    """The configs of a pool, checked to share what one batch's arrays and spaces need."""
+def check_pool(configs: Sequence[FormationConfig], name: str = "pool") -> list[FormationConfig]:
+    """The configs of a pool, checked to share what one batch's arrays, spaces and wheels need.
+
+    Errors name the argument (``name``), the entry and the field, e.g. ``pool[3].n_robots``.
+    """
+    if isinstance(configs, (str, bytes, FormationConfig)) or not isinstance(configs, Sequence):
+        raise TypeError(f"{name}: expected a sequence of FormationConfig, got {type(configs).__name__}")
     configs = list(configs)
     if not configs:
-        raise ValueError("configs: expected at least one FormationConfig, got an empty sequence")
+        raise ValueError(f"{name}: expected at least one FormationConfig, got an empty sequence")
     for k, cfg in enumerate(configs):
         if not isinstance(cfg, FormationConfig):
-            raise TypeError(f"configs[{k}]: expected a FormationConfig, got {type(cfg).__name__}")
+            raise TypeError(f"{name}[{k}]: expected a FormationConfig, got {type(cfg).__name__}")
     first = configs[0]
     shared = {
         "n_robots": lambda c: c.n_robots,
@@ -189,13 +194,17 @@ def check_pool(configs: Sequence[FormationConfig]) -> list[FormationConfig]:
         "preview": lambda c: tuple(c.preview),
         "dt": lambda c: c.dt,
         "faults": lambda c: c.faults,
+        # the wheel geometry: resets turn given twists into wheel speeds, and the faults clip, with configs[0]'s
+        "wheel_alpha": lambda c: c.wheel_alpha,
+        "wheel_base": lambda c: c.wheel_base,
+        "wheel_speed_limit": lambda c: c.wheel_speed_limit,
     }
     for k, cfg in enumerate(configs[1:], start=1):
-        for name, get in shared.items():
+        for field, get in shared.items():
             if get(cfg) != get(first):
                 raise ValueError(
-                    f"configs[{k}].{name}: expected {get(first)!r} as in configs[0] (one batch shares the team "
-                    f"size, observation layout, dt and faults), got {get(cfg)!r}"
+                    f"{name}[{k}].{field}: expected {get(first)!r} as in {name}[0] (one batch shares the team "
+                    f"size, observation layout, dt, faults and wheels), got {get(cfg)!r}"
                 )
     return configs
 
@@ -204,7 +213,7 @@ class MixedSim(FormationSim):
     """:class:`FormationSim` whose copies run scenarios of a pool: copy ``b`` runs ``configs[scenario[b]]``.
 
     Args:
-        configs: the pool (checked by :func:`check_pool`).
+        configs: the pool (checked by :func:`check_pool`; ``name`` is the argument its errors name).
         batch: number of copies.
         scenario: the initial scenario of each copy (default ``b % len(configs)``); change it with
             :meth:`assign`, then reset the copies moved.
@@ -212,8 +221,8 @@ class MixedSim(FormationSim):
     ``config`` (the base class's) is ``configs[0]``; ``path_end`` is per copy, ``(B,)``.
     """
 
-    def __init__(self, configs: Sequence[FormationConfig], batch: int = 1, scenario: Any = None):
-        self.configs = check_pool(configs)
+    def __init__(self, configs: Sequence[FormationConfig], batch: int = 1, scenario: Any = None, name: str = "pool"):
+        self.configs = check_pool(configs, name)
         super().__init__(self.configs[0], batch)
         self.members = [FormationSim(cfg, batch=1) for cfg in self.configs]
         self._paths = stack_paths([m.path.tables for m in self.members])

@@ -53,14 +53,25 @@ def threads_for(copies: int) -> int:
     return max(1, min(limit, copies // MIN_COPIES_PER_THREAD))
 
 
-def _workers(n: int) -> ThreadPoolExecutor:
-    """A pool of ``n`` worker threads, made anew in a forked child (whose copy of the pool has no threads)."""
+_pool_lock = threading.Lock()
+
+
+def _submit(n: int, work: Callable[[], None]) -> None:
+    """``work`` on ``n`` worker threads of the pool, made anew in a forked child (whose copy has no threads).
+
+    The pool only grows: a larger one replaces it, the old one finishing what it was given. Getting
+    the pool and submitting to it happen under one lock, so batches of different sizes, or Python
+    threads stepping batches side by side, never submit to a pool being shut down.
+    """
     global _pool
-    if _pool is None or _pool[0] != os.getpid() or _pool[1] != n:
-        if _pool is not None and _pool[0] == os.getpid():
-            _pool[2].shutdown(wait=False)
-        _pool = (os.getpid(), n, ThreadPoolExecutor(max_workers=n, thread_name_prefix="formation_env"))
-    return _pool[2]
+    with _pool_lock:
+        if _pool is None or _pool[0] != os.getpid() or _pool[1] < n:
+            old = _pool
+            _pool = (os.getpid(), n, ThreadPoolExecutor(max_workers=n, thread_name_prefix="formation_env"))
+            if old is not None and old[0] == os.getpid():
+                old[2].shutdown(wait=False)  # its queued work still runs; nothing new goes to it
+        for _ in range(n):
+            _pool[2].submit(work)
 
 
 def _run(kernel: Callable[..., None], calls: list[tuple[Any, ...]], n_threads: int) -> None:
@@ -78,9 +89,7 @@ def _run(kernel: Callable[..., None], calls: list[tuple[Any, ...]], n_threads: i
             finally:
                 done[c].set()
 
-    pool = _workers(n_threads - 1)
-    for _ in range(n_threads - 1):
-        pool.submit(work)
+    _submit(n_threads - 1, work)
     work()
     for event in done:  # the parts a worker took; not the workers themselves, which may start late
         event.wait()
