@@ -67,6 +67,7 @@ class BenchArgs:
     out: Path = Path("runs/bench")
     quick: bool = False  # 2 seeds, 8 s episodes, the paper scenario only: about a minute
     suite: str | None = None  # a named suite (formation_env.splits.SUITES) instead of scenarios and seeds
+    named: bool = True  # the policies were named (resolved() sets False when it fills in the default list)
 
     def resolved(self) -> BenchArgs:
         """Defaults filled in and every field checked (ValueError naming it)."""
@@ -87,7 +88,7 @@ class BenchArgs:
             if getattr(a, key) is None:
                 setattr(a, key, list(value) if isinstance(value, list) else value)
         if not a.policies:
-            a.policies = [*BUILTIN, *shipped_models()]
+            a.policies, a.named = [*BUILTIN, *shipped_models()], False
         if isinstance(a.seeds, bool) or not isinstance(a.seeds, (int, np.integer)) or a.seeds < 1:
             raise ValueError(f"seeds: expected a positive integer, got {a.seeds!r}")
         if isinstance(a.workers, bool) or not isinstance(a.workers, (int, np.integer)) or a.workers < 0:
@@ -153,7 +154,8 @@ def make_policy(name: str, env: Any) -> Any | None:
 def check_policies(args: BenchArgs) -> None:
     """Before any episode: every name is a policy, every model folder loads whole and fits a scenario.
 
-    A model that fits some of the scenarios (observation size) is skipped on the others.
+    A model that fits some of the scenarios (observation size) is skipped on the others; a shipped
+    model of the default list that fits none (one trained for other scenarios) is skipped on all.
 
     Raises:
         ValueError: naming the policy or the file and what is wrong.
@@ -174,7 +176,7 @@ def check_policies(args: BenchArgs) -> None:
         envs = envs or {sc: parallel_env(scenario=sc) for sc in args.scenarios}
         policy = LearnedPolicy.load(folder, envs[args.scenarios[0]].possible_agents)
         sizes = {sc: env.observation_space(env.possible_agents[0]).shape[0] for sc, env in envs.items()}
-        if not any(
+        if args.named and not any(
             LearnedPolicy(policy.model, env.possible_agents, policy.central).fits(sizes[sc]) for sc, env in envs.items()
         ):
             raise ValueError(

@@ -78,3 +78,17 @@ def test_quick_suite_bench_runs_every_family_and_writes_a_family_summary(tmp_pat
     assert (out / "tradeoff.png").stat().st_size > 10_000 and (out / "families.png").stat().st_size > 10_000
     kept = {f["policy"]: float(f["success"]) for f in families if f["family"] == "all"}
     assert kept["feedback"] >= 0.8 and kept["nmpc"] >= 0.8
+
+
+def test_default_policies_skip_shipped_models_for_other_scenarios():
+    """The suite's models (32-entry observations) fit no paper scenario: named, an error; by default, skipped."""
+    from apps.compare import BenchArgs, check_policies, run_task, shipped_models
+
+    if "dagger-suite" not in shipped_models():
+        pytest.skip("models/dagger-suite is not shipped")
+    args = BenchArgs(scenarios=["paper-triangle"]).resolved()
+    assert "dagger-suite" in args.policies and not args.named
+    check_policies(args)
+    assert run_task("dagger-suite", "paper-triangle", 0, 1.0, 0.5)["skipped"] is True
+    with pytest.raises(ValueError, match="fits none of the scenarios paper-triangle"):
+        check_policies(BenchArgs(policies=["dagger-suite"], scenarios=["paper-triangle"]).resolved())
