@@ -339,7 +339,12 @@ def build_parser() -> argparse.ArgumentParser:
     be.set_defaults(func=_bench, parser=be)
 
     fa = sub.add_parser("faults", help="NMPC and learned policies under loss, delay, asynchrony and sensing faults")
-    fa.add_argument("--policies", nargs="+", default=None, help="nmpc and/or model folders (default: nmpc + models/)")
+    fa.add_argument(
+        "--policies",
+        nargs="+",
+        default=None,
+        help="nmpc and/or model folders (default: nmpc + the models in models/ that fit the scenario)",
+    )
     fa.add_argument("--seeds", type=opt.positive_int, default=None, help="seeds 1..SEEDS (default: 3)")
     fa.add_argument("--duration", type=opt.positive_float, default=None, help="[s] per episode (default: 30)")
     fa.add_argument("--settle", type=opt.finite_nonneg_float, default=None, help=SETTLE_HELP)

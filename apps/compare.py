@@ -117,6 +117,16 @@ def shipped_models() -> list[str]:
     return sorted(p.name for p in MODELS.iterdir() if (p / "model.zip").is_file()) if MODELS.is_dir() else []
 
 
+def fitting_models(scenario: str) -> list[str]:
+    """The shipped models whose observation fits the named scenario (the suite's fit none of the presets)."""
+    from baselines.policies import LearnedPolicy
+    from formation_env import parallel_env
+
+    env = parallel_env(scenario=scenario)
+    size = env.observation_space(env.possible_agents[0]).shape[0]
+    return [name for name in shipped_models() if LearnedPolicy.load(MODELS / name, env.possible_agents).fits(size)]
+
+
 class RandomPolicy:
     """Uniform random actions (seeded by ``reset``)."""
 

@@ -75,7 +75,7 @@ DEFAULTS = {"seeds": 3, "duration": 30.0, "settle": SETTLE_TIME}
 class FaultArgs:
     """Options of the sweep; ``None`` takes the default (``QUICK``'s with ``quick``)."""
 
-    policies: list[str] = field(default_factory=list)  # default: nmpc + every model in models/
+    policies: list[str] = field(default_factory=list)  # default: nmpc + every model in models/ that fits the scenario
     seeds: int | None = None  # seeds 1..seeds; default 3
     duration: float | None = None  # [s] per episode; default 30
     settle: float | None = None  # [s] the formation RMS is taken after this; default SETTLE_TIME or duration / 2
@@ -86,7 +86,7 @@ class FaultArgs:
 
     def resolved(self) -> FaultArgs:
         """Defaults filled in and every field checked (ValueError naming it)."""
-        from apps.compare import shipped_models
+        from apps.compare import fitting_models
 
         a = FaultArgs(**asdict(self))
         defaults = QUICK if a.quick else DEFAULTS
@@ -104,7 +104,7 @@ class FaultArgs:
         if not (np.isfinite(a.settle) and 0 <= a.settle < a.duration):
             raise ValueError(f"settle: expected seconds in [0, duration = {a.duration:g}), got {a.settle!r}")
         if not a.policies:
-            a.policies = ["nmpc", *shipped_models()]
+            a.policies = ["nmpc", *fitting_models(a.scenario)]
         return a
 
 
