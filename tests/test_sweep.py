@@ -73,6 +73,8 @@ def test_a_failed_run_leaves_no_folder_and_the_others_complete(tmp_path, monkeyp
 
 def test_an_interrupted_sweep_keeps_complete_runs_only(tmp_path, monkeypatch):
     monkeypatch.setattr(apps.train, "_train", fake_train(hang_seed=1))
+    # Python leaves SIGINT ignored when it starts ignored (a background job): Ctrl-C as in a terminal
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     main_thread = threading.main_thread().ident
     timer = threading.Timer(3.0, signal.pthread_kill, (main_thread, signal.SIGINT))  # Ctrl-C while seed 1 trains
     timer.start()
@@ -82,6 +84,7 @@ def test_an_interrupted_sweep_keeps_complete_runs_only(tmp_path, monkeypatch):
             sweep(SweepArgs(algos=["bc"], seeds=[0, 1], out=tmp_path, workers=2), progress=False)
     finally:
         timer.cancel()
+        signal.signal(signal.SIGINT, previous)
     assert time.perf_counter() - start < 20  # the hanging run was stopped, not waited for
     assert (tmp_path / "bc-paper-triangle-s0" / "summary.json").is_file()
     assert not (tmp_path / "bc-paper-triangle-s1").exists() and leftovers(tmp_path) == []
