@@ -21,7 +21,7 @@ from formation_env.core._jit import inline, jit
 from formation_env.core.config import FormationConfig
 from formation_env.core.path_tables import PathTables
 from formation_env.core.physics import Actuation, State, advance_copy
-from formation_env.core.sim import FormationSim
+from formation_env.core.sim import FormationSim, flat_bounds
 from formation_env.core.task import Outputs, Task, observe_copy
 
 __all__ = ["MixedSim", "check_pool"]
@@ -121,12 +121,8 @@ def actuation_of(a: Actuation, c: int) -> Actuation:
     return Actuation(a.twist_per_action[c], a.wheel_limit[c], a.s_dot_scale[c], a.dt[c])
 
 
-# flat argument bounds, as in formation_env.core.sim (numba types a tuple argument field by field)
-_STATE_END = len(State._fields)
-_ACTUATION_END = _STATE_END + len(Actuation._fields)
-_PATH_END = _ACTUATION_END + len(PathStack._fields)
-_TASK_END = _PATH_END + len(Task._fields)
-_OUTPUTS_END = _TASK_END + len(Outputs._fields)
+# the flat argument list of formation_env.core.sim, with the stacked tables in the path's place
+_STATE_END, _ACTUATION_END, _PATH_END, _TASK_END, _OUTPUTS_END = flat_bounds(len(PathStack._fields))
 
 
 @jit

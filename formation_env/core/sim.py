@@ -26,14 +26,20 @@ from formation_env.core.task import Outputs, Task, observe, observe_copy, observ
 FloatArray = NDArray[np.float64]
 StepOutput = Outputs  # what :meth:`FormationSim.step` and :meth:`FormationSim.reset` return
 
+
 # The kernels' entry points take the named tuples unpacked: numba types a tuple argument field by
 # field on every call from Python (microseconds), plain arrays and scalars in nanoseconds. These
 # bounds cut the flat argument list back into the named tuples inside compiled code.
-_STATE_END = len(State._fields)
-_ACTUATION_END = _STATE_END + len(Actuation._fields)
-_PATH_END = _ACTUATION_END + len(PathTables._fields)
-_TASK_END = _PATH_END + len(Task._fields)
-_OUTPUTS_END = _TASK_END + len(Outputs._fields)
+def flat_bounds(path_fields: int) -> tuple[int, int, int, int, int]:
+    """Where the state, actuation, path tables (``path_fields`` of them), task and outputs end in the flat list."""
+    state = len(State._fields)
+    actuation = state + len(Actuation._fields)
+    path = actuation + path_fields
+    task = path + len(Task._fields)
+    return state, actuation, path, task, task + len(Outputs._fields)
+
+
+_STATE_END, _ACTUATION_END, _PATH_END, _TASK_END, _OUTPUTS_END = flat_bounds(len(PathTables._fields))
 
 
 @jit
