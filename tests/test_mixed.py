@@ -186,3 +186,23 @@ def test_scenario_tasks_build_an_env_and_expert_per_scenario():
     assert tasks[-2][0].config.scenario == scenarios[0].name
     with pytest.raises(IndexError):
         tasks[2]
+
+
+def test_pool_copies_with_latency_faults_match_single_batches(pool):
+    """The latency path (a split step per copy) on a pool: copy b as a one-copy batch of its scenario."""
+    from formation_env.core.faults import FaultConfig
+
+    faults = FaultConfig(latency=0.3, latency_jitter=0.4, pose_noise=0.01)
+    configs = [dataclasses.replace(c, faults=faults) for c in pool]
+    mixed = FormationBatch(configs, 4)
+    mixed.reset(seeds=[3, 4, 5, 6])
+    singles = [FormationBatch(configs[b % 4], 1) for b in range(4)]
+    for b, single in enumerate(singles):
+        single.reset(seeds=[3 + b])
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        actions = rng.uniform(-0.3, 0.3, (4, 5, 4))
+        mixed.step(actions)
+        for b, single in enumerate(singles):
+            single.step(actions[b : b + 1])
+            assert np.array_equal(mixed.obs[b], single.obs[0]) and np.array_equal(mixed.reward[b], single.reward[0])

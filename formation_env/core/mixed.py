@@ -1,7 +1,7 @@
 """A batch whose copies follow different scenarios of one team size: the pool of a training family.
 
 :class:`MixedSim` is a :class:`formation_env.core.sim.FormationSim` over a *pool* of configs (the
-same team size, observation layout, ``dt`` and faults; any path, offsets, graph, spacings and
+same team size, observation layout, ``dt``, faults and wheels; any path, offsets, graph, spacings and
 speed): copy ``b`` runs scenario ``scenario[b]``, and a copy can move to another scenario of the
 pool at a reset. The scenarios' constants are stacked along a leading pool axis (path tables
 padded to the longest, the task and actuation per scenario); the step kernel picks copy ``b``'s
