@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from apps import options as opt
 from apps.train import ALGOS
@@ -142,6 +144,14 @@ def _faults(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_policies(check: Callable[[Any], None], resolved: Any) -> None:
+    """``check(resolved)``, its ValueError reworded as one of the ``--policies`` option."""
+    try:
+        check(resolved)
+    except ValueError as exc:
+        raise ValueError(f"--policies: {str(exc).removeprefix('policies: ')}") from None
+
+
 def _check(args: argparse.Namespace) -> None:
     """Checks across options, before any work; ValueError naming the option."""
     if args.command in ("experiment", "demo"):
@@ -163,10 +173,7 @@ def _check(args: argparse.Namespace) -> None:
             resolved = _bench_args(args).resolved()
         except ValueError as exc:
             raise ValueError(f"--{str(exc).replace('_', '-')}") from None
-        try:
-            check_policies(resolved)
-        except ValueError as exc:
-            raise ValueError(f"--policies: {str(exc).removeprefix('policies: ')}") from None
+        _check_policies(check_policies, resolved)
     elif args.command == "faults":
         from apps.faults import check_policies as check_fault_policies
 
@@ -174,10 +181,7 @@ def _check(args: argparse.Namespace) -> None:
             resolved = _faults_args(args).resolved()
         except ValueError as exc:
             raise ValueError(f"--{exc}") from None
-        try:
-            check_fault_policies(resolved)
-        except ValueError as exc:
-            raise ValueError(f"--policies: {str(exc).removeprefix('policies: ')}") from None
+        _check_policies(check_fault_policies, resolved)
     elif args.command == "sweep":
         try:
             _sweep_args(args).runs()

@@ -66,9 +66,10 @@ def collect(
 
     rng = rng or np.random.default_rng(seed)
     obs_rows, act_rows = [], []
+    shared = None if learner is None else LearnedPolicy(learner, [])
     for ep in tqdm(range(episodes), desc=desc, unit="episode", leave=False):
         env, expert = tasks[(first + ep) % len(tasks)]
-        student = None if learner is None else LearnedPolicy(learner, env.possible_agents).act
+        student = None if shared is None else shared.for_agents(env.possible_agents).act
         obs, _ = env.reset(seed=seed + ep)
         expert.reset(seed=seed + ep)
         while env.agents:

@@ -9,6 +9,7 @@ any SB3 zip, can run code.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -181,7 +182,9 @@ class LearnedPolicy:
 
     def for_agents(self, agents: list[str]) -> LearnedPolicy:
         """The same model acting for another team (a shared policy fits any team size of its layout)."""
-        return type(self)(self.model, agents, central=self.central, normalizer=self.normalizer)
+        other = copy.copy(self)  # shares the model and its numpy form
+        other.agents = list(agents)
+        return other
 
     @property
     def observation_size(self) -> int:
