@@ -19,6 +19,7 @@ from controllers.base import env_config
 from controllers.nmpc.actions import PlanActions
 from controllers.nmpc.checks import check_policy_options
 from controllers.nmpc.faults import UpdateSchedule
+from controllers.nmpc.kernels import compile_kernels, kappa_lin, measure, pack_parameters, shift_plan
 from controllers.nmpc.model import NU, NX, PHI_E, THETA_E, S, terminal_control
 from controllers.nmpc.network import Message, Network, align
 from controllers.nmpc.options import SqpOptions, Weights
@@ -137,6 +138,9 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
         graph = cfg.graph
         self.network = network or Network(graph.neighbours)
         self.geometry = WheelGeometry(cfg.wheel_alpha, cfg.wheel_base, cfg.wheel_speed_limit)
+        self._wheel_matrix = self.geometry.matrix  # eq. (6), a property that builds it on every read
+        self._tables = tuple(self.path.tables)  # the path's arc-length tables, for the compiled kernels
+        compile_kernels(self._tables)  # (or load them from numba's cache) before any loop is timed
         self.agents = [f"robot_{i}" for i in range(cfg.n_robots)]
         w_T = float(np.linalg.eigvalsh(graph.laplacian(self.weights.W))[-1]) if graph.edges else 0.0
         p = {(i, j): pij for i, j, pij in graph.edges} | {(j, i): -pij for i, j, pij in graph.edges}
@@ -290,22 +294,28 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
     # ------------------------------------------------------------------ one robot's update
     def _measure(self, obs: np.ndarray) -> np.ndarray:
         """State ``(x_e, y_e, phi_e, theta_e, eta, s)`` from the robot's own observation."""
+        z = np.empty(NX)
+        if isinstance(obs, np.ndarray) and obs.dtype == np.float32 and obs.ndim == 1:  # the env's own
+            measure(obs, PROGRESS, self.path.length, z)
+            return z
         o = np.asarray(obs, dtype=np.float64)
         return np.concatenate([o[ERROR_STATE], [o[PROGRESS] * self.path.length]])
 
     def _request(self, r: RobotState, z0: np.ndarray, k: int) -> tuple[tuple, tuple[np.ndarray, np.ndarray]]:
         """Arguments of robot ``r``'s solve (from its measurement and messages), and its warm start."""
-        H, prob = self.horizon, r.problem
+        H, prob, step = self.horizon, r.problem, self.config.speed * self.dt
         guess_z, guess_u = self._warm_start(r, z0, k)
-        # neighbours' assumed trajectories, on this step's grid and unwrapped next to s_i
-        mask, p_ij, s_nb = np.zeros(prob.n_slots), np.zeros(prob.n_slots), np.zeros((H + 1, prob.n_slots))
+        # neighbours' assumed trajectories on this step's grid (unwrapped next to s_i when packed);
         # stale messages extended at the reference speed u_o: the virtual vehicles' s_dot ~ u_o
-        received = self.network.received(r.index, k, H, self.config.speed * self.dt)
+        mask, p_ij, s_nb = np.zeros(prob.n_slots), np.zeros(prob.n_slots), np.zeros((H + 1, prob.n_slots))
+        received = self.network.received(r.index, k, H, step)
         for slot, (j, pij) in enumerate(zip(r.neighbours, r.spacing)):
             if j in received:
-                mask[slot], p_ij[slot], s_nb[:, slot] = 1.0, pij, self._unwrap(received[j], z0[S])
-        s_own = self._unwrap(align(r.own, k, H, self.config.speed * self.dt), z0[S]) if r.own else guess_z[S]
-        params = prob.parameters(r.q, self.config.speed, self._kappa_lin(guess_z[S]), s_own, mask, p_ij, s_nb)
+                mask[slot], p_ij[slot], s_nb[:, slot] = 1.0, pij, received[j]
+        own = r.own is not None
+        s_own = align(r.own, k, H, step) if own else guess_z[S]
+        params = np.empty(prob.n_p)
+        pack_parameters(r.q, self.config.speed, guess_z[S], s_own, own, mask, p_ij, s_nb, z0[S], params, *self._tables)
         compat = self.dt**2 * self.weights.kappa if k > 0 else np.inf  # from the second update on
         # multipliers only from the same solver's converged plan: IPOPT's (after a hand-off) sit on
         # another path and stall the SQP at its first step
@@ -383,13 +393,9 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
                 tail_z, tail_u = r.tail
             else:
                 tail_z, tail_u = self._terminal_rollout(r.plan.z[:, -1], r.q, steps=shift)
-            z = np.hstack([r.plan.z[:, shift:], tail_z[:, 1:]])
-            u = np.hstack([r.plan.u[:, shift:], tail_u])
-            # move the whole plan next to the measurement: on a closed path this is a whole lap
+            # the whole plan moved next to the measurement: on a closed path this is a whole lap
             # where the measured s has wrapped (to ~0) but the plan's nodes run on past L
-            z[S] += z0[S] - z[S, 0]
-            z[:, 0] = z0
-            return z, u
+            return shift_plan(r.plan.z, r.plan.u, tail_z, tail_u, z0)
         return self._terminal_rollout(z0, r.q)
 
     def _terminal_rollout(self, z0: np.ndarray, q: float, steps: int | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -407,13 +413,7 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
 
     def _kappa_lin(self, s: np.ndarray) -> np.ndarray:
         """``(k_bar, dk/ds, s_bar)`` at arc lengths ``s``, shaped ``(3, len(s))``."""
-        h, n = 1e-3, len(s)
-        k = self.path.evaluate(np.concatenate([s, s - h, s + h]))[:, 3]  # one look-up for all three
-        out = np.empty((3, n))
-        out[0] = k[:n]
-        out[1] = (k[2 * n :] - k[n : 2 * n]) / (2 * h)
-        out[2] = s
+        s = np.ascontiguousarray(s, dtype=np.float64)
+        out = np.empty((3, len(s)))
+        kappa_lin(s, out, *self._tables)
         return out
-
-    def _unwrap(self, s: np.ndarray, s_ref: float) -> np.ndarray:
-        return s_ref + self.path.wrap_difference(np.asarray(s) - s_ref) if self.path.closed else np.asarray(s)

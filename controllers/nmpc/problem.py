@@ -23,6 +23,7 @@ import casadi as ca
 import numpy as np
 
 from controllers.nmpc.buffers import Buffered, arrays
+from controllers.nmpc.kernels import EMPTY, read_solution, write_inputs
 from controllers.nmpc.model import (
     ERROR_STATE,
     ETA,
@@ -35,7 +36,6 @@ from controllers.nmpc.model import (
     S,
     body_motion,
     curvature,
-    terminal_control,
 )
 from controllers.nmpc.options import QP_SOLVERS, QRQP_MAX_HORIZON, SqpOptions, Weights
 
@@ -294,9 +294,7 @@ class LocalProblem:
         # Jacobian and QPs they would otherwise enlarge at every SQP iteration)
         post = ca.Function("post", [w, p], [z_beyond, true_cost, first_stage], ["x", "p"], ["z_beyond", "J", "L_0"])
         self.post = Buffered(post, [self._out[0], self._in[1]])
-        stride = NX + NU
-        self._z_index = np.array([[k * stride + i for k in range(H + 1)] for i in range(NX)])  # (NX, H+1)
-        self._u_index = np.array([[k * stride + NX + i for k in range(H)] for i in range(NU)])  # (NU, H)
+        self._gains, self._terminal = np.asarray(weights.K, dtype=np.float64), np.array(TERMINAL)
         # bounds prepared once: each solve only writes node 0 and the compatibility rows
         self._in[2][:], self._in[3][:] = -np.inf, np.inf
         self._in[4][:], self._in[5][:] = self._lbg, self._ubg
@@ -399,25 +397,30 @@ class LocalProblem:
 
         ``lam`` are multipliers of an earlier solve by the same (fast) solver; none: zeros.
         """
-        w0, p, lbx, ubx, lbg, ubg, lam_x0, lam_g0 = self._in  # the solvers' input arrays, written in place
-        lbx[:NX] = ubx[:NX] = z0  # x_e(t_k) is measured: node 0 is fixed
-        lbg[self._compat], ubg[self._compat] = -compatibility, compatibility
-        w0[self._z_index], w0[self._u_index] = guess_z, guess_u
-        w0[:NX] = z0
-        p[:] = params
-        lam_x0[:], lam_g0[:] = lam if lam else (0.0, 0.0)
+        lam_x, lam_g = lam if lam else (EMPTY, EMPTY)
+        # the solvers' input arrays, written in place: node 0 fixed at the measured x_e(t_k)
+        write_inputs(z0, params, guess_z, guess_u, compatibility, lam_x, lam_g, self._compat, *self._in)
         start = time.perf_counter()
         iterations, stats, rescued = self._run_chain()
         status = str(stats.get("return_status", ""))
         seconds = time.perf_counter() - start
-        x, _, _, lam_x, lam_g, _ = self._out  # overwritten by the next solve: copied below
-        w = x.copy()
-        z, u = w[self._z_index], w[self._u_index]
-        lam = (lam_x.copy(), lam_g.copy())
-        # one sum is finite only if every entry is (a NaN or inf propagates)
-        ok = bool(stats.get("success", False)) and bool(np.isfinite(w.sum() + lam[0].sum() + lam[1].sum()))
         z_next, cost, stage_cost = self.post()
-        tail = (np.column_stack([z[:, -1], z_next]), terminal_control(z[:, -1], self.weights.K)[:, None])
+        x, _, _, lam_x, lam_g, _ = self._out  # overwritten by the next solve: copied
+        w, z, u, lam_x, lam_g, tail_z, tail_u, finite = read_solution(
+            x, lam_x, lam_g, z_next, self._gains, self._terminal
+        )
+        ok = bool(stats.get("success", False)) and finite
         return Solution(
-            z, u, ok, iterations, seconds, status, lam, tail, rescued, w, float(cost[0]), float(stage_cost[0])
+            z,
+            u,
+            ok,
+            iterations,
+            seconds,
+            status,
+            (lam_x, lam_g),
+            (tail_z, tail_u),
+            rescued,
+            w,
+            float(cost[0]),
+            float(stage_cost[0]),
         )
