@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import operator
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -84,39 +85,43 @@ def run_episode(
     obs, infos = env.reset(seed=seed, options=options)
     policy.reset(seed=seed)
     agents = list(env.possible_agents)
+    sim = env.sim
+    metric_values = operator.itemgetter(*METRICS)  # one call per robot and step
+    observations: list = []
+    metrics: list = []  # per step, per robot: the METRICS of its info
+    # poses, wheel speeds and virtual vehicles from the sim's arrays (what the infos copy per robot)
+    poses: list = []
+    wheels: list = []
+    s: list = []
+    rewards: list = []
+    act_seconds: list[float] = []
 
     def record(obs: dict, infos: dict) -> None:
         observations.append([obs[a] for a in agents])
-        poses.append([infos[a]["pose"] for a in agents])
-        wheels.append([infos[a]["wheel_speeds"] for a in agents])
-        for name in METRICS:
-            metrics[name].append([infos[a][name] for a in agents])
-        s.append(env.sim.s[0].copy())
+        metrics.append([metric_values(infos[a]) for a in agents])
+        poses.append(sim.pose[0].copy())
+        wheels.append(sim.wheels[0].copy())
+        s.append(sim.s[0].copy())
 
-    poses: list = []
-    observations: list = []
-    wheels: list = []
-    s: list = []
-    metrics: dict[str, list] = {name: [] for name in METRICS}
-    rewards: list = []
-    act_seconds: list[float] = []
     record(obs, infos)
     terminated = False
+    clock = time.perf_counter
     while env.agents:
-        start = time.perf_counter()
+        start = clock()
         actions = policy.act(obs)
-        act_seconds.append(time.perf_counter() - start)
+        act_seconds.append(clock() - start)
         obs, rew, term, _trunc, infos = env.step(actions)
         rewards.append([rew[a] for a in agents])
         terminated = terminated or any(term.values())
         record(obs, infos)
         if progress is not None:
             progress.update(1)
+    table = np.asarray(metrics, dtype=np.float64)  # (T+1, N, len(METRICS))
     ep = Episode(
         dt=env.config.dt,
         pose=np.asarray(poses),
         s=np.asarray(s),
-        metrics={k: np.asarray(v) for k, v in metrics.items()},
+        metrics={name: table[..., k].copy() for k, name in enumerate(METRICS)},
         reward=np.asarray(rewards).reshape(-1, len(agents)),
         wheel_speeds=np.asarray(wheels),
         observations=np.asarray(observations, dtype=np.float64),

@@ -38,24 +38,22 @@ class PlanActions:
         # one compiled pass: the poses of eq. (1) and (7) at nodes 0 and 1 (the robot's own
         # localisation on the known path), the logarithm, eq. (6), the wheel limit, s_dot
         limits = self.config.wheel_speed_limit, self.config.virtual_speed_limit
-        if plan_action(plan.z, r.q, self.dt, self._wheel_matrix, *limits, out, *self._tables):
-            r.saturations += 1  # scaled down uniformly, keeping the motion's direction
+        flag = plan_action(plan.z, r.q, self.dt, self._wheel_matrix, *limits, out, *self._tables)
+        if flag < 0:
+            raise FloatingPointError("non-finite wheel or virtual-vehicle speed")
+        r.saturations += flag  # 1: scaled down uniformly, keeping the motion's direction
         return out
 
     def _safe_action(self, r: RobotState, plan: Solution, z0: np.ndarray) -> np.ndarray:
-        """:meth:`_action`, or if that is not finite the terminal controller's, or rest (counted)."""
+        """:meth:`_action` (always finite), or if that fails the terminal controller's, or rest (counted)."""
         try:
-            a = self._action(r, plan)
-            if np.isfinite(a).all():
-                return a
+            return self._action(r, plan)
         except Exception:
             pass
         r.nonfinite_actions += 1
         try:
             z, u = self._terminal_rollout(z0, r.q, steps=1)
-            a = self._action(r, Solution(z, u, False, 0, 0.0, "terminal"))
-            if np.isfinite(a).all():
-                return a
+            return self._action(r, Solution(z, u, False, 0, 0.0, "terminal"))
         except Exception:
             pass
         return REST_ACTION.astype(np.float32)

@@ -44,18 +44,24 @@ def measure(obs: np.ndarray, progress: int, length: float, out: np.ndarray) -> b
 
 @jit
 def shift_plan(
-    plan_z: np.ndarray, plan_u: np.ndarray, tail_z: np.ndarray, tail_u: np.ndarray, z0: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """The warm start: ``plan`` shifted by ``m = tail_u.shape[1]`` periods, extended by the ``m`` steps
-    of ``tail`` (its nodes from 1 on), moved next to the measurement ``z0`` in ``s`` (on a closed
-    path a whole lap where the measured ``s`` has wrapped) and starting at ``z0``."""
+    plan_z: np.ndarray,
+    plan_u: np.ndarray,
+    tail_z: np.ndarray,
+    tail_u: np.ndarray,
+    z0: np.ndarray,
+    z: np.ndarray,
+    u: np.ndarray,
+) -> None:
+    """The warm start into ``z`` (NX, H+1) and ``u`` (NU, H): ``plan`` shifted by ``m = tail_u.shape[1]``
+    periods, extended by the ``m`` steps of ``tail`` (its nodes from 1 on), moved next to the
+    measurement ``z0`` in ``s`` (on a closed path a whole lap where the measured ``s`` has wrapped)
+    and starting at ``z0``."""
     n1, m = plan_z.shape[1], tail_u.shape[1]
     H = n1 - 1
     if not (0 < m < n1 and plan_z.shape[0] == NX and plan_u.shape == (NU, H) and tail_z.shape == (NX, m + 1)):
         raise ValueError("shift_plan: shapes of the plan and its tail do not fit")
-    if tail_u.shape[0] != NU or z0.shape[0] != NX:
-        raise ValueError("shift_plan: shapes of the tail's inputs or the measurement do not fit")
-    z, u = np.empty((NX, n1)), np.empty((NU, H))
+    if tail_u.shape[0] != NU or z0.shape[0] != NX or z.shape != plan_z.shape or u.shape != plan_u.shape:
+        raise ValueError("shift_plan: shapes of the tail's inputs, the measurement or the output do not fit")
     for i in range(NX):
         for k in range(n1 - m):
             z[i, k] = plan_z[i, k + m]
@@ -71,7 +77,6 @@ def shift_plan(
         z[S, k] += d
     for i in range(NX):
         z[i, 0] = z0[i]
-    return z, u
 
 
 @jit
@@ -104,11 +109,12 @@ def pack_parameters(
     """Problem (11)'s parameter vector into ``out``, in :class:`~controllers.nmpc.problem.ParameterLayout`'s
     order (column-major): ``q``, ``u_o``, the curvature linearised about ``s_guess`` (the warm start's
     arc lengths), ``s_own`` (unwrapped next to ``s_ref`` if ``unwrap_own``), the slots' ``mask`` and
-    ``p_ij``, and ``s_nb`` (``(H + 1, D)``, the slots with ``mask`` 1 unwrapped next to ``s_ref``; on an
-    open path unwrapping changes nothing)."""
+    ``p_ij``, and the neighbours' trajectories ``s_nb`` (one row of H + 1 per slot). Slots with
+    ``mask`` 0 get ``p_ij`` and ``s_nb`` 0 (whatever the arrays hold there); the others' ``s_nb`` is
+    unwrapped next to ``s_ref`` (on an open path unwrapping changes nothing)."""
     n1, d = s_guess.shape[0], mask.shape[0]
     size = 2 + 4 * n1 + 2 * d + n1 * d
-    if s_own.shape[0] != n1 or p_ij.shape[0] != d or s_nb.shape != (n1, d) or out.shape[0] != size:
+    if s_own.shape[0] != n1 or p_ij.shape[0] != d or s_nb.shape != (d, n1) or out.shape[0] != size:
         raise ValueError("pack_parameters: shapes do not fit the layout")
     path = PathTables(*tables)
     length, closed, h = path.length, path.closed, CURVATURE_STEP
@@ -123,14 +129,16 @@ def pack_parameters(
         out[o + k] = s_ref + wrap_ds(length, closed, s_own[k] - s_ref) if unwrap_own and closed else s_own[k]
     o += n1
     for j in range(d):
+        used = mask[j] == 1.0
         out[o + j] = mask[j]
-        out[o + d + j] = p_ij[j]
-    o += 2 * d
-    for j in range(d):
-        unwrap = closed and mask[j] == 1.0
+        out[o + d + j] = p_ij[j] if used else 0.0
         for k in range(n1):
-            s = s_nb[k, j]
-            out[o + j * n1 + k] = s_ref + wrap_ds(length, closed, s - s_ref) if unwrap else s
+            s = s_nb[j, k]
+            if not used:
+                s = 0.0
+            elif closed:
+                s = s_ref + wrap_ds(length, closed, s - s_ref)
+            out[o + 2 * d + j * n1 + k] = s
 
 
 @jit
@@ -186,35 +194,54 @@ def write_inputs(
 
 @jit
 def read_solution(
-    x: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray, z_beyond: np.ndarray, gains: np.ndarray, terminal: np.ndarray
-):
-    """From the solver's outputs (copied: the next solve overwrites them): ``(w, z, u, lam_x, lam_g,
-    tail_z, tail_u, finite)``, ``z`` (NX, H+1) and ``u`` (NU, H) read stage-wise from ``w``, the tail
-    the terminal controller's step ``u^L = -K x`` from node H to ``z_beyond``, ``finite`` whether every
-    entry of ``w`` and the multipliers is finite."""
+    x: np.ndarray,
+    lam_x: np.ndarray,
+    lam_g: np.ndarray,
+    z_beyond: np.ndarray,
+    gains: np.ndarray,
+    terminal: np.ndarray,
+    w: np.ndarray,
+    z: np.ndarray,
+    u: np.ndarray,
+    lx: np.ndarray,
+    lg: np.ndarray,
+    tail_z: np.ndarray,
+    tail_u: np.ndarray,
+) -> bool:
+    """Copy the solver's outputs (the next solve overwrites them) into ``w``, ``lx``, ``lg``, read
+    ``z`` (NX, H+1) and ``u`` (NU, H) stage-wise from ``w``, and the tail: the terminal controller's
+    step ``u^L = -K x`` from node H (``tail_u`` (NU, 1)) to ``z_beyond`` (``tail_z`` (NX, 2)). Returns
+    whether every entry of ``w`` and the multipliers is finite."""
     stride = NX + NU
-    n1 = (x.shape[0] + NU) // stride
-    if x.shape[0] != stride * n1 - NU or z_beyond.shape[0] != NX or gains.shape != terminal.shape:
-        raise ValueError("read_solution: shapes do not fit")
-    w, lx, lg = x.copy(), lam_x.copy(), lam_g.copy()
-    z, u = np.empty((NX, n1)), np.empty((NU, n1 - 1))
+    n1 = z.shape[1]
+    if x.shape[0] != stride * n1 - NU or w.shape != x.shape or z.shape[0] != NX or u.shape != (NU, n1 - 1):
+        raise ValueError("read_solution: shapes of the decision vector and the plan do not fit")
+    if lx.shape != lam_x.shape or lg.shape != lam_g.shape or tail_z.shape != (NX, 2) or tail_u.shape != (NU, 1):
+        raise ValueError("read_solution: shapes of the multipliers or the tail do not fit")
+    if z_beyond.shape[0] != NX or gains.shape != terminal.shape or terminal.shape[0] != NU:
+        raise ValueError("read_solution: shapes of the terminal controller do not fit")
+    finite = True
+    for i in range(x.shape[0]):
+        w[i] = x[i]
+        finite &= math.isfinite(x[i])
+    for i in range(lam_x.shape[0]):
+        lx[i] = lam_x[i]
+        finite &= math.isfinite(lam_x[i])
+    for i in range(lam_g.shape[0]):
+        lg[i] = lam_g[i]
+        finite &= math.isfinite(lam_g[i])
     for k in range(n1):
         for i in range(NX):
             z[i, k] = w[k * stride + i]
         if k < n1 - 1:
             for i in range(NU):
                 u[i, k] = w[k * stride + NX + i]
-    tail_z, tail_u = np.empty((NX, 2)), np.empty((NU, 1))
     for i in range(NX):
         tail_z[i, 0] = z[i, n1 - 1]
         tail_z[i, 1] = z_beyond[i]
-    for j in range(terminal.shape[0]):
+    for j in range(NU):
         tail_u[j, 0] = -gains[j] * z[terminal[j], n1 - 1]
-    finite = True
-    for a in (w, lx, lg):
-        for v in a:
-            finite &= math.isfinite(v)
-    return w, z, u, lx, lg, tail_z, tail_u, finite
+    return finite
 
 
 @jit
@@ -227,12 +254,12 @@ def plan_action(
     virtual_speed_limit: float,
     out: np.ndarray,
     *tables,
-) -> bool:
-    """The env's action (into ``out``, float32, 4 entries in ``[-1, 1]``) that carries the robot from node 0 to
-    node 1 of the plan ``z``: the constant wheel speeds of the SE(2) logarithm between the two poses
-    (eq. (6)), scaled down uniformly if one exceeds ``wheel_limit``, and the virtual vehicle's speed
-    over the interval. Returns True if the wheels were saturated; raises ``FloatingPointError`` if a
-    wheel speed is not finite."""
+) -> int:
+    """The env's action (into ``out``, float32, 4 entries in ``[-1, 1]``) that carries the robot from node
+    0 to node 1 of the plan ``z``: the constant wheel speeds of the SE(2) logarithm between the two
+    poses (eq. (6)), scaled down uniformly if one exceeds ``wheel_limit``, and the virtual vehicle's
+    speed over the interval. Returns 1 if the wheels were saturated, 0 if not, -1 (``out`` unusable)
+    if a wheel speed or the virtual vehicle's speed is not finite."""
     if z.shape[0] != NX or z.shape[1] < 2 or wheel_matrix.shape != (3, 3) or out.shape[0] != 4:
         raise ValueError("plan_action: shapes do not fit")
     path = PathTables(*tables)
@@ -246,8 +273,11 @@ def plan_action(
     for k in range(3):
         wheels[k] = wheel_matrix[k, 0] * tu + wheel_matrix[k, 1] * tv + wheel_matrix[k, 2] * tw
         if not math.isfinite(wheels[k]):
-            raise FloatingPointError("non-finite wheel speeds")
+            return -1
         peak = max(peak, abs(wheels[k]))
+    s_dot = (z[S, 1] - z[S, 0]) / dt
+    if not math.isfinite(s_dot):
+        return -1
     saturated = peak > wheel_limit
     if saturated:  # as WheelGeometry.saturate: the motion's direction kept
         scale = min(1.0, wheel_limit / max(peak, 1e-12))
@@ -255,9 +285,8 @@ def plan_action(
             wheels[k] = wheels[k] * scale
     for k in range(3):
         out[k] = min(1.0, max(-1.0, wheels[k] / wheel_limit))
-    s_dot = (z[S, 1] - z[S, 0]) / dt
     out[3] = min(1.0, max(-1.0, 2.0 * s_dot / virtual_speed_limit - 1.0))
-    return saturated
+    return 1 if saturated else 0
 
 
 @jit
@@ -272,18 +301,20 @@ def _pose(x_e: float, y_e: float, theta_e: float, x_p: float, y_p: float, th_p: 
 def compile_kernels(tables: tuple) -> None:
     """Compile (or load from numba's disk cache) every kernel here for the argument types the
     controller passes, on the path ``tables`` (:attr:`formation_env.core.paths.Path.tables`)."""
-    n1, d = 2, 1
+    n1, d = 2, 3  # any sizes (of the types the controller passes)
     z = np.zeros((NX, n1))
     measure(np.zeros(9, dtype=np.float32), 7, 1.0, np.zeros(NX))
-    shift_plan(z, np.zeros((NU, 1)), np.zeros((NX, 2))[:, :], np.zeros((NU, 1)), np.zeros(NX))
+    u = np.zeros((NU, 1))
+    shift_plan(z, u, np.zeros((NX, 2)), u.copy(), np.zeros(NX), z.copy(), u.copy())
     kappa_lin(np.zeros(n1), np.zeros((3, n1)), *tables)
     out = np.zeros(2 + 4 * n1 + 2 * d + n1 * d)
     pack_parameters(
-        0.0, 0.0, np.zeros(n1), np.zeros(n1), True, np.ones(d), np.zeros(d), np.zeros((n1, d)), 0.0, out, *tables
+        0.0, 0.0, np.zeros(n1), np.zeros(n1), True, np.ones(d), np.zeros(d), np.zeros((d, n1)), 0.0, out, *tables
     )
     w = np.zeros((NX + NU) * n1 - NU)
     rows, g = np.zeros(1, dtype=np.int64), np.zeros(3)
     args = (np.zeros(NX), out, z, np.zeros((NU, 1)), 0.0, EMPTY, EMPTY, rows, w, out.copy(), w.copy(), w.copy())
     write_inputs(*args, g, g.copy(), w.copy(), g.copy())
-    read_solution(w, w, g, np.zeros(NX), np.ones(len(TERMINAL)), np.array(TERMINAL))
+    outputs = (w.copy(), z.copy(), u.copy(), w.copy(), g.copy(), np.zeros((NX, 2)), np.zeros((NU, 1)))
+    read_solution(w, w, g, np.zeros(NX), np.ones(len(TERMINAL)), np.array(TERMINAL), *outputs)
     plan_action(z, 0.0, 0.1, np.eye(3), 1.0, 1.0, np.zeros(4, dtype=np.float32), *tables)

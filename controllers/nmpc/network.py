@@ -114,6 +114,10 @@ class Network:
         """Broadcast ``message`` from its sender to each of its neighbours."""
         self.topology.advance(now)
         i = message.sender
+        if not (self.loss or self.bursts_model.active or self.topology.active):  # a perfect network
+            self.sent += len(self.neighbours[i])
+            self._in_flight.extend((now + self.delay, j, message) for j in self.neighbours[i])
+            return
         for j in self.neighbours[i]:
             self.sent += 1
             # every process is stepped for every message, so one fault does not shift another's sequence

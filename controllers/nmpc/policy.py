@@ -42,6 +42,7 @@ class RobotState:
     spacing: list[float]  # p_ij towards each neighbour
     q: float
     problem: LocalProblem
+    p_ij: np.ndarray = field(default_factory=lambda: np.zeros(1))  # spacing, one per slot of its problem
     plan: Solution | None = None
     plan_step: int = -1  # control step at which ``plan`` starts
     own: Message | None = None  # the assumed trajectory it last sent
@@ -166,7 +167,10 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
             if n_slots not in shared:  # it holds no robot's state: build once, share
                 shared[n_slots] = LocalProblem(**specs[i])
             problem = shared[n_slots]
-            self.robots.append(RobotState(i, list(nbrs), [p[(i, j)] for j in nbrs], cfg.offsets[i], problem))
+            spacing = [p[(i, j)] for j in nbrs]
+            p_ij = np.zeros(problem.n_slots)
+            p_ij[: len(spacing)] = spacing
+            self.robots.append(RobotState(i, list(nbrs), spacing, cfg.offsets[i], problem, p_ij))
         self._pool = SolverPool(specs, workers) if workers != 0 else None
         self._step = 0
         # Lemma 1: J_Sigma* rises by at most delta^2 xi per update, xi of eq. (17)
@@ -209,53 +213,52 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
 
     def _act(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         k = self._step
-        live = [r for r in self.robots if self.agents[r.index] in observations]
-        z0 = {r.index: self._observe(r, observations[self.agents[r.index]], k) for r in live}
+        live = [(r, a) for r, a in zip(self.robots, self.agents) if a in observations]
+        z0 = [self._observe(r, observations[a], k) for r, a in live]
         if k == 0:  # initialisation: assumed trajectories from the terminal controller, sent before solving
-            for r in live:
-                if z0[r.index] is not None:
-                    guess_z, _ = self._terminal_rollout(z0[r.index], r.q)
+            for (r, _), z in zip(live, z0):
+                if z is not None:
+                    guess_z, _ = self._terminal_rollout(z, r.q)
                     r.own = Message(r.index, 0, guess_z[S].copy())
                     self.network.send(r.own, now=0)
         self.network.deliver(now=k)
-        mode = {}
-        for r in live:  # asynchronous updates: who solves this period
-            mode[r.index] = self.schedule.updates(r.index, k)
-            r.idle += mode[r.index] == "idle"
-            r.skipped += mode[r.index] == "skip"
-        solving = [r for r in live if mode[r.index] == "update" and z0[r.index] is not None and r.last_z is not None]
         requests = {}
-        for r in solving:  # 2a: measure, prepare
-            try:
-                requests[r.index] = self._request(r, z0[r.index], k)
-            except Exception:
-                r.exceptions += 1
+        for (r, _), z in zip(live, z0):
+            mode = self.schedule.updates(r.index, k)  # asynchronous updates: who solves this period
+            if mode != "update":
+                r.idle += mode == "idle"
+                r.skipped += mode == "skip"
+            elif z is not None and r.last_z is not None:
+                try:  # 2a: measure, prepare
+                    requests[r.index] = self._request(r, z, k)
+                except Exception:
+                    r.exceptions += 1
         solutions = self._solve({i: req[0] for i, req in requests.items()})  # 2b: solve (11)
-        self._record_costs([r for r in solving if r.index in requests], solutions)
+        self._record_costs([self.robots[i] for i in requests], solutions)
         actions, outgoing = {}, []
-        for r in live:
-            i = r.index
+        for (r, agent), z in zip(live, z0):
             try:
-                if z0[i] is None:  # nothing known: no measurement and no plan
-                    actions[self.agents[i]] = REST_ACTION.astype(np.float32)
+                if z is None:  # nothing known: no measurement and no plan
+                    actions[agent] = REST_ACTION.astype(np.float32)
                     continue
-                if i in requests:
-                    plan = self._accept(r, z0[i], k, solutions.get(i), *requests[i][1])
+                request = requests.get(r.index)
+                if request is not None:
+                    plan = self._accept(r, z, k, solutions.get(r.index), *request[1])
                 else:  # not updating (idle, skipped, blind or failed to prepare): the shifted plan
-                    guess_z, guess_u = self._warm_start(r, z0[i], k)
+                    guess_z, guess_u = self._warm_start(r, z, k)
                     plan = Solution(guess_z, guess_u, False, 0, 0.0, "not updated")
                     r.plan, r.plan_step = plan, k
-                actions[self.agents[i]] = self._safe_action(r, plan, z0[i])
+                actions[agent] = self._safe_action(r, plan, z)
                 # Algorithm 1, 1b: the remaining plan, extended by the terminal controller (kept: it is
                 # also the tail of the next warm start)
                 r.tail = plan.tail if plan.tail is not None else self._terminal_rollout(plan.z[:, -1], r.q, steps=1)
-                if i in requests:  # only an update sends; between updates neighbours extrapolate
-                    r.own = Message(i, k + 1, np.concatenate([plan.z[S, 1:], r.tail[0][S, 1:]]))
+                if request is not None:  # only an update sends; between updates neighbours extrapolate
+                    r.own = Message(r.index, k + 1, np.concatenate([plan.z[S, 1:], r.tail[0][S, 1:]]))
                     outgoing.append(r.own)
             except Exception:  # never raise inside an episode
                 r.exceptions += 1
                 r.plan, r.plan_step, r.tail = None, -1, None
-                actions[self.agents[i]] = REST_ACTION.astype(np.float32)
+                actions[agent] = REST_ACTION.astype(np.float32)
         for msg in outgoing:  # 1c: transmit after every robot has solved (all use the same round)
             self.network.send(msg, now=k)
         self._step += 1
@@ -264,19 +267,15 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
     def _observe(self, r: RobotState, obs: Any, k: int) -> np.ndarray | None:
         """Robot ``r``'s state now: its measurement (aged by the schedule's jitter), or, if that is not
         finite, the node of its shifted last plan (counted), or ``None`` if it has no plan either."""
-        try:
-            z = self._measure(obs)
-        except Exception:  # wrong shape or type: as good as no measurement
-            z = np.full(NX, np.nan)
+        z, finite = self._measure(obs)
         age = self.schedule.age()  # drawn every period, so a fault does not shift the sequence
-        if not np.all(np.isfinite(z)):
+        if not finite:
             r.nonfinite_observations += 1
             r.last_z = None  # the next finite measurement starts afresh (no interpolation, no solve now)
             if r.plan is None or not 0 < k - r.plan_step <= self.horizon:
                 return None
             return r.plan.z[:, k - r.plan_step].copy()
-        measured, last = z.copy(), r.last_z
-        r.last_z = measured
+        last, r.last_z = r.last_z, z  # measurements are never written in place
         if age and last is not None:  # measured `age` periods before t_k: between the last two observations
             dz = z - last
             dz[PHI_E : THETA_E + 1] = wrap_angle(dz[PHI_E : THETA_E + 1])
@@ -292,30 +291,38 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
         return z
 
     # ------------------------------------------------------------------ one robot's update
-    def _measure(self, obs: np.ndarray) -> np.ndarray:
-        """State ``(x_e, y_e, phi_e, theta_e, eta, s)`` from the robot's own observation."""
-        z = np.empty(NX)
-        if isinstance(obs, np.ndarray) and obs.dtype == np.float32 and obs.ndim == 1:  # the env's own
-            measure(obs, PROGRESS, self.path.length, z)
-            return z
-        o = np.asarray(obs, dtype=np.float64)
-        return np.concatenate([o[ERROR_STATE], [o[PROGRESS] * self.path.length]])
+    def _measure(self, obs: Any) -> tuple[np.ndarray, bool]:
+        """State ``(x_e, y_e, phi_e, theta_e, eta, s)`` from the robot's own observation, and whether it
+        is finite (an observation of the wrong shape or type is as good as none: NaN)."""
+        try:
+            z = np.empty(NX)
+            if isinstance(obs, np.ndarray) and obs.dtype == np.float32 and obs.ndim == 1:  # the env's own
+                return z, measure(obs, PROGRESS, self.path.length, z)
+            o = np.asarray(obs, dtype=np.float64)
+            z = np.concatenate([o[ERROR_STATE], [o[PROGRESS] * self.path.length]])
+            return z, z.shape == (NX,) and bool(np.all(np.isfinite(z)))
+        except Exception:
+            return np.full(NX, np.nan), False
 
     def _request(self, r: RobotState, z0: np.ndarray, k: int) -> tuple[tuple, tuple[np.ndarray, np.ndarray]]:
         """Arguments of robot ``r``'s solve (from its measurement and messages), and its warm start."""
         H, prob, step = self.horizon, r.problem, self.config.speed * self.dt
         guess_z, guess_u = self._warm_start(r, z0, k)
-        # neighbours' assumed trajectories on this step's grid (unwrapped next to s_i when packed);
-        # stale messages extended at the reference speed u_o: the virtual vehicles' s_dot ~ u_o
-        mask, p_ij, s_nb = np.zeros(prob.n_slots), np.zeros(prob.n_slots), np.zeros((H + 1, prob.n_slots))
+        # neighbours' assumed trajectories on this step's grid, one row per slot (unwrapped next to
+        # s_i when packed; the slots without one are zeros there); stale messages extended at the
+        # reference speed u_o: the virtual vehicles' s_dot ~ u_o
+        mask, s_nb = np.zeros(prob.n_slots), np.empty((prob.n_slots, H + 1))
         received = self.network.received(r.index, k, H, step)
-        for slot, (j, pij) in enumerate(zip(r.neighbours, r.spacing)):
-            if j in received:
-                mask[slot], p_ij[slot], s_nb[:, slot] = 1.0, pij, received[j]
+        for slot, j in enumerate(r.neighbours):
+            s_j = received.get(j)
+            if s_j is not None:
+                mask[slot], s_nb[slot] = 1.0, s_j
         own = r.own is not None
         s_own = align(r.own, k, H, step) if own else guess_z[S]
         params = np.empty(prob.n_p)
-        pack_parameters(r.q, self.config.speed, guess_z[S], s_own, own, mask, p_ij, s_nb, z0[S], params, *self._tables)
+        pack_parameters(
+            r.q, self.config.speed, guess_z[S], s_own, own, mask, r.p_ij, s_nb, z0[S], params, *self._tables
+        )
         compat = self.dt**2 * self.weights.kappa if k > 0 else np.inf  # from the second update on
         # multipliers only from the same solver's converged plan: IPOPT's (after a hand-off) sit on
         # another path and stall the SQP at its first step
@@ -395,7 +402,9 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
                 tail_z, tail_u = self._terminal_rollout(r.plan.z[:, -1], r.q, steps=shift)
             # the whole plan moved next to the measurement: on a closed path this is a whole lap
             # where the measured s has wrapped (to ~0) but the plan's nodes run on past L
-            return shift_plan(r.plan.z, r.plan.u, tail_z, tail_u, z0)
+            z, u = np.empty((NX, H + 1)), np.empty((NU, H))
+            shift_plan(r.plan.z, r.plan.u, tail_z, tail_u, z0, z, u)
+            return z, u
         return self._terminal_rollout(z0, r.q)
 
     def _terminal_rollout(self, z0: np.ndarray, q: float, steps: int | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -403,12 +412,13 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
         steps = self.horizon if steps is None else steps
         z, u = np.zeros((NX, steps + 1)), np.zeros((NU, steps))
         z[:, 0] = z0
-        F = self.robots[0].problem.rollout
+        F = self.robots[0].problem.rollout_step  # the prediction model's RK4 step, on its own arrays
+        z_k, u_k, kappa_k, q_k, u_o = F.inputs
+        q_k[0], u_o[0] = q, self.config.speed
         for k in range(steps):
             u[:, k] = terminal_control(z[:, k], self.weights.K)
-            z[:, k + 1] = np.asarray(
-                F(z[:, k], u[:, k], self._kappa_lin(z[S : S + 1, k])[:, 0], q, self.config.speed)
-            ).ravel()
+            z_k[:], u_k[:], kappa_k[:] = z[:, k], u[:, k], self._kappa_lin(z[S : S + 1, k])[:, 0]
+            z[:, k + 1] = F()[0]
         return z, u
 
     def _kappa_lin(self, s: np.ndarray) -> np.ndarray:

@@ -289,6 +289,7 @@ class LocalProblem:
             rescue = ca.nlpsol("local_ocp_rescue", "ipopt", nlp, self._options(max_iter, warm=False))
             self.fast, self.rescue = Buffered(fast, self._in, self._out), Buffered(rescue, self._in, self._out)
         self.rollout = F
+        self.rollout_step = Buffered(F)  # F on numpy arrays: the terminal controller's rollouts
         # after each solve, on the solver's own output and parameter arrays: the terminal
         # controller's step beyond node H, J_i and its first interval (outside the NLP, whose
         # Jacobian and QPs they would otherwise enlarge at every SQP iteration)
@@ -406,21 +407,17 @@ class LocalProblem:
         seconds = time.perf_counter() - start
         z_next, cost, stage_cost = self.post()
         x, _, _, lam_x, lam_g, _ = self._out  # overwritten by the next solve: copied
-        w, z, u, lam_x, lam_g, tail_z, tail_u, finite = read_solution(
-            x, lam_x, lam_g, z_next, self._gains, self._terminal
+        H1 = self.horizon + 1
+        w, z, u, lx, lg = (
+            np.empty(self.n_w),
+            np.empty((NX, H1)),
+            np.empty((NU, H1 - 1)),
+            np.empty(self.n_w),
+            np.empty(self.n_g),
         )
+        tail = np.empty((NX, 2)), np.empty((NU, 1))
+        finite = read_solution(x, lam_x, lam_g, z_next, self._gains, self._terminal, w, z, u, lx, lg, *tail)
         ok = bool(stats.get("success", False)) and finite
         return Solution(
-            z,
-            u,
-            ok,
-            iterations,
-            seconds,
-            status,
-            (lam_x, lam_g),
-            (tail_z, tail_u),
-            rescued,
-            w,
-            float(cost[0]),
-            float(stage_cost[0]),
+            z, u, ok, iterations, seconds, status, (lx, lg), tail, rescued, w, float(cost[0]), float(stage_cost[0])
         )
