@@ -298,23 +298,26 @@ def _pose(x_e: float, y_e: float, theta_e: float, x_p: float, y_p: float, th_p: 
     return x_r + c * x_e - s * y_e, y_r + s * x_e + c * y_e, th_p + theta_e
 
 
-def compile_kernels(tables: tuple) -> None:
+def compile_kernels(tables: tuple | None = None) -> None:
     """Compile (or load from numba's disk cache) every kernel here for the argument types the
-    controller passes, on the path ``tables`` (:attr:`formation_env.core.paths.Path.tables`)."""
+    controller passes; those that read the path only with its ``tables``
+    (:attr:`formation_env.core.paths.Path.tables`), the solver's own (``write_inputs``,
+    ``read_solution``: all a worker process needs) always."""
     n1, d = 2, 3  # any sizes (of the types the controller passes)
-    z = np.zeros((NX, n1))
-    measure(np.zeros(9, dtype=np.float32), 7, 1.0, np.zeros(NX))
-    u = np.zeros((NU, 1))
-    shift_plan(z, u, np.zeros((NX, 2)), u.copy(), np.zeros(NX), z.copy(), u.copy())
-    kappa_lin(np.zeros(n1), np.zeros((3, n1)), *tables)
+    z, u = np.zeros((NX, n1)), np.zeros((NU, 1))
     out = np.zeros(2 + 4 * n1 + 2 * d + n1 * d)
-    pack_parameters(
-        0.0, 0.0, np.zeros(n1), np.zeros(n1), True, np.ones(d), np.zeros(d), np.zeros((d, n1)), 0.0, out, *tables
-    )
     w = np.zeros((NX + NU) * n1 - NU)
     rows, g = np.zeros(1, dtype=np.int64), np.zeros(3)
     args = (np.zeros(NX), out, z, np.zeros((NU, 1)), 0.0, EMPTY, EMPTY, rows, w, out.copy(), w.copy(), w.copy())
     write_inputs(*args, g, g.copy(), w.copy(), g.copy())
     outputs = (w.copy(), z.copy(), u.copy(), w.copy(), g.copy(), np.zeros((NX, 2)), np.zeros((NU, 1)))
     read_solution(w, w, g, np.zeros(NX), np.ones(len(TERMINAL)), np.array(TERMINAL), *outputs)
+    if tables is None:
+        return
+    measure(np.zeros(9, dtype=np.float32), 7, 1.0, np.zeros(NX))
+    shift_plan(z, u, np.zeros((NX, 2)), u.copy(), np.zeros(NX), z.copy(), u.copy())
+    kappa_lin(np.zeros(n1), np.zeros((3, n1)), *tables)
+    pack_parameters(
+        0.0, 0.0, np.zeros(n1), np.zeros(n1), True, np.ones(d), np.zeros(d), np.zeros((d, n1)), 0.0, out, *tables
+    )
     plan_action(z, 0.0, 0.1, np.eye(3), 1.0, 1.0, np.zeros(4, dtype=np.float32), *tables)

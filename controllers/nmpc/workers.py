@@ -20,6 +20,7 @@ import os
 import time
 from typing import Any
 
+from controllers.nmpc.kernels import compile_kernels
 from controllers.nmpc.problem import LocalProblem, Solution
 
 POLL_S = 0.5  # [s] how often an idle worker checks that its parent is alive
@@ -29,6 +30,7 @@ def _serve(conn: Any, specs: dict[int, dict[str, Any]], parent_pid: int, inherit
     for other in inherited:  # the parent's ends of every pipe, copied by fork: drop them
         other.close()
     problems = {i: LocalProblem(**kw) for i, kw in specs.items()}
+    compile_kernels()  # the solve's compiled read and write (loaded from numba's cache) before it is timed
     conn.send("ready")
     while True:
         try:
