@@ -3,6 +3,7 @@
     python benchmarks/bench_nmpc.py [--steps 250] [--horizons 3 10 20] [--solvers gauss-newton ipopt]
                                     [--seeds 0] [--out FILE]
     python benchmarks/bench_nmpc.py --scale [--robots 3 10 30 100] [--steps 250]
+    python benchmarks/bench_nmpc.py --floor [--horizons 3] [--steps 250] [--repeats 5]
 
 Each configuration runs the paper's experiment (3 robots) in closed loop for ``--steps`` control
 periods from each seed; every update is counted (no warm-up is dropped: the start-up transient
@@ -14,6 +15,14 @@ time spent outside the solver calls.
 ``--scale`` runs teams of 3 to 100 robots (the zig-zag chain of ``default_formation``) on a circle
 large enough for the chain (circumference 2.5x its length, radius at least 10 x the offsets) and
 prints the per-robot closed-loop cost: loop wall time / (robots x steps).
+
+``--floor`` measures what the "outside" share cannot go below while the solves stay what they
+are: the closed loop is run once, recording every robot's solve arguments and the team's actions,
+then replayed ``--repeats`` times with a policy that only calls each robot's
+``LocalProblem.solve`` on the recorded arguments (inputs written, solver chain timed as in the
+controller, post-evaluation, read-back) and returns the recorded actions: env steps, recording
+and the solve calls, none of the controller's other work (measurement, warm start, messages,
+parameters, plan-to-action). It prints both loops' outside shares, repeat by repeat.
 """
 
 from __future__ import annotations
@@ -71,6 +80,62 @@ def measure(env: FormationParallelEnv, horizon: int, solver: str, seed: int) -> 
     }
 
 
+def floor(horizon: int, solver: str, seed: int, steps: int, repeats: int) -> list[dict]:
+    """The controller's closed loop against its floor (see the module docstring), ``repeats`` pairs."""
+    compile_kernels()
+    env = parallel_env(max_steps=steps)
+    policy = DistributedNMPC(env, horizon=horizon, solver=solver)
+    calls: list[tuple] = []  # (problem, arguments) of every solve, in order
+    for problem in {id(r.problem): r.problem for r in policy.robots}.values():
+        solve = problem.solve
+
+        def spy(*args, _solve=solve, _problem=problem):
+            calls.append((_problem, args))
+            return _solve(*args)
+
+        problem.solve = spy
+    actions = []
+
+    class Recorded:
+        def reset(self, seed=None):
+            policy.reset(seed)
+
+        def act(self, obs):
+            actions.append(policy.act(obs))
+            return actions[-1]
+
+    run_episode(env, Recorded(), seed=seed)
+    for problem, _ in calls:
+        problem.__dict__.pop("solve", None)  # the class's solve again
+    per_step = len(calls) // len(actions)
+
+    class Floor:
+        def reset(self, seed=None):
+            self.k, self.seconds = 0, 0.0
+
+        def act(self, obs):
+            for problem, args in calls[self.k * per_step : (self.k + 1) * per_step]:
+                self.seconds += problem.solve(*args).seconds
+            self.k += 1
+            return actions[self.k - 1]
+
+    rows = []
+    for _ in range(repeats):  # interleaved: the controller, then its floor
+        row = {}
+        for name, make in (
+            ("controller", lambda: DistributedNMPC(env, horizon=horizon, solver=solver)),
+            ("floor", Floor),
+        ):
+            p = make()
+            start = time.perf_counter()
+            run_episode(env, p, seed=seed)
+            wall = time.perf_counter() - start
+            solves = sum(sum(r.solve_ms) for r in p.robots) / 1e3 if name == "controller" else p.seconds
+            row[name] = {"outside_solvers": 1.0 - solves / wall, "us_per_step_outside": 1e6 * (wall - solves) / steps}
+        rows.append(row)
+    return rows
+
+
 def scale_env(n_robots: int, steps: int) -> FormationParallelEnv:
     """``n_robots`` in the zig-zag chain on a circle that fits it (offsets far from its centre)."""
     chain = 0.4 * (n_robots - 1)
@@ -101,10 +166,21 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--scale", action="store_true", help="team sizes instead of horizons")
     parser.add_argument("--robots", type=int, nargs="+", default=[3, 10, 30, 100])
+    parser.add_argument("--floor", action="store_true", help="the closed loop against its floor (solve calls only)")
+    parser.add_argument("--repeats", type=int, default=5, help="--floor: loop pairs")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     rows = []
-    if args.scale:
+    if args.floor:
+        rows = floor(args.horizons[0], args.solvers[0], args.seeds[0], args.steps, args.repeats)
+        for r in rows:
+            c, f = r["controller"], r["floor"]
+            print(
+                f"controller {100 * c['outside_solvers']:5.1f}% outside ({c['us_per_step_outside']:6.1f} us/step), "
+                f"floor {100 * f['outside_solvers']:5.1f}% ({f['us_per_step_outside']:6.1f} us/step)",
+                flush=True,
+            )
+    elif args.scale:
         for n in args.robots:
             rows.append(measure(scale_env(n, args.steps), args.horizons[0], args.solvers[0], args.seeds[0]))
         _table(rows, "robots")
