@@ -94,7 +94,7 @@ def floor(horizon: int, solver: str, seed: int, steps: int, repeats: int) -> lis
             return _solve(*args)
 
         problem.solve = spy
-    actions = []
+    actions, bounds = [], [0]  # the team's actions per step; calls[bounds[k] : bounds[k + 1]] are step k's solves
 
     class Recorded:
         def reset(self, seed=None):
@@ -102,19 +102,19 @@ def floor(horizon: int, solver: str, seed: int, steps: int, repeats: int) -> lis
 
         def act(self, obs):
             actions.append(policy.act(obs))
+            bounds.append(len(calls))
             return actions[-1]
 
     run_episode(env, Recorded(), seed=seed)
     for problem, _ in calls:
         problem.__dict__.pop("solve", None)  # the class's solve again
-    per_step = len(calls) // len(actions)
 
     class Floor:
         def reset(self, seed=None):
             self.k, self.seconds = 0, 0.0
 
         def act(self, obs):
-            for problem, args in calls[self.k * per_step : (self.k + 1) * per_step]:
+            for problem, args in calls[bounds[self.k] : bounds[self.k + 1]]:
                 self.seconds += problem.solve(*args).seconds
             self.k += 1
             return actions[self.k - 1]
