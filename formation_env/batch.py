@@ -19,6 +19,7 @@ import numpy as np
 from formation_env.core import checks
 from formation_env.core.config import FormationConfig
 from formation_env.core.config_checks import check_reset_options
+from formation_env.core.episodes import Episodes
 from formation_env.core.faults import FaultModel
 from formation_env.core.layout import METRIC_FIELDS, N_TERM
 from formation_env.core.mixed import MixedSim
@@ -80,6 +81,26 @@ class FormationBatch:
         self.terminated = np.zeros(batch, dtype=np.bool_)
         self.truncated = np.zeros(batch, dtype=np.bool_)
         self.penalty = np.zeros(batch)
+        self.restart = np.zeros(batch, dtype=np.bool_)
+        self.reward_sum = np.zeros(batch)
+        self._next_double: Any = None  # PCG64's ctypes next_double, from the first generator made
+        self._ready = False  # every copy has a generator (has been reset)
+        self.episodes = Episodes(
+            self.restart,
+            np.zeros(batch, dtype=np.uint64),
+            np.zeros((batch, 4 * self.n)),
+            self.steps,
+            self.terminated,
+            self.truncated,
+            self.penalty,
+            self.reward,
+            self.reward_sum,
+            self.obs,
+            self.scenario,
+            self._max_steps,
+            self._penalty,
+            np.array([float(np.max(self.sim.path_end))]) if len(self.pool) == 1 else self.sim._pool_end,
+        )
         faults = config.faults
         self._faults = (
             [FaultModel(faults, self.sim.layout, 1, self.n, config.wheel_speed_limit) for _ in range(batch)]
@@ -106,19 +127,30 @@ class FormationBatch:
         given = check_reset_options(self.config, options, self.sim.geometry)
         for b, seed in zip(idx.tolist(), seeds):
             if seed is not None or self.rngs[b] is None:
-                self.rngs[b] = np.random.default_rng(seed)
+                rng = self.rngs[b] = np.random.default_rng(seed)
                 self._pickers[b] = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1,)))
+                interface = rng.bit_generator.ctypes  # what the episode kernels draw restarts through
+                self.episodes.rng_state[b] = interface.state_address
+                if self._next_double is None:
+                    self._next_double = interface.next_double
         if self.assignment == "sample" and len(self.pool) > 1:
             self.sim.assign(idx, [self._pickers[b].integers(len(self.pool)) for b in idx.tolist()])
-        poses, s = self.sim.initial_arrays([self.rngs[b] for b in idx.tolist()], idx)
-        out = self.sim.reset_arrays(
-            given.get("poses", poses), given.get("s", s), given.get("twists"), out=self.out, copies=idx
-        )
+        rngs = [self.rngs[b] for b in idx.tolist()]
+        if given:
+            poses, s = self.sim.initial_arrays(rngs, idx)
+            out = self.sim.reset_arrays(
+                given.get("poses", poses), given.get("s", s), given.get("twists"), out=self.out, copies=idx
+            )
+        else:  # the common case (every autoreset): one compiled call from the draws to the first outputs
+            out = self.sim.start(idx, rngs, self.out)
+        self._ready = self._ready or all(rng is not None for rng in self.rngs)
         self.steps[idx] = 0
         self.terminated[idx] = False
         self.truncated[idx] = False
+        self.restart[idx] = False
         self.penalty[idx] = 0.0
         self.reward[idx] = 0.0
+        self.reward_sum[idx] = 0.0
         if self._faults is None:
             self.obs[idx] = out.obs[idx]
         else:  # each copy's faults draw from a generator of their own, after its initial state (as the single env)
@@ -158,6 +190,30 @@ class FormationBatch:
             for b, fm in enumerate(self._faults):
                 self.obs[b] = fm.observe(out.obs[b : b + 1])[0]
 
+    def step_episodes(self, actions: np.ndarray) -> None:
+        """One vector step with ``NEXT_STEP`` autoresets: copies in ``restart`` reset, the others step.
+
+        A copy whose episode ended on the previous call (``restart``) is reset from its generator,
+        ignoring its action (reward 0, neither flag set); every other copy steps with ``actions``
+        ``(B, N, 4)``. ``restart`` is then set where an episode ended, and ``reward_sum`` holds each
+        copy's reward summed over its robots. Without faults, and unless restarts draw their scenario
+        from a pool (``assignment="sample"``), this is one compiled call over the batch
+        (:mod:`formation_env.core.episodes`); it gives what :meth:`step` then :meth:`reset` of the
+        restarting copies give.
+        """
+        if not self._ready:
+            raise RuntimeError("step_episodes() before every copy was reset")
+        if self._faults is None and (self.assignment == "cycle" or len(self.pool) == 1):
+            self.sim.step_episodes(actions, self._next_double, self.episodes, self.out)
+            return
+        # faults, or restarts that draw their scenario: the steps and resets in Python
+        due = np.flatnonzero(self.restart)
+        self.step(actions)
+        if len(due):
+            self.reset(due)
+        np.logical_or(self.terminated, self.truncated, out=self.restart)
+        np.sum(self.reward, axis=1, out=self.reward_sum)
+
     def observation_space(self) -> Any:
         """One robot's observation space: the parallel env's, or the smallest box holding every pool entry's."""
         from gymnasium import spaces
@@ -173,9 +229,12 @@ class FormationBatch:
     def info_arrays(self) -> dict[str, np.ndarray]:
         """The flat info keys (``formation_env.parallel.INFO_KEYS``) as new arrays ``(B, N)`` or ``(B, N, 3)``."""
         out, sim = self.out, self.sim
-        infos = {k: out.reward_terms[..., j].copy() for j, k in enumerate(REWARD_KEYS[:N_TERM])}
+        # one copy per source array, fields first: each key is then a contiguous block of it
+        terms = np.moveaxis(out.reward_terms, -1, 0).copy()
+        metrics = np.moveaxis(out.metrics, -1, 0).copy()
+        infos = {k: terms[j] for j, k in enumerate(REWARD_KEYS[:N_TERM])}
         infos[REWARD_KEYS[N_TERM]] = np.repeat(self.penalty[:, None], self.n, axis=1)
-        infos.update({k: out.metrics[..., j].copy() for j, k in enumerate(METRIC_FIELDS)})
+        infos.update({k: metrics[j] for j, k in enumerate(METRIC_FIELDS)})
         infos["wheel_speeds"] = sim.wheels.copy()
         infos["pose"] = sim.pose.copy()
         assert tuple(infos) == INFO_KEYS

@@ -66,7 +66,6 @@ class FormationVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.batch = FormationBatch(self.config, self.num_envs)
         self.n_robots = self.batch.n
-        self._autoreset = np.zeros(self.num_envs, dtype=np.bool_)
         self._started = False
         view.close()
 
@@ -94,7 +93,6 @@ class FormationVectorEnv(VectorEnv):
         self.batch.reset(copies, [seeds[b] for b in copies.tolist()], options or None)
         if isinstance(seed, int | np.integer):  # the vector env's own generator, as VectorEnv.reset seeds it
             super().reset(seed=int(seed))
-        self._autoreset[copies] = False
         self._started = True
         present = np.zeros(self.num_envs, dtype=np.bool_)
         present[copies] = True
@@ -110,26 +108,21 @@ class FormationVectorEnv(VectorEnv):
         if not np.isfinite(a).all():
             raise ValueError("actions: expected finite values")
         batch = self.batch
-        # copies due for an autoreset are stepped with the rest (cheaper than masking) and then reset,
-        # which overwrites everything the step changed and leaves their generators untouched
-        batch.step(a.reshape(self.num_envs, self.n_robots, ACTION_DIM))
-        if self._autoreset.any():
-            batch.reset(np.flatnonzero(self._autoreset))
-        rewards = batch.reward.sum(axis=1)  # in robot order, as the single view sums them
-        terminated, truncated = batch.terminated.copy(), batch.truncated.copy()
-        self._autoreset = terminated | truncated
-        return self._observations(), rewards, terminated, truncated, self._infos(np.ones(self.num_envs, np.bool_))
+        batch.step_episodes(a.reshape(self.num_envs, self.n_robots, ACTION_DIM))
+        infos = self._infos(np.ones(self.num_envs, np.bool_))
+        return self._observations(), batch.reward_sum.copy(), batch.terminated.copy(), batch.truncated.copy(), infos
 
     def _observations(self) -> np.ndarray:
         return self.batch.obs.reshape(self.num_envs, -1).copy()
 
     def _infos(self, present: np.ndarray) -> dict[str, np.ndarray]:
         infos: dict[str, np.ndarray] = {}
+        absent = None if present.all() else ~present
         for key, value in self.batch.info_arrays().items():
-            if not present.all():
-                value[~present] = 0.0
+            if absent is not None:
+                value[absent] = 0.0
             infos[key] = value
-            infos[f"_{key}"] = present.copy()
+            infos[f"_{key}"] = present  # one fresh mask, shared by the keys (every key is present alike)
         return infos
 
     def close_extras(self, **kwargs: Any) -> None:

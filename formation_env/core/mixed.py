@@ -19,9 +19,11 @@ import numpy as np
 from formation_env.core import threads
 from formation_env.core._jit import inline, jit
 from formation_env.core.config import FormationConfig
+from formation_env.core.episodes import Episodes, draw_start, finish_copy
 from formation_env.core.path_tables import PathTables
-from formation_env.core.physics import Actuation, State, advance_copy
+from formation_env.core.physics import Actuation, State, advance_copy, at_rest
 from formation_env.core.sim import FormationSim, flat_bounds
+from formation_env.core.start import Start, start_copy
 from formation_env.core.task import Outputs, Task, observe_copy
 
 __all__ = ["MixedSim", "check_pool"]
@@ -43,6 +45,8 @@ class PathStack(NamedTuple):
     block_count: np.ndarray  # (P,) int64: the used part of block_xy and block_r
     block_xy: np.ndarray  # (P, 2, k_max)
     block_r: np.ndarray  # (P, k_max)
+    tangent: np.ndarray  # (P, n_max + 1, 2)
+    tangent_delta: np.ndarray  # (P, n_max, 2)
 
 
 def _stack(arrays: list[np.ndarray], dtype: Any = np.float64) -> np.ndarray:
@@ -69,6 +73,8 @@ def stack_paths(tables: Sequence[PathTables]) -> PathStack:
         np.array([len(t.block_r) for t in tables], dtype=np.int64),
         _stack([t.block_xy for t in tables]),
         _stack([t.block_r for t in tables]),
+        _stack([t.tangent for t in tables]),
+        _stack([t.tangent_delta for t in tables]),
     )
 
 
@@ -96,6 +102,8 @@ def path_of(p: PathStack, c: int) -> PathTables:
         p.search_cs[c, :, :m],
         p.block_xy[c, :, :k],
         p.block_r[c, :k],
+        p.tangent[c],
+        p.tangent_delta[c],
     )
 
 
@@ -119,6 +127,11 @@ def task_of(t: Task, c: int) -> Task:
 @inline
 def actuation_of(a: Actuation, c: int) -> Actuation:
     return Actuation(a.twist_per_action[c], a.wheel_limit[c], a.s_dot_scale[c], a.dt[c])
+
+
+@inline
+def start_of(s: Start, c: int) -> Start:
+    return Start(s.lead[c], s.formation_s[c], s.s_noise[c], s.half_width[c], s.q[c])
 
 
 # the flat argument list of formation_env.core.sim, with the stacked tables in the path's place
@@ -168,6 +181,45 @@ def _mixed_reset_kernel(copies, scenario, *args):
     for b in copies:
         c = scenario[b]
         observe_copy(state, path_of(paths, c), task_of(tasks, c), out, True, b)
+
+
+@jit
+def _mixed_start_kernel(copies, u, scenario, lead, formation_s, s_noise, half_width, q, *args):
+    starts = Start(lead, formation_s, s_noise, half_width, q)
+    state, _, paths, tasks, out = _unpack(args)
+    for k in range(copies.shape[0]):
+        b = copies[k]
+        c = scenario[b]
+        path = path_of(paths, c)
+        start_copy(start_of(starts, c), path, u, k, state.s, state.pose, b)
+        at_rest(state, b)
+        observe_copy(state, path, task_of(tasks, c), out, True, b)
+
+
+_EPISODES_END = len(Episodes._fields)
+_START_END = _EPISODES_END + len(Start._fields)
+
+
+@jit
+def _mixed_episode_kernel(lo, hi, actions, next_double, *args):
+    """:func:`formation_env.core.sim._episode_kernel` with copy ``b`` on its scenario ``episodes.scenario[b]``."""
+    ep = Episodes(*args[:_EPISODES_END])
+    starts = Start(*args[_EPISODES_END:_START_END])
+    state, acts, paths, tasks, out = _unpack(args[_START_END:])
+    for b in range(lo, hi):
+        c = ep.scenario[b]
+        path = path_of(paths, c)
+        restarted = ep.restart[b]
+        if restarted:
+            draw_start(ep, next_double, b)
+            start_copy(start_of(starts, c), path, ep.draws, b, state.s, state.pose, b)
+            at_rest(state, b)
+        else:
+            act = actuation_of(acts, c)
+            advance_copy(state, act, path, actions, b, act.dt)
+        observe_copy(state, path, task_of(tasks, c), out, restarted, b)
+    for b in range(lo, hi):  # a loop of its own: in the one above, LLVM compiles the whole body ~2.5x slower
+        finish_copy(ep, state.s, out.obs, out.reward, out.terminated[b], b, ep.restart[b])
 
 
 def check_pool(configs: Sequence[FormationConfig], name: str = "pool") -> list[FormationConfig]:
@@ -224,6 +276,7 @@ class MixedSim(FormationSim):
         self._paths = stack_paths([m.path.tables for m in self.members])
         self._tasks = stack_tuples(Task, [m.task for m in self.members])
         self._actuations = stack_tuples(Actuation, [m.actuation for m in self.members])
+        self._starts = stack_tuples(Start, [m.start_constants for m in self.members])
         self._pool_end = np.array([m.path_end for m in self.members])
         self.scenario = np.zeros(batch, dtype=np.int64)
         self.assign(np.arange(batch), np.arange(batch) % len(self.configs) if scenario is None else scenario)
@@ -254,6 +307,14 @@ class MixedSim(FormationSim):
 
     def _reset_outputs(self, copies: np.ndarray, out: Outputs) -> None:
         threads.run_on_parts(_mixed_reset_kernel, copies, self.scenario, *self._kernel_args(out))
+
+    def _step_episodes(self, actions: np.ndarray, next_double: Any, episodes: Episodes, out: Outputs) -> None:
+        threads.run_on_ranges(
+            _mixed_episode_kernel, self.batch, actions, next_double, *episodes, *self._starts, *self._kernel_args(out)
+        )
+
+    def _start(self, copies: np.ndarray, u: np.ndarray, out: Outputs) -> None:
+        _mixed_start_kernel(copies, u, self.scenario, *self._starts, *self._kernel_args(out))
 
     def _step(self, actions: np.ndarray, out: Outputs) -> None:
         threads.run_on_ranges(_mixed_step_kernel, self.batch, actions, self.scenario, *self._kernel_args(out))

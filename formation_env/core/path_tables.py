@@ -31,14 +31,19 @@ class PathTables(NamedTuple):
     search_cs: np.ndarray  # (2, m): cos and sin of their tangent angles (for the Newton step)
     block_xy: np.ndarray  # (2, ceil(m / SEARCH_BLOCK)): centres of runs of SEARCH_BLOCK search samples
     block_r: np.ndarray  # (ceil(m / SEARCH_BLOCK),): radius of each run about its centre [m]
+    tangent: np.ndarray  # (n + 1, 2): cos and sin of theta at s = k h (for the tracking Newton steps)
+    tangent_delta: np.ndarray  # (n, 2): tangent[k + 1] - tangent[k]
 
 
 SEARCH_BLOCK = 8  # search samples per block of the scan's bounds
 _BOUND_MARGIN = 1e-9  # [m] slack of the bounds, far above their rounding (~1e-15 m)
+NEWTON_TOL = 1e-4  # [m] a tracking Newton step this short is the last (what is left is ~kappa * 1e-8 m)
+NEWTON_STEPS = 6  # tracking Newton steps before the scan takes over (2-3 are typical)
+_MIN_DENOMINATOR = 0.1  # 1 - kappa * lateral below this: near the centre of curvature, Newton is not trusted
 
 
 def search_tables(table: np.ndarray, search_idx: np.ndarray) -> tuple[np.ndarray, ...]:
-    """The search fields of :class:`PathTables` (from ``search_xy`` on) for the rows ``search_idx`` of ``table``."""
+    """The fields of :class:`PathTables` from ``search_xy`` on, for the rows ``search_idx`` of ``table``."""
     xy = table[search_idx, :2].T.copy()  # (2, m)
     # math.cos is the C library's, which compiled np.cos calls too: the same numbers, bit for bit, as
     # computing them in the kernel
@@ -46,7 +51,8 @@ def search_tables(table: np.ndarray, search_idx: np.ndarray) -> tuple[np.ndarray
     starts = range(0, xy.shape[1], SEARCH_BLOCK)
     centres = np.array([xy[:, j : j + SEARCH_BLOCK].mean(axis=1) for j in starts]).T.copy()
     radii = np.array([np.hypot(*(xy[:, j : j + SEARCH_BLOCK] - centres[:, [k]])).max() for k, j in enumerate(starts)])
-    return xy, cs, centres, radii
+    tangent = np.stack([np.cos(table[:, 2]), np.sin(table[:, 2])], axis=-1)
+    return xy, cs, centres, radii, tangent, np.diff(tangent, axis=0)
 
 
 @inline
@@ -71,13 +77,83 @@ def wrap_ds(length: float, closed: bool, ds: float) -> float:
 
 
 @inline
-def lookup(path: PathTables, s: float) -> tuple[float, float, float, float]:
-    """``(x, y, theta, kappa)`` at arc length ``s``: linear blend of the arc-length table."""
+def row(path: PathTables, s: float) -> tuple[int, float]:
+    """The table interval ``i`` holding arc length ``s`` and the fraction ``f`` of the way through it."""
     u = wrap_s(path.length, path.closed, s) / path.h
     i = min(int(u), path.n - 1)
-    f = u - i
+    return i, u - i
+
+
+@inline
+def lookup(path: PathTables, s: float) -> tuple[float, float, float, float]:
+    """``(x, y, theta, kappa)`` at arc length ``s``: linear blend of the arc-length table."""
+    i, f = row(path, s)
     t, d = path.table, path.delta
     return t[i, 0] + f * d[i, 0], t[i, 1] + f * d[i, 1], t[i, 2] + f * d[i, 2], t[i, 3] + f * d[i, 3]
+
+
+@inline
+def frame(path: PathTables, s: float) -> tuple[float, float, float, float, float, float]:
+    """``(x, y, theta, kappa, cos theta, sin theta)`` at ``s``: :func:`lookup` and the blended tangent.
+
+    The tangent is the blend of the table's cosines and sines, not ``cos`` and ``sin`` of the blended
+    angle: no trigonometry, and unit to ``kappa^2 h^2 / 8`` (~1e-6 at ``h`` = 2 mm, ``kappa`` = 2).
+    """
+    i, f = row(path, s)
+    t, d, tc, td = path.table, path.delta, path.tangent, path.tangent_delta
+    return (
+        t[i, 0] + f * d[i, 0],
+        t[i, 1] + f * d[i, 1],
+        t[i, 2] + f * d[i, 2],
+        t[i, 3] + f * d[i, 3],
+        tc[i, 0] + f * td[i, 0],
+        tc[i, 1] + f * td[i, 1],
+    )
+
+
+@inline
+def track(path: PathTables, px: float, py: float, s: float, at_s: tuple, reach: float):
+    """The point of the path closest to ``(px, py)`` near ``s``: Newton's method on ``(p - c(s)) . t(s) = 0``.
+
+    ``at_s`` is :func:`frame` at ``s`` (a tracker keeps it from its last call, so that the first
+    step reads no table). Tracking a previous projection this way takes 1-3 steps, each reading the
+    table once, where a scan reads dozens of samples; the frame returned is the table's, or is
+    carried from it along the last step (below ``NEWTON_TOL``) to first order. Gives up (``False``) near a centre of curvature, where the distance is
+    not convex, if the root is farther than ``reach`` [m] of arc length from ``s``, or after
+    ``NEWTON_STEPS`` steps; :func:`closest` scans then.
+
+    Returns:
+        ``(s, converged, frame at s)``.
+    """
+    fr = at_s
+    read = False  # fr read from the table in this call
+    moved = 0.0
+    for _ in range(NEWTON_STEPS):
+        x, y, theta, kappa, c, sn = fr
+        ex = px - x
+        ey = py - y
+        denominator = 1.0 - kappa * (-ex * sn + ey * c)
+        if denominator < _MIN_DENOMINATOR:
+            return s, False, fr
+        step = (ex * c + ey * sn) / denominator
+        moved += step
+        if abs(moved) > reach:
+            return s, False, fr
+        after = wrap_s(path.length, path.closed, s + step)
+        if after == s:  # converged to the last bit, or held at the end of an open path
+            return s, True, fr
+        if abs(step) < NEWTON_TOL:
+            if not read:  # at_s may itself be carried along: read the table, so that errors never add up
+                return after, True, frame(path, after)
+            # the last step, short enough to carry the frame along it to first order (an error of
+            # ~kappa step^2 / 2 < 1e-8 m) instead of reading the table once more
+            d = after - s if not path.closed else step
+            turn = d * kappa
+            return after, True, (x + d * c, y + d * sn, theta + turn, kappa, c - turn * sn, sn + turn * c)
+        s = after
+        fr = frame(path, s)
+        read = True
+    return s, False, fr
 
 
 @inline
@@ -112,7 +188,7 @@ def _scan(path: PathTables, px: float, py: float, lo: int, hi: int, best: float,
 
 @inline
 def closest(path: PathTables, px: float, py: float, s_prev: float = 0.0, window: float = -1.0) -> float:
-    """Arc length of the point of the path closest to ``(px, py)``: scan, then one Newton step.
+    """Arc length of the point of the path closest to ``(px, py)``: scan, then one Newton step (global searches).
 
     With ``window > 0`` only samples within ``window`` [m] of arc length of ``s_prev`` are scanned
     (tracking a previous projection, which keeps it continuous where a path crosses itself);

@@ -11,10 +11,10 @@ import numpy as np
 
 from formation_env.core._jit import inline, jit
 from formation_env.core.kinematics import advance_pose, wrap_angle1
-from formation_env.core.path_tables import PathTables, closest, wrap_s
+from formation_env.core.path_tables import PathTables, closest, frame, track, wrap_s
 
-RESET_WINDOW = 3.0  # [m] arc length scanned around the virtual vehicle at a reset (its robot starts near it)
-PROJECTION_WINDOW = 1.0  # [m] arc length scanned around the last projection (a step moves < 0.3 m)
+RESET_WINDOW = 3.0  # [m] arc length searched around the virtual vehicle at a reset (its robot starts near it)
+PROJECTION_WINDOW = 1.0  # [m] arc length searched around the last projection (a step moves < 0.3 m)
 
 
 class State(NamedTuple):
@@ -28,6 +28,7 @@ class State(NamedTuple):
     phi: np.ndarray  # (B, N): direction of motion at the last observation [rad] (for u_2 of eq. (8))
     eta: np.ndarray  # (B, N): speed error at the last observation [m/s] (for u_4 of eq. (8))
     s_proj: np.ndarray  # (B, N): the robots' closest points on the path [m] (for the metrics)
+    proj_frame: np.ndarray  # (B, N, 6): the path there: x, y [m], theta [rad], kappa [1/m], cos, sin theta
 
 
 class Actuation(NamedTuple):
@@ -72,15 +73,41 @@ def advance_copy(state: State, act: Actuation, path: PathTables, actions: np.nda
 
 
 @inline
+def at_rest(state: State, b: int) -> None:
+    """Copy ``b``'s robots at rest: no twist, no wheel speed, virtual vehicles stopped."""
+    for i in range(state.pose.shape[1]):
+        for j in range(3):
+            state.twist[b, i, j] = 0.0
+            state.wheels[b, i, j] = 0.0
+        state.s_dot[b, i] = 0.0
+
+
+@inline
 def project(state: State, path: PathTables, b: int, first: bool) -> None:
     """Each robot of copy ``b`` projected onto the path, tracked from the last step.
 
-    At a reset (``first``) the search starts from the robot's own virtual vehicle, within
-    ``RESET_WINDOW``: a robot starts near its reference, and where a path crosses itself a global
-    search could pick the other branch, half a lap away.
+    Newton's method from the last projection (:func:`formation_env.core.path_tables.track`); where it
+    gives up (far from the path, near a centre of curvature, a jump), a scan of ``PROJECTION_WINDOW``
+    around it, refined by Newton. At a reset (``first``) the search starts from the robot's own
+    virtual vehicle, within ``RESET_WINDOW``: a robot starts near its reference, and where a path
+    crosses itself a global search could pick the other branch, half a lap away.
     """
+    window = RESET_WINDOW if first else PROJECTION_WINDOW
+    pf = state.proj_frame
     for i in range(state.pose.shape[1]):
-        start = state.s[b, i] if first else state.s_proj[b, i]
-        state.s_proj[b, i] = closest(
-            path, state.pose[b, i, 0], state.pose[b, i, 1], start, RESET_WINDOW if first else PROJECTION_WINDOW
-        )
+        x, y = state.pose[b, i, 0], state.pose[b, i, 1]
+        if first:
+            start = state.s[b, i]
+            at = frame(path, start)
+        else:
+            start = state.s_proj[b, i]
+            at = (pf[b, i, 0], pf[b, i, 1], pf[b, i, 2], pf[b, i, 3], pf[b, i, 4], pf[b, i, 5])
+        s, converged, fr = track(path, x, y, start, at, window)
+        if not converged:
+            s = closest(path, x, y, start, window)
+            fr = frame(path, s)
+            refined, converged, at = track(path, x, y, s, fr, window)
+            if converged:
+                s, fr = refined, at
+        state.s_proj[b, i] = s
+        pf[b, i, 0], pf[b, i, 1], pf[b, i, 2], pf[b, i, 3], pf[b, i, 4], pf[b, i, 5] = fr

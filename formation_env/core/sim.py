@@ -17,10 +17,12 @@ from numpy.typing import NDArray
 from formation_env.core import threads
 from formation_env.core._jit import jit
 from formation_env.core.config import FormationConfig
+from formation_env.core.episodes import Episodes, draw_start, finish_copy
 from formation_env.core.kinematics import WheelGeometry, reference_pose, wrap_angle
 from formation_env.core.layout import N_METRIC, N_STATE, N_TERM, ObservationLayout
 from formation_env.core.path_tables import PathTables
-from formation_env.core.physics import Actuation, State, advance_copy
+from formation_env.core.physics import Actuation, State, advance_copy, at_rest
+from formation_env.core.start import Start, draws, initial_states, start_copy
 from formation_env.core.task import Outputs, Task, observe, observe_copy, observe_reset
 
 FloatArray = NDArray[np.float64]
@@ -80,6 +82,41 @@ def _reset_some_kernel(copies, *args):
     observe_reset(state, path, task, out, copies)
 
 
+@jit
+def _start_kernel(copies, u, lead, formation_s, s_noise, half_width, q, *args):
+    """Copies ``copies[k]`` started from the draws ``u[k]`` (at rest), and their first outputs."""
+    start = Start(lead, formation_s, s_noise, half_width, q)
+    state, _, path, task, out = _unpack(args)
+    for k in range(copies.shape[0]):
+        b = copies[k]
+        start_copy(start, path, u, k, state.s, state.pose, b)
+        at_rest(state, b)
+        observe_copy(state, path, task, out, True, b)
+
+
+_EPISODES_END = len(Episodes._fields)
+_START_END = _EPISODES_END + len(Start._fields)
+
+
+@jit
+def _episode_kernel(lo, hi, actions, next_double, *args):
+    """Copies ``lo <= b < hi`` of an episode step (:mod:`formation_env.core.episodes`): restart or step, then book-keep."""
+    ep = Episodes(*args[:_EPISODES_END])
+    start = Start(*args[_EPISODES_END:_START_END])
+    state, act, path, task, out = _unpack(args[_START_END:])
+    for b in range(lo, hi):
+        restarted = ep.restart[b]
+        if restarted:
+            draw_start(ep, next_double, b)
+            start_copy(start, path, ep.draws, b, state.s, state.pose, b)
+            at_rest(state, b)
+        else:
+            advance_copy(state, act, path, actions, b, act.dt)
+        observe_copy(state, path, task, out, restarted, b)
+    for b in range(lo, hi):  # a loop of its own: in the one above, LLVM compiles the whole body ~2.5x slower
+        finish_copy(ep, state.s, out.obs, out.reward, out.terminated[b], b, ep.restart[b])
+
+
 class FormationSim:
     """The formation task over a batch of independent copies.
 
@@ -133,6 +170,15 @@ class FormationSim:
             z((batch, n)),
             z((batch, n)),
             z((batch, n)),
+            z((batch, n, 6)),
+        )
+        sc = self._formation_positions
+        self.start_constants = Start(
+            float(config.start_s if self.path.closed else config.start_s - sc.min() + config.init_s_noise),
+            np.asarray(sc, dtype=np.float64),
+            float(config.init_s_noise),
+            np.array([config.init_position_noise, config.init_position_noise, config.init_heading_noise]),
+            np.asarray(self.q, dtype=np.float64),
         )
         self._args: tuple[Outputs | None, tuple] = (None, ())
 
@@ -157,24 +203,21 @@ class FormationSim:
     def initial_arrays(self, rngs: list[np.random.Generator], copies: Any = None) -> tuple[FloatArray, FloatArray]:
         """:meth:`initial_states` as arrays: poses ``(K, N, 3)`` and virtual vehicles ``s`` ``(K, N)``.
 
-        Each generator draws exactly what it draws for a single copy (the spread of the virtual
-        vehicles, then of the poses), so a copy starts as a single env seeded alike. It draws them in
-        one call: ``uniform(lo, hi, m)`` is ``lo + (hi - lo) * random(m)`` bit for bit, and two
-        uniform draws in a row read the generator's stream in order, as one draw of both does.
-        ``copies`` names the copies the states are for (every copy runs the same scenario here, so
-        only a :class:`formation_env.core.mixed.MixedSim` reads it).
+        Each generator draws exactly what it draws for a single copy (``4 N`` uniforms: the spread of
+        the virtual vehicles, then of the poses; :mod:`formation_env.core.start`), and the compiled
+        start turns them into states, as :meth:`start` does inside the batch. ``copies`` names the
+        copies the states are for (every copy runs the same scenario here, so only a
+        :class:`formation_env.core.mixed.MixedSim` reads it).
         """
-        cfg, path, n = self.config, self.path, self.n
-        sc = self._formation_positions
-        lead = cfg.start_s if path.closed else cfg.start_s - sc.min() + cfg.init_s_noise
-        u = np.array([rng.random(4 * n) for rng in rngs]).reshape(len(rngs), 4 * n)
-        w = float(cfg.init_s_noise)
-        s = path.wrap(lead + sc + (-w + (w - -w) * u[:, :n]))  # (K, N): uniform(-w, w, N)
-        ref = reference_pose(path.evaluate(s), self.q)  # (K, N, 3)
-        half_width = np.array([cfg.init_position_noise, cfg.init_position_noise, cfg.init_heading_noise])
-        poses = ref + (-1.0 + 2.0 * u[:, n:].reshape(-1, n, 3)) * half_width  # uniform(-1, 1, (N, 3))
-        poses[..., 2] = wrap_angle(poses[..., 2])
+        u = draws(rngs, self.n)
+        s = np.empty((len(rngs), self.n))
+        poses = np.empty((len(rngs), self.n, 3))
+        initial_states(u, s, poses, *self._start_of(copies, len(rngs)), *self.path.tables)
         return poses, s
+
+    def _start_of(self, copies: Any, k: int) -> Start:
+        """The start constants of ``k`` copies ``copies`` (one scenario here: the config's)."""
+        return self.start_constants
 
     def reset(self, states: list[dict[str, Any]], out: StepOutput | None = None, copies: Any = None) -> StepOutput:
         """Reset copies from ``states`` (keys ``poses`` (N, 3), ``s`` (N,), optional ``twists``).
@@ -219,6 +262,19 @@ class FormationSim:
             self._reset_outputs(idx, out)
         return out
 
+    def start(self, copies: Any, rngs: list[np.random.Generator], out: StepOutput) -> StepOutput:
+        """Reset copies ``copies`` ``(K,)`` at rest from their seeded draws, ``rngs[k]`` for ``copies[k]``.
+
+        The same states as ``reset_arrays(*initial_arrays(rngs, copies), copies=copies)``, in one
+        compiled call.
+        """
+        idx = np.asarray(copies, dtype=np.int64).reshape(-1)
+        if len(rngs) != len(idx):
+            raise ValueError(f"rngs: expected one per copy reset ({len(idx)}), got {len(rngs)}")
+        if len(idx):
+            self._start(idx, draws(rngs, self.n), out)
+        return out
+
     # ------------------------------------------------------------------ step
     def step(
         self,
@@ -255,6 +311,23 @@ class FormationSim:
 
     def _reset_outputs(self, copies: NDArray[np.int64], out: Outputs) -> None:
         threads.run_on_parts(_reset_some_kernel, copies, *self._kernel_args(out))
+
+    def step_episodes(self, actions: FloatArray, next_double: Any, episodes: Episodes, out: Outputs) -> None:
+        """One vector step of every copy (:mod:`formation_env.core.episodes`): restart or step, then book-keep.
+
+        ``next_double`` is numpy's ctypes ``next_double`` of PCG64, ``episodes.rng_state`` the copies'
+        state addresses; the restarting copies draw their starts from them.
+        """
+        actions = np.ascontiguousarray(actions, dtype=np.float64)
+        self._step_episodes(actions, next_double, episodes, out)
+
+    def _step_episodes(self, actions: FloatArray, next_double: Any, episodes: Episodes, out: Outputs) -> None:
+        threads.run_on_ranges(
+            _episode_kernel, self.batch, actions, next_double, *episodes, *self.start_constants, *self._kernel_args(out)
+        )
+
+    def _start(self, copies: NDArray[np.int64], u: FloatArray, out: Outputs) -> None:
+        _start_kernel(copies, u, *self.start_constants, *self._kernel_args(out))
 
     def _step(self, actions: FloatArray, out: Outputs) -> None:
         if self.batch < 2 * threads.MIN_COPIES_PER_THREAD:  # the single env's path: no thread planning

@@ -141,10 +141,14 @@ def neighbour_slots(state: State, path: PathTables, task: Task, b: int, i: int, 
 
 @inline
 def geometric_metrics(state: State, path: PathTables, task: Task, b: int, i: int, u_f: float, m: np.ndarray):
-    """Cross-track, heading and speed errors of robot ``i`` from its projection onto the path, into ``m[b, i]``."""
+    """Cross-track, heading and speed errors of robot ``i`` from its projection onto the path, into ``m[b, i]``.
+
+    The path at the projection is the tracker's (``state.proj_frame``, :func:`.physics.project`).
+    """
     x, y, th = state.pose[b, i, 0], state.pose[b, i, 1], state.pose[b, i, 2]
-    xq, yq, thq, kq = lookup(path, state.s_proj[b, i])
-    lateral = -np.sin(thq) * (x - xq) + np.cos(thq) * (y - yq)
+    pf = state.proj_frame
+    xq, yq, thq, kq, cq, sq = pf[b, i, 0], pf[b, i, 1], pf[b, i, 2], pf[b, i, 3], pf[b, i, 4], pf[b, i, 5]
+    lateral = (-sq * (x - xq) + cq * (y - yq)) / np.sqrt(cq * cq + sq * sq)  # a blended tangent is unit to ~1e-6
     m[b, i, CROSS_TRACK_ERROR] = abs(lateral - task.q[i])
     m[b, i, HEADING_ERROR] = abs(wrap_angle1(th - thq))
     m[b, i, SPEED_ERROR] = abs(u_f - task.speed * (1.0 - kq * task.q[i]))  # eq. (2) at the projection

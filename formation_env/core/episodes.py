@@ -1,0 +1,89 @@
+"""Compiled episode bookkeeping of a batch: autoresets, step counts, episode ends, rewards, observations.
+
+A vector env steps every copy at once and resets, on the next step, the copies whose episode ended
+(Gymnasium's ``NEXT_STEP`` autoreset). :class:`Episodes` holds what that needs per copy, and the
+sims' episode kernels (:meth:`formation_env.core.sim.FormationSim.step_episodes`) run a whole vector
+step in one compiled call: copy ``b`` either restarts from fresh draws of its own generator or
+steps, then its counters, flags, rewards and ``float32`` observation are written.
+
+The draws come from each copy's ``numpy.random.Generator`` itself: its PCG64 state is advanced in
+place through numpy's ctypes interface of the bit generator (``next_double``, the function
+``Generator.random`` calls per element), so a copy draws exactly the numbers a ``Generator.random``
+call would, and the generator carries on from there in Python. (A Python call per restarting copy
+would cost about 1.5 us, as much as stepping the copy.)
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from formation_env.core._jit import inline
+
+
+class Episodes(NamedTuple):
+    """Per-copy episode state of a batch ``(B, ...)`` and the pool's episode rules ``(P,)``, written in place."""
+
+    restart: np.ndarray  # (B,) bool: the copy's episode ended; the next episode step restarts it
+    rng_state: np.ndarray  # (B,) uint64: address of the copy's PCG64 state (``bit_generator.ctypes.state_address``)
+    draws: np.ndarray  # (B, 4 N): the start draws of the copies restarted
+    steps: np.ndarray  # (B,) int64: steps since the copy's reset
+    terminated: np.ndarray  # (B,) bool
+    truncated: np.ndarray  # (B,) bool
+    penalty: np.ndarray  # (B,): the termination penalty where the last step terminated, else 0
+    reward: np.ndarray  # (B, N): each robot's reward, the penalty included
+    reward_sum: np.ndarray  # (B,): the sum over the robots, in robot order
+    obs: np.ndarray  # (B, N, obs_dim) float32
+    scenario: np.ndarray  # (B,) int64: the pool entry each copy runs
+    max_steps: np.ndarray  # (P,) int64
+    termination_penalty: np.ndarray  # (P,)
+    path_end: np.ndarray  # (P,): an open path's end for the virtual vehicles (inf on closed paths)
+
+
+@inline
+def draw_start(ep: Episodes, next_double, b: int) -> None:
+    """Copy ``b``'s start draws into ``ep.draws[b]`` from its generator (``Generator.random``, element by element)."""
+    for j in range(ep.draws.shape[1]):
+        ep.draws[b, j] = next_double(ep.rng_state[b])
+
+
+@inline
+def finish_copy(
+    ep: Episodes, s: np.ndarray, obs: np.ndarray, reward: np.ndarray, terminated: bool, b: int, restarted: bool
+) -> None:
+    """Copy ``b``'s counters, episode ends, rewards and ``float32`` observation after its step or restart.
+
+    A restarted copy starts its episode: no step counted, reward 0, neither flag set. Otherwise, as
+    a single env: truncated at ``max_steps`` or at an open path's end, the termination penalty
+    subtracted from every robot's reward.
+    """
+    n = reward.shape[1]
+    if restarted:
+        ep.steps[b] = 0
+        ep.terminated[b] = False
+        ep.truncated[b] = False
+        ep.penalty[b] = 0.0
+        for i in range(n):
+            ep.reward[b, i] = 0.0
+    else:
+        c = ep.scenario[b]
+        ep.steps[b] += 1
+        truncated = ep.steps[b] >= ep.max_steps[c]
+        if ep.path_end[c] != np.inf:
+            for i in range(n):
+                truncated = truncated or s[b, i] >= ep.path_end[c]
+        penalty = ep.termination_penalty[c] * terminated
+        ep.terminated[b] = terminated
+        ep.truncated[b] = truncated
+        ep.penalty[b] = penalty
+        for i in range(n):
+            ep.reward[b, i] = reward[b, i] - penalty
+    total = ep.reward[b, 0]
+    for i in range(1, n):
+        total += ep.reward[b, i]
+    ep.reward_sum[b] = total
+    for i in range(n):
+        for f in range(obs.shape[2]):
+            ep.obs[b, i, f] = np.float32(obs[b, i, f])
+    ep.restart[b] = ep.terminated[b] or ep.truncated[b]

@@ -1,0 +1,120 @@
+"""The compiled episode step (autoresets inside the kernel) and the tracked projection onto the path.
+
+``FormationBatch.step_episodes`` must give what ``step`` then ``reset`` of the restarting copies give,
+for one scenario (covered against Gymnasium's sync mode in ``test_vector``) and for a pool; its
+restarts must draw from each copy's own generator exactly what ``Generator.random`` draws. The
+projection the metrics read is tracked by Newton's method: it must be the closest point of the path,
+and fall back to the scan where Newton is not trusted.
+"""
+
+import numpy as np
+import pytest
+
+from formation_env.batch import FormationBatch
+from formation_env.core.paths import Circle, make_path
+from formation_env.core.sim import FormationSim
+from formation_env.scenarios import make_config
+
+
+def pool_configs():
+    return [
+        make_config(max_steps=9, max_tracking_error=0.7),
+        make_config(path=Circle(1.5), max_steps=14, max_tracking_error=0.9, termination_penalty=3.0),
+        make_config(path=make_path("figure8"), max_steps=11, speed=0.3, max_tracking_error=0.8),
+    ]
+
+
+@pytest.mark.parametrize("pool, assignment", [(False, "cycle"), (True, "cycle"), (True, "sample")])
+def test_episode_steps_equal_step_then_reset(pool, assignment):
+    configs = pool_configs() if pool else pool_configs()[0]
+    fused, manual = (FormationBatch(configs, 7, assignment=assignment) for _ in range(2))
+    for b in (fused, manual):
+        b.reset(seeds=list(range(40, 47)))
+    rng = np.random.default_rng(3)
+    due = np.zeros(7, dtype=bool)
+    ends = 0
+    for _ in range(60):
+        actions = rng.uniform(-1, 1, (7, fused.n, 4))
+        fused.step_episodes(actions)
+        manual.step(actions)
+        if due.any():
+            manual.reset(np.flatnonzero(due))
+        due = manual.terminated | manual.truncated
+        ends += due.sum()
+        np.testing.assert_array_equal(fused.restart, due)
+        np.testing.assert_array_equal(fused.reward_sum, manual.reward.sum(axis=1))
+        for name in ("obs", "reward", "terminated", "truncated", "steps", "penalty", "scenario"):
+            np.testing.assert_array_equal(getattr(fused, name), getattr(manual, name), err_msg=name)
+        np.testing.assert_array_equal(fused.sim.pose, manual.sim.pose)
+    assert ends > 10 and fused.terminated.dtype == np.bool_
+    if pool:
+        assert len(set(fused.scenario.tolist())) > 1
+
+
+def test_restarts_draw_from_the_copy_generator():
+    batch = FormationBatch(make_config(), 3)
+    batch.reset(seeds=[1, 2, 3])
+    batch.restart[1] = True
+    batch.step_episodes(np.zeros((3, batch.n, 4)))
+    reference = np.random.default_rng(2)
+    reference.random(4 * batch.n)  # the first reset's draws
+    poses, s = FormationSim(make_config()).initial_arrays([reference])  # the restart's
+    np.testing.assert_array_equal(batch.sim.pose[1], poses[0])
+    np.testing.assert_array_equal(batch.sim.s[1], s[0])
+    assert batch.rngs[1].random() == reference.random()  # the generator carries on from there
+    assert batch.steps.tolist() == [1, 0, 1] and not batch.restart.any()
+
+
+def test_step_episodes_needs_every_copy_reset():
+    batch = FormationBatch(make_config(), 2)
+    with pytest.raises(RuntimeError, match="reset"):
+        batch.step_episodes(np.zeros((2, batch.n, 4)))
+
+
+def closed_loop_poses(cfg, steps=40, every=8):
+    """The sim of ``cfg`` (2 copies) under random actions, yielded every ``every`` steps with its outputs."""
+    sim = FormationSim(cfg, batch=2)
+    out = sim.reset(sim.initial_states([np.random.default_rng(k) for k in range(2)]))
+    rng = np.random.default_rng(0)
+    for step in range(steps):
+        out = sim.step(rng.uniform(-0.6, 0.6, (2, sim.n, 4)), out=out)
+        if step % every == 0:
+            yield sim, out
+
+
+def test_tracked_projection_is_the_closest_point_of_a_circle():
+    # the closest point of a circle about the origin is at the robot's polar angle (s = r * angle)
+    radius = 1.5
+    cfg = make_config(path=Circle(radius), offsets=(0.0, 0.3, -0.3), max_tracking_error=5.0)
+    for sim, out in closed_loop_poses(cfg):
+        x, y = sim.pose[..., 0], sim.pose[..., 1]
+        s_true = sim.path.wrap(radius * np.arctan2(y, x))
+        assert np.abs(sim.path.wrap_difference(sim.s_proj - s_true)).max() < 1e-5
+        lateral = radius - np.hypot(x, y)  # to the left of a counter-clockwise circle
+        np.testing.assert_allclose(out.metrics[..., 1], np.abs(lateral - sim.q), atol=1e-6)
+
+
+def test_tracked_projection_is_the_closest_point_of_the_paper_path():
+    for sim, _ in closed_loop_poses(make_config(max_tracking_error=5.0)):
+        grid = np.arange(0.0, sim.path.length, 2e-4)
+        rows = sim.path.evaluate(grid)
+        for b in range(2):
+            for i in range(sim.n):
+                d = np.hypot(rows[:, 0] - sim.pose[b, i, 0], rows[:, 1] - sim.pose[b, i, 1])
+                k = int(np.argmin(d))
+                assert abs(sim.path.wrap_difference(sim.s_proj[b, i] - grid[k])) < 2e-3
+                at = sim.path.evaluate(sim.s_proj[b, i])
+                assert np.hypot(*(sim.pose[b, i, :2] - at[:2])) == pytest.approx(d[k], abs=1e-6)
+
+
+def test_projection_scans_where_newton_is_not_trusted():
+    # a robot near the centre of a unit circle: 1 - kappa * lateral < 0.1, so the scan decides
+    cfg = make_config(path=Circle(1.0), offsets=(0.0, 0.3, -0.3), max_tracking_error=5.0)
+    sim = FormationSim(cfg)
+    poses = np.array([[[0.03, 0.04, 0.0], [0.0, -0.7, 0.0], [0.9, 0.5, 1.0]]])
+    s0 = np.array([[0.2, 4.0, 0.5]])
+    sim.reset_arrays(poses, s0)
+    for i in range(3):
+        angle = np.arctan2(poses[0, i, 1], poses[0, i, 0])  # the closest point of the circle (s = angle)
+        expected = sim.path.wrap(angle)
+        assert abs(sim.path.wrap_difference(sim.s_proj[0, i] - expected)) < 0.02, i
