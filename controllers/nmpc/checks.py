@@ -59,6 +59,8 @@ def check_sqp_options(o: Any, qp_solvers: tuple[str, ...]) -> None:
         raise ValueError(f"qpsol: expected one of {qp_solvers}, got {o.qpsol!r}")
     if not (isinstance(o.hpipm_mode, str) and o.hpipm_mode in HPIPM_MODES):
         raise ValueError(f"hpipm_mode: expected one of {HPIPM_MODES}, got {o.hpipm_mode!r}")
+    if not isinstance(o.codegen, bool):
+        raise ValueError(f"codegen: expected True or False, got {o.codegen!r}")
     put("max_iter", integer("max_iter", o.max_iter, 1, MAX_ITER))
     put("qp_max_iter", integer("qp_max_iter", o.qp_max_iter, 1, MAX_ITER))
     for name in ("tol_pr", "tol_du", "min_step_size", "hpipm_tol"):

@@ -69,6 +69,10 @@ class SqpOptions:
     # use 1e-6 to 1e-8): a QP step needs no more accuracy than the SQP's tolerances above (same SQP
     # iterations and errors, one interior-point iteration fewer per QP)
     hpipm_tol: float = 1e-5
+    # the qrqp SQP and the post-solve evaluation compiled to C once (controllers/nmpc/codegen.py:
+    # needs a C compiler, cached on disk; the same iterates, bit for bit); without a compiler, or
+    # False, CasADi evaluates them itself
+    codegen: bool = True
 
     def __post_init__(self) -> None:
         check_sqp_options(self, ("auto", *QP_SOLVERS))  # ranges in controllers/nmpc/checks.py

@@ -23,6 +23,7 @@ import casadi as ca
 import numpy as np
 
 from controllers.nmpc.buffers import Buffered, arrays
+from controllers.nmpc.codegen import compile_function
 from controllers.nmpc.kernels import EMPTY, read_solution, write_inputs
 from controllers.nmpc.model import (
     ERROR_STATE,
@@ -250,7 +251,7 @@ class LocalProblem:
         # inputs x0, p, lbx, ubx, lbg, ubg, lam_x0, lam_g0; outputs x, f, g, lam_x, lam_g, lam_p
         self._in, self._out = arrays(ipopt, "in"), arrays(ipopt, "out")
         self.solver = Buffered(ipopt, self._in, self._out)
-        self.fast = self.rescue = None
+        self.fast = self.rescue = None  # Buffered, or codegen.Compiled (the same interface)
         if solver == "gauss-newton":
             # SQP whose Hessian is the Gauss-Newton one of the cost, 2 J'J: positive semi-definite
             # by construction, so every QP is convex (the exact Lagrangian Hessian is not, and
@@ -288,6 +289,8 @@ class LocalProblem:
             # the warm-start settings above (which, with zero multipliers, take 10x longer)
             rescue = ca.nlpsol("local_ocp_rescue", "ipopt", nlp, self._options(max_iter, warm=False))
             self.fast, self.rescue = Buffered(fast, self._in, self._out), Buffered(rescue, self._in, self._out)
+            if sqp.codegen and sqp.qp_solver(H) == "qrqp":  # the QP solver compiled bit for bit (codegen.py)
+                self.fast = compile_function(fast, self._in, self._out, max_iter=sqp.max_iter) or self.fast
         self.rollout = F
         self.rollout_step = Buffered(F)  # F on numpy arrays: the terminal controller's rollouts
         # after each solve, on the solver's own output and parameter arrays: the terminal
@@ -295,6 +298,8 @@ class LocalProblem:
         # Jacobian and QPs they would otherwise enlarge at every SQP iteration)
         post = ca.Function("post", [w, p], [z_beyond, true_cost, first_stage], ["x", "p"], ["z_beyond", "J", "L_0"])
         self.post = Buffered(post, [self._out[0], self._in[1]])
+        if sqp.codegen:
+            self.post = compile_function(post, self.post.inputs, self.post.outputs) or self.post
         self._gains, self._terminal = np.asarray(weights.K, dtype=np.float64), np.array(TERMINAL)
         # bounds prepared once: each solve only writes node 0 and the compatibility rows
         self._in[2][:], self._in[3][:] = -np.inf, np.inf

@@ -1,0 +1,235 @@
+"""CasADi functions compiled to C once, cached on disk, and called on numpy arrays through ctypes.
+
+CasADi's ``sqpmethod`` with the ``qrqp`` QP solver (problem (11) up to ``QRQP_MAX_HORIZON``
+intervals) generates self-contained C. Compiled with ``cc -O2 -ffp-contract=off`` (no fused
+multiply-adds, which CasADi's own evaluation does not make either) it makes the same iterates as
+CasADi's evaluation of the same solver, bit for bit, in about half the time at horizon 3. The
+``hpipm``, ``daqp`` and ``osqp`` plugins generate C that includes and links those libraries (whose
+headers and shared objects CasADi's wheel ships); HPIPM's compiles that way, but its iterates differ
+from CasADi's in the last digits, so :class:`~controllers.nmpc.problem.LocalProblem` compiles only the qrqp SQP (and, at every
+horizon, its post-solve evaluation of ``J_i*`` and the tail: plain expressions, bit for bit too).
+
+The generated solver reports neither its iterations nor whether it converged. Its source is
+patched where its main loop tests convergence and counts iterations, found by their exact text (if
+one is missing, nothing is compiled), to record both in an exported array, ``nmpc_report = (iterations, converged)``. The test is CasADi's own (``pr_inf < tol_pr &&
+du_inf < tol_du`` on the iterate it returns), so "converged" means what ``stats()["success"]``
+means for CasADi's ``sqpmethod``.
+
+:func:`compile_function` returns a :class:`Compiled` (the interface of
+:class:`~controllers.nmpc.buffers.Buffered`) or ``None`` when there is no C compiler
+(``$CC``, else ``cc`` or ``gcc`` on the ``PATH``), the code cannot be generated or compiled, or the
+compiled function does not reproduce CasADi's outputs on a check input: the caller then keeps
+CasADi's evaluation. Libraries are cached under ``$FORMATION_ENV_CACHE`` (default
+``$XDG_CACHE_HOME/formation_env`` or ``~/.cache/formation_env``), in ``nmpc-<casadi version>/``, by a
+hash of their source and compiler flags: a problem is compiled once per machine (about 1.5 s at
+horizon 3), then loaded.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import re
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+# -Bsymbolic: each library binds its own symbols (every solver exports the same names)
+CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off", "-Wl,-Bsymbolic")
+COMPILE_TIMEOUT_S = 120.0
+_PTR = ctypes.POINTER(ctypes.c_double)
+_LOADED: dict[Path, ctypes.CDLL] = {}  # one handle per library file (dlopen shares it anyway)
+_CHECKED_OUT: dict[tuple[Path, str], int] = {}  # one CasADi memory per function and library: calls are sequential
+
+# the generated sqpmethod's main loop (CasADi 3.8): its convergence test and iteration counter
+_CONVERGED = re.compile(r"if \(iter_count >= 0 && pr_inf < [^&]+ && du_inf < [^)]+\) break;")
+_COUNTER = "    iter_count++;\n"
+_REPORT = "CASADI_SYMBOL_EXPORT casadi_int nmpc_report[2];  /* (iterations, converged) of the last solve */\n"
+
+
+def cache_dir() -> Path:
+    """Where compiled libraries are kept (see the module docstring)."""
+    root = os.environ.get("FORMATION_ENV_CACHE")
+    if not root:
+        root = os.path.join(os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "formation_env")
+    return Path(root) / f"nmpc-{ca.__version__}"
+
+
+def compiler() -> str | None:
+    """The C compiler's path, or ``None``."""
+    for name in (os.environ.get("CC"), "cc", "gcc"):
+        if name and (path := shutil.which(name)):
+            return path
+    return None
+
+
+def generate(function: ca.Function, solver: bool = False) -> str:
+    """C source of ``function`` (its entry point named as the function); if ``solver`` (a ``sqpmethod``), patched
+    to report its iterations and convergence. Raises ``RuntimeError`` if the patch's anchors are missing."""
+    name = function.name()  # CasADi's function names are C identifiers
+    with tempfile.TemporaryDirectory() as tmp:
+        gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+        gen.add(function)
+        gen.generate(tmp + os.sep)
+        source = Path(tmp, f"{name}.c").read_text()
+    if not solver:
+        return source
+    hits = _CONVERGED.findall(source)
+    if len(hits) != 1 or source.count(_COUNTER) != 1:
+        raise RuntimeError(f"{name}: the generated solver's loop is not the one this module patches")
+    source = source.replace(hits[0], hits[0].replace("break;", "{ nmpc_report[1] = 1; break; }"))
+    source = source.replace(_COUNTER, _COUNTER + "    nmpc_report[0] = iter_count;\n")
+    # the report is reset where the solver's body starts: after its local declarations
+    head = re.search(r"struct casadi_sqpmethod_data\* d=&casadi_f\d+_mem\[mem\];\n", source)
+    if head is None:
+        raise RuntimeError(f"{name}: the generated solver's entry is not the one this module patches")
+    source = source[: head.end()] + "  nmpc_report[0] = 0; nmpc_report[1] = 0;\n" + source[head.end() :]
+    # the report is declared after the preamble's symbol-visibility block, before every function
+    preamble = source.find("/* Symbol visibility in DLLs */")
+    end = source.find("\n#endif\n", preamble)
+    if preamble < 0 or end < 0:
+        raise RuntimeError(f"{name}: the generated file's preamble is not the one this module patches")
+    end += len("\n#endif\n")
+    return source[:end] + _REPORT + source[end:]
+
+
+def build(source: str, cc: str) -> Path:
+    """The shared library of ``source`` in :func:`cache_dir` (compiled if not there yet)."""
+    key = hashlib.sha256("\0".join((source, cc, *CFLAGS)).encode()).hexdigest()[:20]
+    folder = cache_dir()
+    lib = folder / f"nmpc_{key}.so"
+    if lib.exists():
+        return lib
+    folder.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=folder) as tmp:  # same file system: the rename is atomic
+        src, out = Path(tmp, "f.c"), Path(tmp, "f.so")
+        src.write_text(source)
+        subprocess.run(
+            [cc, *CFLAGS, str(src), "-o", str(out), "-lm"],
+            check=True,
+            capture_output=True,
+            timeout=COMPILE_TIMEOUT_S,
+        )
+        os.replace(out, lib)  # concurrent builders (worker processes) write the same bytes
+    return lib
+
+
+class Compiled:
+    """A compiled CasADi function bound to numpy ``inputs`` and ``outputs``, as
+    :class:`~controllers.nmpc.buffers.Buffered` (same arrays, same call, same ``stats()`` keys a
+    solver's caller reads: ``success``, ``iter_count``, ``return_status``)."""
+
+    def __init__(
+        self,
+        lib: ctypes.CDLL,
+        path: Path,
+        name: str,
+        function: ca.Function,
+        inputs: list[np.ndarray],
+        outputs: list[np.ndarray],
+        max_iter: int | None = None,
+    ):
+        self.function, self.name, self.inputs, self.outputs = function, name, inputs, outputs
+        for side, bound, nnz in (("input", inputs, function.nnz_in), ("output", outputs, function.nnz_out)):
+            for i, a in enumerate(bound):
+                if not (a.dtype == np.float64 and a.flags.c_contiguous and a.size == nnz(i)):
+                    raise ValueError(f"{name}: {side} {i} needs a contiguous float64 array of {nnz(i)}")
+        n_arg, n_res, n_iw, n_w = (ctypes.c_longlong() for _ in range(4))
+        getattr(lib, f"{name}_work")(*(ctypes.byref(v) for v in (n_arg, n_res, n_iw, n_w)))
+        if n_arg.value < len(inputs) or n_res.value < len(outputs):
+            raise ValueError(f"{name}: the library's signature does not fit the arrays")
+        key = (path, name)
+        if key not in _CHECKED_OUT:
+            getattr(lib, f"{name}_incref")()
+            mem = getattr(lib, f"{name}_checkout")()
+            if mem < 0:
+                raise RuntimeError(f"{name}: no CasADi memory to check out")
+            _CHECKED_OUT[key] = mem
+        self._iw, self._w = np.zeros(max(n_iw.value, 1), dtype=np.int64), np.zeros(max(n_w.value, 1))
+        # pointer tables to the bound arrays (extra slots, e.g. for nested functions, stay NULL)
+        self._arg = (_PTR * max(n_arg.value, 1))(*[a.ctypes.data_as(_PTR) for a in inputs])
+        self._res = (_PTR * max(n_res.value, 1))(*[a.ctypes.data_as(_PTR) for a in outputs])
+        entry = getattr(lib, name)
+        entry.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+        entry.restype = ctypes.c_int
+        self._call = entry
+        self._args = (
+            ctypes.cast(self._arg, ctypes.c_void_p),
+            ctypes.cast(self._res, ctypes.c_void_p),
+            ctypes.c_void_p(self._iw.ctypes.data),
+            ctypes.c_void_p(self._w.ctypes.data),
+            _CHECKED_OUT[key],
+        )
+        self._lib, self._flag, self.max_iter = lib, 0, max_iter
+        self._report = None
+        if max_iter is not None:  # a patched solver: (iterations, converged) of its last call
+            report = (ctypes.c_longlong * 2).in_dll(lib, "nmpc_report")
+            self._report = np.ctypeslib.as_array(report)
+
+    def __call__(self) -> list[np.ndarray]:
+        """Evaluate on the current inputs; raises ``RuntimeError`` if the compiled code reports an error."""
+        self._flag = self._call(*self._args)
+        if self._flag:
+            raise RuntimeError(f"{self.name}: evaluation failed (flag {self._flag})")
+        return self.outputs
+
+    def stats(self) -> dict[str, Any]:
+        """A solver's ``success``, ``iter_count`` and ``return_status`` after its last call (as CasADi's
+        ``sqpmethod`` names them); an empty dict for other functions."""
+        if self._report is None:
+            return {}
+        iterations, converged = int(self._report[0]), bool(self._report[1])
+        if converged:
+            status = "Solve_Succeeded"
+        elif iterations >= self.max_iter:
+            status = "Maximum_Iterations_Exceeded"
+        else:
+            status = "Search_Direction_Becomes_Too_Small"
+        return {"success": converged, "iter_count": iterations, "return_status": status}
+
+
+def compile_function(
+    function: ca.Function,
+    inputs: list[np.ndarray],
+    outputs: list[np.ndarray],
+    max_iter: int | None = None,
+) -> Compiled | None:
+    """``function`` compiled and bound to ``inputs`` and ``outputs``, or ``None`` (see the module
+    docstring). ``max_iter``: the iteration cap of a ``sqpmethod`` solver (``None``: not a solver).
+    The compiled outputs must equal CasADi's on the current ``inputs`` (a solver's ``lam_p`` aside:
+    CasADi's is NaN with ``calc_lam_p`` off, the generated code computes it anyway); the bound
+    arrays are left as they were."""
+    cc = compiler()
+    if cc is None:
+        return None
+    name = function.name()
+    try:
+        source = generate(function, solver=max_iter is not None)
+        path = build(source, cc)
+        lib = _LOADED.get(path) or _LOADED.setdefault(path, ctypes.CDLL(str(path)))
+        compiled = Compiled(lib, path, name, function, inputs, outputs, max_iter)
+    except (RuntimeError, OSError, ValueError, subprocess.SubprocessError, AttributeError):
+        return None
+    values = [a.copy() for a in inputs]
+    saved = [a.copy() for a in inputs], [a.copy() for a in outputs]
+    expected = function.call([ca.DM(v) for v in values])
+    for a, v in zip(inputs, values):
+        a[:] = v
+    try:
+        compiled()
+        same = all(
+            np.array_equal(np.asarray(e).ravel(), o, equal_nan=True)
+            for i, (e, o) in enumerate(zip(expected, outputs))
+            if not (max_iter is not None and function.name_out(i) == "lam_p")
+        )
+    except RuntimeError:
+        same = False
+    for a, v in zip((*inputs, *outputs), (*saved[0], *saved[1])):
+        a[:] = v
+    return compiled if same else None

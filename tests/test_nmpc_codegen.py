@@ -1,0 +1,127 @@
+"""The NMPC's SQP compiled to C (controllers/nmpc/codegen.py): the same solves as CasADi's own
+evaluation, bit for bit, its convergence report, the disk cache and the fallback without a compiler."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from controllers import DistributedNMPC
+from controllers.nmpc import codegen
+from controllers.nmpc.buffers import Buffered
+from controllers.nmpc.options import SqpOptions
+from formation_env import parallel_env
+from formation_env.rollout import run_episode
+
+needs_cc = pytest.mark.skipif(codegen.compiler() is None, reason="no C compiler")
+
+
+def closed_loop(codegen_on: bool, steps: int, **sqp):
+    env = parallel_env(max_steps=steps)
+    policy = DistributedNMPC(env, sqp=SqpOptions(codegen=codegen_on, **sqp))
+    return policy, run_episode(env, policy, seed=0)
+
+
+@needs_cc
+def test_the_compiled_sqp_runs_the_closed_loop_bit_for_bit_as_casadi():
+    (compiled, ep_c), (casadi, ep_p) = closed_loop(True, 60), closed_loop(False, 60)
+    assert all(isinstance(r.problem.fast, codegen.Compiled) for r in compiled.robots)
+    assert all(isinstance(r.problem.post, codegen.Compiled) for r in compiled.robots)
+    assert all(isinstance(r.problem.fast, Buffered) for r in casadi.robots)
+    np.testing.assert_array_equal(ep_c.reward, ep_p.reward)
+    for name in ep_p.metrics:
+        np.testing.assert_array_equal(ep_c.metrics[name], ep_p.metrics[name])
+    for a, b in zip(compiled.robots, casadi.robots):
+        assert a.iterations == b.iterations and a.costs == b.costs and a.stage_costs == b.stage_costs
+        assert (a.rescues, a.failures) == (b.rescues, b.failures)
+        np.testing.assert_array_equal(a.plan.z, b.plan.z)
+        np.testing.assert_array_equal(a.plan.lam[1], b.plan.lam[1])
+
+
+def solves(policy, env, steps):
+    """The arguments of every robot's solve over the first ``steps`` updates."""
+    obs, _ = env.reset(seed=0)
+    policy.reset(seed=0)
+    captured = []
+    for problem in {id(r.problem): r.problem for r in policy.robots}.values():
+        solve = problem.solve
+
+        def spy(*args, _solve=solve):
+            captured.append(args)
+            return _solve(*args)
+
+        problem.solve = spy
+    for _ in range(steps):
+        obs, *_ = env.step(policy.act(obs))
+    return captured
+
+
+@needs_cc
+@pytest.mark.parametrize("max_iter, noise", [(2, 0.05), (25, 0.002)])
+def test_the_compiled_sqp_reports_its_iterations_and_convergence_as_casadi_does(max_iter, noise):
+    """From perturbed warm starts of the fifth update, capped at 2 iterations (unconverged, handed
+    to IPOPT) or at the default 25: the same report (iterations, success, status) and solution as
+    CasADi's ``sqpmethod`` on the same inputs."""
+    env = parallel_env(max_steps=10)
+    compiled, casadi = (
+        DistributedNMPC(env, sqp=SqpOptions(max_iter=max_iter, codegen=on)).robots[0].problem for on in (True, False)
+    )
+    assert isinstance(compiled.fast, codegen.Compiled) and isinstance(casadi.fast, Buffered)
+    z0, params, guess_z, guess_u, compatibility, lam = solves(DistributedNMPC(env), env, 5)[-1]
+    rng = np.random.default_rng(1)
+    outcomes = set()
+    for _ in range(8):
+        z = guess_z + rng.normal(scale=noise, size=guess_z.shape)
+        sols = [p.solve(z0, params, z, guess_u, compatibility, lam) for p in (compiled, casadi)]
+        stats = [p.fast.stats() for p in (compiled, casadi)]
+        for key in ("success", "iter_count", "return_status"):
+            assert stats[0][key] == stats[1][key]
+        a, b = sols
+        assert (a.success, a.iterations, a.rescued, a.status) == (b.success, b.iterations, b.rescued, b.status)
+        np.testing.assert_array_equal(a.z, b.z)
+        np.testing.assert_array_equal(a.u, b.u)
+        assert a.cost == b.cost
+        outcomes.add(stats[0]["success"])
+    assert outcomes == ({False} if max_iter == 2 else {True})  # both outcomes are compared
+
+
+def test_without_a_compiler_the_problem_keeps_casadi_s_evaluation(monkeypatch):
+    monkeypatch.setattr(codegen, "compiler", lambda: None)
+    policy = DistributedNMPC(parallel_env(max_steps=3))
+    assert all(isinstance(r.problem.fast, Buffered) and isinstance(r.problem.post, Buffered) for r in policy.robots)
+
+
+def test_a_failing_compiler_leaves_casadi_s_evaluation(monkeypatch, tmp_path):
+    monkeypatch.setenv("FORMATION_ENV_CACHE", str(tmp_path))  # nothing cached there
+    monkeypatch.setattr(codegen, "compiler", lambda: "false")  # exits 1 without output
+    x = ca.SX.sym("x", 2)
+    f = ca.Function("twice", [x], [2 * x])
+    assert codegen.compile_function(f, [np.zeros(2)], [np.zeros(2)]) is None
+    assert not list(tmp_path.rglob("*.so"))
+
+
+@needs_cc
+def test_a_compiled_function_is_built_once_and_loaded_from_the_cache(monkeypatch, tmp_path):
+    monkeypatch.setenv("FORMATION_ENV_CACHE", str(tmp_path))
+    x, y = ca.SX.sym("x", 3), ca.SX.sym("y", 2)
+    f = ca.Function("cached_f", [x, y], [ca.sin(x) * ca.sum1(y), ca.vertcat(x[0] * y[1], ca.dot(x, x))])
+    ins, outs = [np.zeros(3), np.zeros(2)], [np.zeros(3), np.zeros(2)]
+    c = codegen.compile_function(f, ins, outs)
+    (lib,) = tmp_path.rglob("*.so")
+    built = lib.stat().st_mtime_ns
+    ins[0][:], ins[1][:] = [0.1, -2.0, 3.0], [0.5, 0.25]
+    assert c() is outs and c.stats() == {}
+    for got, want in zip(outs, f(*ins)):
+        np.testing.assert_array_equal(got, np.asarray(want).ravel())
+    again = codegen.compile_function(f, [np.zeros(3), np.zeros(2)], [np.zeros(3), np.zeros(2)])
+    assert again is not None and list(tmp_path.rglob("*.so")) == [lib] and lib.stat().st_mtime_ns == built
+
+
+def test_the_solver_patch_refuses_code_without_its_anchors():
+    x = ca.SX.sym("x", 2)
+    with pytest.raises(RuntimeError, match="twice: the generated solver's loop is not the one this module patches"):
+        codegen.generate(ca.Function("twice", [x], [2 * x]), solver=True)
+
+
+def test_the_codegen_option_must_be_a_bool():
+    with pytest.raises(ValueError, match="codegen: expected True or False, got 'yes'"):
+        SqpOptions(codegen="yes")
