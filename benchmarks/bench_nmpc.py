@@ -1,7 +1,7 @@
 """Per-robot NMPC update times (mean, median, p99, max) by horizon and solver, and the closed loop.
 
     python benchmarks/bench_nmpc.py [--steps 250] [--horizons 3 10 20] [--solvers gauss-newton ipopt]
-                                    [--seeds 0] [--out FILE]
+                                    [--seeds 0] [--codegen on|off|both] [--repeats 1] [--out FILE]
     python benchmarks/bench_nmpc.py --scale [--robots 3 10 30 100] [--steps 250]
     python benchmarks/bench_nmpc.py --floor [--horizons 3] [--steps 250] [--repeats 5]
 
@@ -11,6 +11,11 @@ is part of the tail). Update times are wall-clock around the solver calls, on on
 loop's real-time factor is simulated time over the wall time of the whole loop (env steps, policy
 overhead, all robots' solves one after another, recording); "outside" is the share of that wall
 time spent outside the solver calls.
+
+``--codegen`` runs the Gauss-Newton SQP compiled to C (``on``, the default where a C compiler is
+found: :mod:`controllers.nmpc.codegen`), evaluated by CasADi (``off``), or both, interleaved
+configuration by configuration, ``--repeats`` times (so that a load that changes during the run
+weighs on both alike).
 
 ``--scale`` runs teams of 3 to 100 robots (the zig-zag chain of ``default_formation``) on a circle
 large enough for the chain (circumference 2.5x its length, radius at least 10 x the offsets) and
@@ -35,6 +40,7 @@ import numpy as np
 
 from apps.records import write_json
 from controllers import DistributedNMPC
+from controllers.nmpc.options import SqpOptions
 from formation_env import make_config, parallel_env
 from formation_env.core.paths import Circle
 from formation_env.core.sim import compile_kernels
@@ -47,10 +53,10 @@ TARGETS = (
 )
 
 
-def measure(env: FormationParallelEnv, horizon: int, solver: str, seed: int) -> dict:
+def measure(env: FormationParallelEnv, horizon: int, solver: str, seed: int, codegen: bool = True) -> dict:
     """One closed loop of ``env``: timing, convergence, hand-offs, failures and errors after 10 s."""
     compile_kernels()  # before any clock starts
-    policy = DistributedNMPC(env, horizon=horizon, solver=solver)
+    policy = DistributedNMPC(env, horizon=horizon, solver=solver, sqp=SqpOptions(codegen=codegen))
     start = time.perf_counter()
     ep = run_episode(env, policy, seed=seed)
     wall = time.perf_counter() - start
@@ -61,7 +67,7 @@ def measure(env: FormationParallelEnv, horizon: int, solver: str, seed: int) -> 
     late = ep.metrics["formation_error"][k:] if k < steps else np.zeros(1)
     return {
         "horizon": horizon,
-        "solver": solver,
+        "solver": solver if solver == "ipopt" else f"{solver}{'' if codegen else '/casadi'}",
         "seed": seed,
         "robots": n,
         "solve_ms_mean": float(times.mean()),
@@ -145,12 +151,12 @@ def scale_env(n_robots: int, steps: int) -> FormationParallelEnv:
 
 def _table(rows: list[dict], key: str) -> None:
     print(
-        f"{key:>12s} {'N':>3s} {'mean':>7s} {'median':>7s} {'p99':>7s} {'max':>7s} {'conv %':>7s} "
+        f"{key:>19s} {'N':>3s} {'mean':>7s} {'median':>7s} {'p99':>7s} {'max':>7s} {'conv %':>7s} "
         f"{'rescues':>7s} {'fails':>6s} {'x real':>7s} {'outside':>8s} {'ms/robot/step':>14s}"
     )
     for r in rows:
         print(
-            f"{r[key]!s:>12s} {r['horizon']:3d} {r['solve_ms_mean']:7.3f} {r['solve_ms_median']:7.3f} "
+            f"{r[key]!s:>19s} {r['horizon']:3d} {r['solve_ms_mean']:7.3f} {r['solve_ms_median']:7.3f} "
             f"{r['solve_ms_p99']:7.3f} {r['solve_ms_max']:7.2f} {100 * r['converged']:7.2f} {r['rescues']:7d} "
             f"{r['failures']:6d} {r['real_time_factor']:7.1f} {100 * r['outside_solvers']:7.1f}% "
             f"{r['ms_per_robot_step']:14.3f}",
@@ -167,12 +173,15 @@ def main() -> None:
     parser.add_argument("--scale", action="store_true", help="team sizes instead of horizons")
     parser.add_argument("--robots", type=int, nargs="+", default=[3, 10, 30, 100])
     parser.add_argument("--floor", action="store_true", help="the closed loop against its floor (solve calls only)")
-    parser.add_argument("--repeats", type=int, default=5, help="--floor: loop pairs")
+    parser.add_argument(
+        "--repeats", type=int, default=None, help="loop pairs of --floor (5), else runs of each row (1)"
+    )
+    parser.add_argument("--codegen", choices=("on", "off", "both"), default="on", help="the SQP compiled to C or not")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     rows = []
     if args.floor:
-        rows = floor(args.horizons[0], args.solvers[0], args.seeds[0], args.steps, args.repeats)
+        rows = floor(args.horizons[0], args.solvers[0], args.seeds[0], args.steps, args.repeats or 5)
         for r in rows:
             c, f = r["controller"], r["floor"]
             print(
@@ -190,10 +199,13 @@ def main() -> None:
             + ", ".join(f"{r['robots']}: {r['ms_per_robot_step'] / base:.2f}x" for r in rows)
         )
     else:
-        for solver in args.solvers:
-            for horizon in args.horizons:
-                for seed in args.seeds:
-                    rows.append(measure(parallel_env(max_steps=args.steps), horizon, solver, seed))
+        codegen = {"on": (True,), "off": (False,), "both": (False, True)}[args.codegen]
+        for _ in range(args.repeats or 1):
+            for solver in args.solvers:
+                for horizon in args.horizons:
+                    for seed in args.seeds:
+                        for on in codegen if solver == "gauss-newton" else (True,):
+                            rows.append(measure(parallel_env(max_steps=args.steps), horizon, solver, seed, on))
         _table(rows, "solver")
     print("update times in ms per robot; " + TARGETS)
     if args.out:
