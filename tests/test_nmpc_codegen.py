@@ -84,6 +84,21 @@ def test_the_compiled_sqp_reports_its_iterations_and_convergence_as_casadi_does(
     assert outcomes == ({False} if max_iter == 2 else {True})  # both outcomes are compared
 
 
+@needs_cc
+@pytest.mark.parametrize("entry, index, value", [(1, 3, np.nan), (0, 8, np.inf), (1, 0, np.inf)])
+def test_the_compiled_sqp_fails_on_a_non_finite_evaluation_as_casadi_does(entry, index, value):
+    """A NaN or inf in the parameters or the warm start: CasADi's evaluation fails the solve (its
+    functions' outputs are not finite), and so does the compiled one (without the check it would
+    report the untouched warm start as converged)."""
+    env = parallel_env(max_steps=3)
+    problems = [DistributedNMPC(env, sqp=SqpOptions(codegen=on)).robots[0].problem for on in (True, False)]
+    assert isinstance(problems[0].fast, codegen.Compiled)
+    for problem in problems:
+        problem._in[entry][index] = value
+        with pytest.raises(RuntimeError, match="local_ocp_gn: evaluation failed"):
+            problem.fast()
+
+
 def test_without_a_compiler_the_problem_keeps_casadi_s_evaluation(monkeypatch):
     monkeypatch.setattr(codegen, "compiler", lambda: None)
     policy = DistributedNMPC(parallel_env(max_steps=3))

@@ -9,9 +9,13 @@ headers and shared objects CasADi's wheel ships); HPIPM's compiles that way, but
 from CasADi's in the last digits, so :class:`~controllers.nmpc.problem.LocalProblem` compiles only the qrqp SQP (and, at every
 horizon, its post-solve evaluation of ``J_i*`` and the tail: plain expressions, bit for bit too).
 
-The generated solver reports neither its iterations nor whether it converged. Its source is
-patched where its main loop tests convergence and counts iterations, found by their exact text (if
-one is missing, nothing is compiled), to record both in an exported array, ``nmpc_report = (iterations, converged)``. The test is CasADi's own (``pr_inf < tol_pr &&
+The generated solver reports neither its iterations nor whether it converged, and it iterates on
+whatever its functions return, where CasADi's evaluation fails the solve as soon as the cost, the
+constraints, their derivatives or the Hessian at an iterate are not finite (NaN or inf in the
+parameters or the warm start). Its source is patched at its main loop, found by exact text (if one
+anchor is missing, nothing is compiled): those evaluations fail the call when an output is not
+finite, as CasADi's do, and the convergence test and the iteration counter are recorded in an
+exported array, ``nmpc_report = (iterations, converged)``. The test is CasADi's own (``pr_inf < tol_pr &&
 du_inf < tol_du`` on the iterate it returns), so "converged" means what ``stats()["success"]``
 means for CasADi's ``sqpmethod``.
 
@@ -50,7 +54,25 @@ _CHECKED_OUT: dict[tuple[Path, str], int] = {}  # one CasADi memory per function
 # the generated sqpmethod's main loop (CasADi 3.8): its convergence test and iteration counter
 _CONVERGED = re.compile(r"if \(iter_count >= 0 && pr_inf < [^&]+ && du_inf < [^)]+\) break;")
 _COUNTER = "    iter_count++;\n"
-_REPORT = "CASADI_SYMBOL_EXPORT casadi_int nmpc_report[2];  /* (iterations, converged) of the last solve */\n"
+_REPORT = (
+    "CASADI_SYMBOL_EXPORT casadi_int nmpc_report[2];  /* (iterations, converged) of the last solve */\n"
+    "static int nmpc_finite(const casadi_real* x, casadi_int n) {\n"
+    "  casadi_int i;\n"
+    "  for (i = 0; i < n; ++i) if (!isfinite(x[i])) return 0;\n"
+    "  return 1;\n"
+    "}\n"
+)
+# the evaluations of f, its gradient, g and its Jacobian, and of the Hessian at each iterate: CasADi's
+# own evaluation fails the solve when one of their outputs is not finite, the generated code does not
+_EVALUATION = re.compile(
+    r"    d->res\[3\] = d->Jk;\n    if \(casadi_f\d+\(d->arg, d->res, d->iw, d->w, 0\)\) return 1;\n"
+)
+_HESSIAN = re.compile(r"    d->res\[0\] = d->Bk;\n    if \(casadi_f\d+\(d->arg, d->res, d->iw, d->w, 0\)\) return 1;\n")
+_EVALUATION_CHECK = (
+    "    if (!nmpc_finite(&d_nlp.objective, 1) || !nmpc_finite(d->gf, p_nlp.nx)\n"
+    "        || !nmpc_finite(d_nlp.z + p_nlp.nx, p_nlp.ng) || !nmpc_finite(d->Jk, p.sp_a[2 + p.sp_a[1]])) return 1;\n"
+)
+_HESSIAN_CHECK = "    if (!nmpc_finite(d->Bk, p.sp_h[2 + p.sp_h[1]])) return 1;\n"
 
 
 def cache_dir() -> Path:
@@ -84,6 +106,11 @@ def generate(function: ca.Function, solver: bool = False) -> str:
     if len(hits) != 1 or source.count(_COUNTER) != 1:
         raise RuntimeError(f"{name}: the generated solver's loop is not the one this module patches")
     source = source.replace(hits[0], hits[0].replace("break;", "{ nmpc_report[1] = 1; break; }"))
+    for anchor, check in ((_EVALUATION, _EVALUATION_CHECK), (_HESSIAN, _HESSIAN_CHECK)):
+        found = anchor.findall(source)
+        if len(found) != 1:
+            raise RuntimeError(f"{name}: the generated solver's evaluations are not the ones this module patches")
+        source = source.replace(found[0], found[0] + check)
     source = source.replace(_COUNTER, _COUNTER + "    nmpc_report[0] = iter_count;\n")
     # the report is reset where the solver's body starts: after its local declarations
     head = re.search(r"struct casadi_sqpmethod_data\* d=&casadi_f\d+_mem\[mem\];\n", source)
