@@ -6,8 +6,9 @@ multiply-adds, which CasADi's own evaluation does not make either) it makes the 
 CasADi's evaluation of the same solver, bit for bit, in about half the time at horizon 3. The
 ``hpipm``, ``daqp`` and ``osqp`` plugins generate C that includes and links those libraries (whose
 headers and shared objects CasADi's wheel ships); HPIPM's compiles that way, but its iterates differ
-from CasADi's in the last digits, so :class:`~controllers.nmpc.problem.LocalProblem` compiles only the qrqp SQP (and, at every
-horizon, its post-solve evaluation of ``J_i*`` and the tail: plain expressions, bit for bit too).
+from CasADi's in the last digits, so :class:`~controllers.nmpc.problem.LocalProblem` compiles only
+the qrqp SQP (and, at every horizon, its post-solve evaluation of ``J_i*`` and the tail: plain
+expressions, bit for bit too).
 
 The generated solver reports neither its iterations nor whether it converged, and it iterates on
 whatever its functions return, where CasADi's evaluation fails the solve as soon as the cost, the
@@ -15,9 +16,11 @@ constraints, their derivatives or the Hessian at an iterate are not finite (NaN 
 parameters or the warm start). Its source is patched at its main loop, found by exact text (if one
 anchor is missing, nothing is compiled): those evaluations fail the call when an output is not
 finite, as CasADi's do, and the convergence test and the iteration counter are recorded in an
-exported array, ``nmpc_report = (iterations, converged)``. The test is CasADi's own (``pr_inf < tol_pr &&
-du_inf < tol_du`` on the iterate it returns), so "converged" means what ``stats()["success"]``
-means for CasADi's ``sqpmethod``.
+exported array, ``nmpc_report = (iterations, converged)``. The test is CasADi's own
+(``pr_inf < tol_pr && du_inf < tol_du`` on the iterate it returns), so "converged" means what
+``stats()["success"]`` means for CasADi's ``sqpmethod``. Functions compiled from the same source
+share one library and its memory and report: calls must be sequential (one thread per process, as
+the controller's solves and its worker processes are).
 
 :func:`compile_function` returns a :class:`Compiled` (the interface of
 :class:`~controllers.nmpc.buffers.Buffered`) or ``None`` when there is no C compiler
