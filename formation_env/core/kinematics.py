@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from formation_env.core._jit import inline, jit
+from formation_env.core._jit import inline, jit, kernel
 
 FloatArray = NDArray[np.float64]
 
@@ -152,7 +152,7 @@ def twist_between(x0: float, y0: float, theta0: float, x1: float, y1: float, the
     return c * dx + s * dy, -s * dx + c * dy, dth / dt
 
 
-@jit
+@kernel
 def _advance_many(pose, twist, dt, out):
     for k in range(pose.shape[0]):
         x, y, th = advance_pose(pose[k, 0], pose[k, 1], pose[k, 2], twist[k, 0], twist[k, 1], twist[k, 2], dt)

@@ -17,7 +17,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from formation_env.core import threads
-from formation_env.core._jit import inline, jit
+from formation_env.core._jit import inline, kernel
 from formation_env.core.config import FormationConfig
 from formation_env.core.episodes import Episodes, draw_start, finish_copy
 from formation_env.core.path_tables import PathTables
@@ -138,7 +138,7 @@ def start_of(s: Start, c: int) -> Start:
 _STATE_END, _ACTUATION_END, _PATH_END, _TASK_END, _OUTPUTS_END = flat_bounds(len(PathStack._fields))
 
 
-@jit
+@kernel
 def _unpack(args):
     return (
         State(*args[:_STATE_END]),
@@ -149,7 +149,7 @@ def _unpack(args):
     )
 
 
-@jit
+@kernel
 def _mixed_step_kernel(lo, hi, actions, scenario, *args):
     """Copies ``lo <= b < hi`` of a step (a range per thread, :mod:`formation_env.core.threads`)."""
     state, acts, paths, tasks, out = _unpack(args)
@@ -161,7 +161,7 @@ def _mixed_step_kernel(lo, hi, actions, scenario, *args):
         observe_copy(state, path, task_of(tasks, c), out, False, b)
 
 
-@jit
+@kernel
 def _mixed_split_step_kernel(first, second, fractions, scenario, *args):
     state, acts, paths, tasks, out = _unpack(args)
     for b in range(state.pose.shape[0]):
@@ -175,7 +175,7 @@ def _mixed_split_step_kernel(first, second, fractions, scenario, *args):
         observe_copy(state, path, task_of(tasks, c), out, False, b)
 
 
-@jit
+@kernel
 def _mixed_reset_kernel(copies, scenario, *args):
     state, _, paths, tasks, out = _unpack(args)
     for b in copies:
@@ -183,7 +183,7 @@ def _mixed_reset_kernel(copies, scenario, *args):
         observe_copy(state, path_of(paths, c), task_of(tasks, c), out, True, b)
 
 
-@jit
+@kernel
 def _mixed_start_kernel(copies, u, scenario, lead, formation_s, s_noise, half_width, q, *args):
     starts = Start(lead, formation_s, s_noise, half_width, q)
     state, _, paths, tasks, out = _unpack(args)
@@ -200,7 +200,7 @@ _EPISODES_END = len(Episodes._fields)
 _START_END = _EPISODES_END + len(Start._fields)
 
 
-@jit
+@kernel
 def _mixed_episode_kernel(lo, hi, actions, next_double, *args):
     """:func:`formation_env.core.sim._episode_kernel` with copy ``b`` on its scenario ``episodes.scenario[b]``."""
     ep = Episodes(*args[:_EPISODES_END])

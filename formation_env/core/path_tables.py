@@ -14,7 +14,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from formation_env.core._jit import inline, jit
+from formation_env.core._jit import inline, kernel
 
 
 class PathTables(NamedTuple):
@@ -231,7 +231,7 @@ def closest(path: PathTables, px: float, py: float, s_prev: float = 0.0, window:
     return wrap_s(path.length, path.closed, k * path.h + step)
 
 
-@jit
+@kernel
 def evaluate_many(s: np.ndarray, out: np.ndarray, *tables) -> None:
     """``out[k] = lookup(s[k])`` for ``s`` shaped ``(K,)``, ``out`` ``(K, 4)``."""
     path = PathTables(*tables)
@@ -243,7 +243,7 @@ def evaluate_many(s: np.ndarray, out: np.ndarray, *tables) -> None:
         out[k, 3] = kap
 
 
-@jit
+@kernel
 def project_many(xy: np.ndarray, out: np.ndarray, *tables) -> None:
     """``out[k] = closest(xy[k])`` (a global search) for ``xy`` shaped ``(K, 2)``."""
     path = PathTables(*tables)

@@ -9,7 +9,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from formation_env.core._jit import inline, jit
+from formation_env.core._jit import inline, kernel
 from formation_env.core.kinematics import advance_pose, wrap_angle1
 from formation_env.core.path_tables import PathTables, closest, frame, track, wrap_s
 
@@ -40,7 +40,7 @@ class Actuation(NamedTuple):
     dt: float  # [s] control period
 
 
-@jit
+@kernel
 def advance(state: State, act: Actuation, path: PathTables, actions: np.ndarray) -> None:
     """Apply ``actions`` (B, N, 4) for ``dt``: clip, wheels (eq. (6)), exact pose update (eq. (5)), s."""
     for b in range(state.pose.shape[0]):

@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from formation_env.core import threads
-from formation_env.core._jit import jit
+from formation_env.core._jit import kernel
 from formation_env.core.config import FormationConfig
 from formation_env.core.episodes import Episodes, draw_start, finish_copy
 from formation_env.core.kinematics import WheelGeometry, reference_pose, wrap_angle
@@ -44,7 +44,7 @@ def flat_bounds(path_fields: int) -> tuple[int, int, int, int, int]:
 _STATE_END, _ACTUATION_END, _PATH_END, _TASK_END, _OUTPUTS_END = flat_bounds(len(PathTables._fields))
 
 
-@jit
+@kernel
 def _unpack(args):
     return (
         State(*args[:_STATE_END]),
@@ -55,7 +55,7 @@ def _unpack(args):
     )
 
 
-@jit
+@kernel
 def _step_kernel(lo, hi, actions, *args):
     """Copies ``lo <= b < hi`` of a step (a range per thread, :mod:`formation_env.core.threads`)."""
     state, act, path, task, out = _unpack(args)
@@ -64,7 +64,7 @@ def _step_kernel(lo, hi, actions, *args):
         observe_copy(state, path, task, out, False, b)
 
 
-@jit
+@kernel
 def _split_step_kernel(first, second, fractions, *args):
     """Copy ``b``: ``first`` for ``fractions[b] dt``, then ``second`` for the rest of the period (latency)."""
     state, act, path, task, out = _unpack(args)
@@ -76,13 +76,13 @@ def _split_step_kernel(first, second, fractions, *args):
     observe(state, path, task, out, False)
 
 
-@jit
+@kernel
 def _reset_some_kernel(copies, *args):
     state, _, path, task, out = _unpack(args)
     observe_reset(state, path, task, out, copies)
 
 
-@jit
+@kernel
 def _start_kernel(copies, u, lead, formation_s, s_noise, half_width, q, *args):
     """Copies ``copies[k]`` started from the draws ``u[k]`` (at rest), and their first outputs."""
     start = Start(lead, formation_s, s_noise, half_width, q)
@@ -98,7 +98,7 @@ _EPISODES_END = len(Episodes._fields)
 _START_END = _EPISODES_END + len(Start._fields)
 
 
-@jit
+@kernel
 def _episode_kernel(lo, hi, actions, next_double, *args):
     """Copies ``lo <= b < hi`` of an episode step (:mod:`formation_env.core.episodes`): restart or step, then book-keep."""
     ep = Episodes(*args[:_EPISODES_END])

@@ -13,7 +13,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from formation_env.core._jit import inline, jit
+from formation_env.core._jit import inline, kernel
 from formation_env.core.kinematics import offset_point, wrap_angle1
 from formation_env.core.path_tables import PathTables, lookup, wrap_s
 
@@ -50,7 +50,7 @@ def start_copy(start: Start, path: PathTables, u: np.ndarray, k: int, s: np.ndar
         pose[b, i, 2] = wrap_angle1(thp + (-1.0 + 2.0 * u[k, base + 2]) * start.half_width[2])
 
 
-@jit
+@kernel
 def initial_states(u, s, pose, lead, formation_s, s_noise, half_width, q, *tables):
     """``s[k]`` and ``pose[k]`` from the draws ``u[k]`` for every row ``k`` (the Python-facing entry point)."""
     start = Start(lead, formation_s, s_noise, half_width, q)

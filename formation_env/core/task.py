@@ -11,7 +11,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from formation_env.core._jit import inline, jit
+from formation_env.core._jit import inline, kernel
 from formation_env.core.kinematics import offset_point, wrap_angle1
 from formation_env.core.layout import (
     CROSS_TRACK_ERROR,
@@ -205,7 +205,7 @@ def observe_copy(state: State, path: PathTables, task: Task, out: Outputs, first
             out.terminated[b] = True
 
 
-@jit
+@kernel
 def observe(state: State, path: PathTables, task: Task, out: Outputs, first: bool) -> None:
     """Observation, stage-cost terms (eq. (10)) and reward, metrics and termination of every copy, in place.
 
@@ -216,7 +216,7 @@ def observe(state: State, path: PathTables, task: Task, out: Outputs, first: boo
         observe_copy(state, path, task, out, first, b)
 
 
-@jit
+@kernel
 def observe_reset(state: State, path: PathTables, task: Task, out: Outputs, copies: np.ndarray) -> None:
     """:func:`observe` after a reset of the copies ``copies`` (K,) only; the others' outputs stay."""
     for b in copies:
