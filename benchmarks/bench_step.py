@@ -11,8 +11,8 @@ the ``dev`` extra; ``simple_formation_v2`` in mpe2 1.2, ``simple_formation_v1`` 
 Batched: ``--envs`` copies of the paper scenario through ``gymnasium.make_vec(...,
 vectorization_mode="vector_entry_point")`` (autoresets included) against VMAS's ``navigation`` with 3
 agents and as many envs on CPU with ``--vmas-threads`` torch threads (default one; ``pip install -e
-".[bench]"``), timed in alternation so that both see the same machine load; best and mean of
-``--repeats``. Ours runs on ``--threads`` threads (default ``NUMBA_NUM_THREADS``, see
+".[bench]"``), timed in alternation so that both see the same machine load, each timed run after a
+few untimed steps of its own; best and mean of ``--repeats``. Ours runs on ``--threads`` threads (default ``NUMBA_NUM_THREADS``, see
 :mod:`formation_env.core.threads`).
 """
 
@@ -101,12 +101,11 @@ def vector_rates(n_envs: int, steps: int, repeats: int, vmas_threads: int = 1) -
             return n_envs * n / (time.perf_counter() - start)
 
         runs["vmas"] = []
-    ours(5)
-    if peer is not None:
-        peer(3)
-    for _ in range(repeats):
+    for _ in range(repeats):  # each timed run right after a short warm-up of its own (the other env ran in between)
+        ours(5)
         runs["ours"].append(ours(steps))
         if peer is not None:
+            peer(3)
             runs["vmas"].append(peer(steps))
     return runs
 

@@ -19,7 +19,7 @@ import numpy as np
 from formation_env.core import checks
 from formation_env.core.config import FormationConfig
 from formation_env.core.config_checks import check_reset_options
-from formation_env.core.episodes import Episodes
+from formation_env.core.episodes import INFO_METRICS, INFO_PENALTY, INFO_POSE, INFO_TERMS, INFO_WHEELS, N_INFO, Episodes
 from formation_env.core.faults import FaultModel
 from formation_env.core.layout import METRIC_FIELDS, N_TERM
 from formation_env.core.mixed import MixedSim
@@ -96,6 +96,8 @@ class FormationBatch:
             self.reward,
             self.reward_sum,
             self.obs,
+            np.zeros_like(self.obs),
+            np.zeros((N_INFO, batch, self.n)),
             self.scenario,
             self._max_steps,
             self._penalty,
@@ -190,7 +192,7 @@ class FormationBatch:
             for b, fm in enumerate(self._faults):
                 self.obs[b] = fm.observe(out.obs[b : b + 1])[0]
 
-    def step_episodes(self, actions: np.ndarray) -> None:
+    def step_episodes(self, actions: np.ndarray, obs: np.ndarray | None = None, info: np.ndarray | None = None) -> None:
         """One vector step with ``NEXT_STEP`` autoresets: copies in ``restart`` reset, the others step.
 
         A copy whose episode ended on the previous call (``restart``) is reset from its generator,
@@ -200,11 +202,21 @@ class FormationBatch:
         from a pool (``assignment="sample"``), this is one compiled call over the batch
         (:mod:`formation_env.core.episodes`); it gives what :meth:`step` then :meth:`reset` of the
         restarting copies give.
+
+        Args:
+            obs: an array ``(B, N, obs_dim)`` float32 to receive the observations too (e.g. one to hand
+                out), besides :attr:`obs`.
+            info: an array ``(N_INFO, B, N)`` to receive the info block (:meth:`info_dict` names its rows).
         """
         if not self._ready:
             raise RuntimeError("step_episodes() before every copy was reset")
+        episodes = self.episodes
+        if obs is not None or info is not None:
+            episodes = episodes._replace(
+                obs_out=episodes.obs_out if obs is None else obs, info_out=episodes.info_out if info is None else info
+            )
         if self._faults is None and (self.assignment == "cycle" or len(self.pool) == 1):
-            self.sim.step_episodes(actions, self._next_double, self.episodes, self.out)
+            self.sim.step_episodes(actions, self._next_double, episodes, self.out)
             return
         # faults, or restarts that draw their scenario: the steps and resets in Python
         due = np.flatnonzero(self.restart)
@@ -213,6 +225,31 @@ class FormationBatch:
             self.reset(due)
         np.logical_or(self.terminated, self.truncated, out=self.restart)
         np.sum(self.reward, axis=1, out=self.reward_sum)
+        episodes.obs_out[...] = self.obs
+        self.info_block(episodes.info_out)
+
+    def info_block(self, block: np.ndarray | None = None) -> np.ndarray:
+        """The infos of the last step or reset as one array ``(N_INFO, B, N)`` (into ``block`` if given)."""
+        out, sim = self.out, self.sim
+        block = np.empty((N_INFO, self.batch, self.n)) if block is None else block
+        block[INFO_TERMS : INFO_TERMS + N_TERM] = np.moveaxis(out.reward_terms, -1, 0)
+        block[INFO_PENALTY] = self.penalty[:, None]
+        block[INFO_METRICS : INFO_METRICS + len(METRIC_FIELDS)] = np.moveaxis(out.metrics, -1, 0)
+        block[INFO_WHEELS : INFO_WHEELS + 3] = np.moveaxis(sim.wheels, -1, 0)
+        block[INFO_POSE : INFO_POSE + 3] = np.moveaxis(sim.pose, -1, 0)
+        return block
+
+    @staticmethod
+    def info_dict(block: np.ndarray) -> dict[str, np.ndarray]:
+        """The flat info keys (``formation_env.parallel.INFO_KEYS``) as views of an info block: ``(B, N)``
+        arrays, ``(B, N, 3)`` for ``wheel_speeds`` and ``pose``."""
+        infos = {k: block[INFO_TERMS + j] for j, k in enumerate(REWARD_KEYS[:N_TERM])}
+        infos[REWARD_KEYS[N_TERM]] = block[INFO_PENALTY]
+        infos.update({k: block[INFO_METRICS + j] for j, k in enumerate(METRIC_FIELDS)})
+        infos["wheel_speeds"] = block[INFO_WHEELS : INFO_WHEELS + 3].transpose(1, 2, 0)
+        infos["pose"] = block[INFO_POSE : INFO_POSE + 3].transpose(1, 2, 0)
+        assert tuple(infos) == INFO_KEYS
+        return infos
 
     def observation_space(self) -> Any:
         """One robot's observation space: the parallel env's, or the smallest box holding every pool entry's."""
@@ -227,15 +264,5 @@ class FormationBatch:
         return spaces.Box(low, high, dtype=boxes[0].dtype)
 
     def info_arrays(self) -> dict[str, np.ndarray]:
-        """The flat info keys (``formation_env.parallel.INFO_KEYS``) as new arrays ``(B, N)`` or ``(B, N, 3)``."""
-        out, sim = self.out, self.sim
-        # one copy per source array, fields first: each key is then a contiguous block of it
-        terms = np.moveaxis(out.reward_terms, -1, 0).copy()
-        metrics = np.moveaxis(out.metrics, -1, 0).copy()
-        infos = {k: terms[j] for j, k in enumerate(REWARD_KEYS[:N_TERM])}
-        infos[REWARD_KEYS[N_TERM]] = np.repeat(self.penalty[:, None], self.n, axis=1)
-        infos.update({k: metrics[j] for j, k in enumerate(METRIC_FIELDS)})
-        infos["wheel_speeds"] = sim.wheels.copy()
-        infos["pose"] = sim.pose.copy()
-        assert tuple(infos) == INFO_KEYS
-        return infos
+        """The flat info keys (``formation_env.parallel.INFO_KEYS``) of the last step or reset, in new arrays."""
+        return self.info_dict(self.info_block())

@@ -19,6 +19,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from formation_env.batch import FormationBatch
+from formation_env.core.episodes import N_INFO
 from formation_env.gym_env import FormationGymEnv
 from formation_env.parallel import ACTION_DIM
 
@@ -108,19 +109,25 @@ class FormationVectorEnv(VectorEnv):
         if not np.isfinite(a).all():
             raise ValueError("actions: expected finite values")
         batch = self.batch
-        batch.step_episodes(a.reshape(self.num_envs, self.n_robots, ACTION_DIM))
-        infos = self._infos(np.ones(self.num_envs, np.bool_))
-        return self._observations(), batch.reward_sum.copy(), batch.terminated.copy(), batch.truncated.copy(), infos
+        # the step writes the observations and the infos straight into the arrays handed out
+        obs = np.empty(batch.obs.shape, dtype=np.float32)
+        block = np.empty((N_INFO, self.num_envs, self.n_robots))
+        batch.step_episodes(a.reshape(self.num_envs, self.n_robots, ACTION_DIM), obs, block)
+        infos = self._info_dict(block, np.ones(self.num_envs, np.bool_))
+        rewards, terminated, truncated = batch.reward_sum.copy(), batch.terminated.copy(), batch.truncated.copy()
+        return obs.reshape(self.num_envs, -1), rewards, terminated, truncated, infos
 
     def _observations(self) -> np.ndarray:
         return self.batch.obs.reshape(self.num_envs, -1).copy()
 
     def _infos(self, present: np.ndarray) -> dict[str, np.ndarray]:
+        block = self.batch.info_block()
+        block[:, ~present] = 0.0
+        return self._info_dict(block, present)
+
+    def _info_dict(self, block: np.ndarray, present: np.ndarray) -> dict[str, np.ndarray]:
         infos: dict[str, np.ndarray] = {}
-        absent = None if present.all() else ~present
-        for key, value in self.batch.info_arrays().items():
-            if absent is not None:
-                value[absent] = 0.0
+        for key, value in FormationBatch.info_dict(block).items():
             infos[key] = value
             infos[f"_{key}"] = present  # one fresh mask, shared by the keys (every key is present alike)
         return infos

@@ -20,6 +20,16 @@ from typing import NamedTuple
 import numpy as np
 
 from formation_env.core._jit import inline
+from formation_env.core.layout import N_METRIC, N_TERM
+
+# rows of the info block an episode step writes, ``(N_INFO, B, N)``: the reward terms, the termination
+# penalty, the metrics, then the wheel speeds and the pose (3 rows each)
+INFO_TERMS = 0
+INFO_PENALTY = INFO_TERMS + N_TERM
+INFO_METRICS = INFO_PENALTY + 1
+INFO_WHEELS = INFO_METRICS + N_METRIC
+INFO_POSE = INFO_WHEELS + 3
+N_INFO = INFO_POSE + 3
 
 
 class Episodes(NamedTuple):
@@ -35,6 +45,8 @@ class Episodes(NamedTuple):
     reward: np.ndarray  # (B, N): each robot's reward, the penalty included
     reward_sum: np.ndarray  # (B,): the sum over the robots, in robot order
     obs: np.ndarray  # (B, N, obs_dim) float32
+    obs_out: np.ndarray  # (B, N, obs_dim) float32: the observation again, into an array the caller hands out
+    info_out: np.ndarray  # (N_INFO, B, N): the info block (rows above), likewise
     scenario: np.ndarray  # (B,) int64: the pool entry each copy runs
     max_steps: np.ndarray  # (P,) int64
     termination_penalty: np.ndarray  # (P,)
@@ -49,15 +61,14 @@ def draw_start(ep: Episodes, next_double, b: int) -> None:
 
 
 @inline
-def finish_copy(
-    ep: Episodes, s: np.ndarray, obs: np.ndarray, reward: np.ndarray, terminated: bool, b: int, restarted: bool
-) -> None:
-    """Copy ``b``'s counters, episode ends, rewards and ``float32`` observation after its step or restart.
+def finish_copy(ep: Episodes, state, out, b: int, restarted: bool) -> None:
+    """Copy ``b``'s counters, episode ends, rewards, ``float32`` observation and info block after its step or restart.
 
     A restarted copy starts its episode: no step counted, reward 0, neither flag set. Otherwise, as
     a single env: truncated at ``max_steps`` or at an open path's end, the termination penalty
-    subtracted from every robot's reward.
+    subtracted from every robot's reward. ``state`` and ``out`` are the sim's ``State`` and ``Outputs``.
     """
+    reward = out.reward
     n = reward.shape[1]
     if restarted:
         ep.steps[b] = 0
@@ -68,11 +79,12 @@ def finish_copy(
             ep.reward[b, i] = 0.0
     else:
         c = ep.scenario[b]
+        terminated = out.terminated[b]
         ep.steps[b] += 1
         truncated = ep.steps[b] >= ep.max_steps[c]
         if ep.path_end[c] != np.inf:
             for i in range(n):
-                truncated = truncated or s[b, i] >= ep.path_end[c]
+                truncated = truncated or state.s[b, i] >= ep.path_end[c]
         penalty = ep.termination_penalty[c] * terminated
         ep.terminated[b] = terminated
         ep.truncated[b] = truncated
@@ -83,7 +95,18 @@ def finish_copy(
     for i in range(1, n):
         total += ep.reward[b, i]
     ep.reward_sum[b] = total
+    obs, info = out.obs, ep.info_out
     for i in range(n):
         for f in range(obs.shape[2]):
-            ep.obs[b, i, f] = np.float32(obs[b, i, f])
+            value = np.float32(obs[b, i, f])
+            ep.obs[b, i, f] = value
+            ep.obs_out[b, i, f] = value
+        for k in range(N_TERM):
+            info[INFO_TERMS + k, b, i] = out.reward_terms[b, i, k]
+        info[INFO_PENALTY, b, i] = ep.penalty[b]
+        for k in range(N_METRIC):
+            info[INFO_METRICS + k, b, i] = out.metrics[b, i, k]
+        for k in range(3):
+            info[INFO_WHEELS + k, b, i] = state.wheels[b, i, k]
+            info[INFO_POSE + k, b, i] = state.pose[b, i, k]
     ep.restart[b] = ep.terminated[b] or ep.truncated[b]

@@ -218,8 +218,7 @@ def _mixed_episode_kernel(lo, hi, actions, next_double, *args):
             act = actuation_of(acts, c)
             advance_copy(state, act, path, actions, b, act.dt)
         observe_copy(state, path, task_of(tasks, c), out, restarted, b)
-    for b in range(lo, hi):  # a loop of its own: in the one above, LLVM compiles the whole body ~2.5x slower
-        finish_copy(ep, state.s, out.obs, out.reward, out.terminated[b], b, ep.restart[b])
+        finish_copy(ep, state, out, b, restarted)
 
 
 def check_pool(configs: Sequence[FormationConfig], name: str = "pool") -> list[FormationConfig]:

@@ -113,8 +113,7 @@ def _episode_kernel(lo, hi, actions, next_double, *args):
         else:
             advance_copy(state, act, path, actions, b, act.dt)
         observe_copy(state, path, task, out, restarted, b)
-    for b in range(lo, hi):  # a loop of its own: in the one above, LLVM compiles the whole body ~2.5x slower
-        finish_copy(ep, state.s, out.obs, out.reward, out.terminated[b], b, ep.restart[b])
+        finish_copy(ep, state, out, b, restarted)
 
 
 class FormationSim:

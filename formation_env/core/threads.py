@@ -20,9 +20,9 @@ from __future__ import annotations
 
 import itertools
 import os
+import queue
 import threading
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numba
@@ -32,11 +32,11 @@ from formation_env.core import checks
 
 __all__ = ["MIN_COPIES_PER_THREAD", "PARTS_PER_THREAD", "run_on_parts", "run_on_ranges", "set_threads", "threads_for"]
 
-PARTS_PER_THREAD = 4  # parts taken in turn: a late thread leaves its share to the others
-MIN_COPIES_PER_THREAD = 64  # a thread's share must outweigh handing it over (~30-50 us; a copy steps in ~1.5 us)
+PARTS_PER_THREAD = 1  # parts per thread, taken in turn: a thread that starts late leaves its part to the others
+MIN_COPIES_PER_THREAD = 64  # a thread's share must outweigh handing it over (~20-40 us; a copy steps in ~1 us)
 
 _threads: int | None = None  # set_threads; None: numba.config.NUMBA_NUM_THREADS
-_pool: tuple[int, int, ThreadPoolExecutor] | None = None  # (process id, workers, pool)
+_pool: tuple[int, int, queue.SimpleQueue] | None = None  # (process id, workers, the workers' queue)
 
 
 def set_threads(n: int | None) -> None:
@@ -56,28 +56,36 @@ def threads_for(copies: int) -> int:
 _pool_lock = threading.Lock()
 
 
-def _submit(n: int, work: Callable[[], None]) -> None:
-    """``work`` on ``n`` worker threads of the pool, made anew in a forked child (whose copy has no threads).
+def _worker(jobs: queue.SimpleQueue) -> None:
+    while True:
+        jobs.get()()
 
-    The pool only grows: a larger one replaces it, the old one finishing what it was given. Getting
-    the pool and submitting to it happen under one lock, so batches of different sizes, or Python
-    threads stepping batches side by side, never submit to a pool being shut down.
+
+def _submit(n: int, work: Callable[[], None]) -> None:
+    """``work`` on ``n`` worker threads, made anew in a forked child (whose copy has no threads).
+
+    The workers are daemon threads waiting on one queue (a ``ThreadPoolExecutor``'s futures cost
+    ~10 us per hand-over, a sixth of a part). They only grow in number: more are started when a call
+    needs more. Getting the queue and putting to it happen under one lock, so batches of different
+    sizes, or Python threads stepping batches side by side, share the workers safely.
     """
     global _pool
     with _pool_lock:
-        if _pool is None or _pool[0] != os.getpid() or _pool[1] < n:
-            old = _pool
-            _pool = (os.getpid(), n, ThreadPoolExecutor(max_workers=n, thread_name_prefix="formation_env"))
-            if old is not None and old[0] == os.getpid():
-                old[2].shutdown(wait=False)  # its queued work still runs; nothing new goes to it
+        if _pool is None or _pool[0] != os.getpid():
+            _pool = (os.getpid(), 0, queue.SimpleQueue())
+        pid, have, jobs = _pool
+        for k in range(have, n):
+            threading.Thread(target=_worker, args=(jobs,), name=f"formation_env-{k}", daemon=True).start()
+        _pool = (pid, max(have, n), jobs)
         for _ in range(n):
-            _pool[2].submit(work)
+            jobs.put(work)
 
 
 def _run(kernel: Callable[..., None], calls: list[tuple[Any, ...]], n_threads: int) -> None:
     """``kernel(*c)`` for every ``c`` in ``calls``, taken in turn by this thread and ``n_threads - 1`` workers."""
     claim = itertools.count()  # next() under the GIL: each part is taken once
-    done = [threading.Event() for _ in calls]
+    finished = itertools.count(1)
+    done = threading.Event()  # set by whichever thread finishes the last part
     errors: list[BaseException] = []
 
     def work() -> None:
@@ -87,12 +95,12 @@ def _run(kernel: Callable[..., None], calls: list[tuple[Any, ...]], n_threads: i
             except BaseException as e:  # raised in the calling thread below
                 errors.append(e)
             finally:
-                done[c].set()
+                if next(finished) == len(calls):
+                    done.set()
 
     _submit(n_threads - 1, work)
     work()
-    for event in done:  # the parts a worker took; not the workers themselves, which may start late
-        event.wait()
+    done.wait()  # the parts a worker took; not the workers themselves, which may start late
     if errors:
         raise errors[0]
 
