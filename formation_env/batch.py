@@ -207,9 +207,24 @@ class FormationBatch:
             obs: an array ``(B, N, obs_dim)`` float32 to receive the observations too (e.g. one to hand
                 out), besides :attr:`obs`.
             info: an array ``(N_INFO, B, N)`` to receive the info block (:meth:`info_dict` names its rows).
+
+        :meth:`step` and :meth:`reset` do not read ``restart``: mixing them with this call, clear it
+        (``reset`` does for the copies it resets).
         """
         if not self._ready:
             raise RuntimeError("step_episodes() before every copy was reset")
+        actions = np.asarray(actions, dtype=np.float64)
+        if actions.shape != (self.batch, self.n, 4):
+            raise ValueError(f"actions: expected shape {(self.batch, self.n, 4)}, got {actions.shape}")
+        for name, given, dtype in (("obs", obs, np.float32), ("info", info, np.float64)):
+            shape = self.obs.shape if name == "obs" else (N_INFO, self.batch, self.n)
+            if given is not None and not (
+                isinstance(given, np.ndarray)
+                and given.shape == shape
+                and given.dtype == dtype
+                and given.flags.c_contiguous
+            ):
+                raise ValueError(f"{name}: expected a C-contiguous {np.dtype(dtype).name} array of shape {shape}")
         episodes = self.episodes
         if obs is not None or info is not None:
             episodes = episodes._replace(
@@ -224,7 +239,10 @@ class FormationBatch:
         if len(due):
             self.reset(due)
         np.logical_or(self.terminated, self.truncated, out=self.restart)
-        np.sum(self.reward, axis=1, out=self.reward_sum)
+        # robot by robot, in order, as the single view and the kernel add them (np.sum adds pairwise from 8 on)
+        np.copyto(self.reward_sum, self.reward[:, 0])
+        for i in range(1, self.n):
+            self.reward_sum += self.reward[:, i]
         episodes.obs_out[...] = self.obs
         self.info_block(episodes.info_out)
 
@@ -250,6 +268,21 @@ class FormationBatch:
         infos["pose"] = block[INFO_POSE : INFO_POSE + 3].transpose(1, 2, 0)
         assert tuple(infos) == INFO_KEYS
         return infos
+
+    # the kernels draw through raw addresses of the generators' states: a copy (pickle, deepcopy) has
+    # generators of its own, whose addresses are taken anew, and the ctypes function is not pickled
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_next_double"] = None
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        for b, rng in enumerate(self.rngs):
+            if rng is not None:
+                interface = rng.bit_generator.ctypes
+                self.episodes.rng_state[b] = interface.state_address
+                self._next_double = interface.next_double
 
     def observation_space(self) -> Any:
         """One robot's observation space: the parallel env's, or the smallest box holding every pool entry's."""

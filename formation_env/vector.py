@@ -129,7 +129,7 @@ class FormationVectorEnv(VectorEnv):
         infos: dict[str, np.ndarray] = {}
         for key, value in FormationBatch.info_dict(block).items():
             infos[key] = value
-            infos[f"_{key}"] = present  # one fresh mask, shared by the keys (every key is present alike)
+            infos[f"_{key}"] = present.copy()
         return infos
 
     def close_extras(self, **kwargs: Any) -> None:

@@ -7,13 +7,18 @@ projection the metrics read is tracked by Newton's method: it must be the closes
 and fall back to the scan where Newton is not trusted.
 """
 
+import copy
+
 import numpy as np
 import pytest
 
 from formation_env.batch import FormationBatch
+from formation_env.core.episodes import N_INFO
+from formation_env.core.faults import FaultConfig
 from formation_env.core.paths import Circle, make_path
 from formation_env.core.sim import FormationSim
 from formation_env.scenarios import make_config
+from formation_env.splits import train_pool
 
 
 def pool_configs():
@@ -24,10 +29,10 @@ def pool_configs():
     ]
 
 
-@pytest.mark.parametrize("pool, assignment", [(False, "cycle"), (True, "cycle"), (True, "sample")])
-def test_episode_steps_equal_step_then_reset(pool, assignment):
+@pytest.mark.parametrize("pool", [False, True], ids=["one-scenario", "pool"])
+def test_episode_steps_equal_step_then_reset(pool):
     configs = pool_configs() if pool else pool_configs()[0]
-    fused, manual = (FormationBatch(configs, 7, assignment=assignment) for _ in range(2))
+    fused, manual = (FormationBatch(configs, 7) for _ in range(2))
     for b in (fused, manual):
         b.reset(seeds=list(range(40, 47)))
     rng = np.random.default_rng(3)
@@ -63,6 +68,48 @@ def test_restarts_draw_from_the_copy_generator():
     np.testing.assert_array_equal(batch.sim.s[1], s[0])
     assert batch.rngs[1].random() == reference.random()  # the generator carries on from there
     assert batch.steps.tolist() == [1, 0, 1] and not batch.restart.any()
+
+
+def test_python_path_fills_the_given_arrays_and_sums_robots_in_order():
+    # faults take the Python path; 8 robots, where np.sum would add pairwise
+    cfg = train_pool(8, size=1, first_seed=0)[0].config(faults=FaultConfig(pose_noise=0.01), max_tracking_error=0.8)
+    batch = FormationBatch(cfg, 4)
+    batch.reset(seeds=[1, 2, 3, 4])
+    rng = np.random.default_rng(0)
+    ends = 0
+    for _ in range(30):
+        obs, info = np.empty(batch.obs.shape, dtype=np.float32), np.empty((N_INFO, 4, batch.n))
+        batch.step_episodes(rng.uniform(-1, 1, (4, batch.n, 4)), obs, info)
+        np.testing.assert_array_equal(obs, batch.obs)
+        np.testing.assert_array_equal(info, batch.info_block())
+        assert batch.reward_sum.tolist() == [sum(row) for row in batch.reward.tolist()]
+        ends += batch.restart.sum()
+    assert ends > 0
+
+
+def test_a_copied_batch_draws_from_generators_of_its_own():
+    batch = FormationBatch(make_config(), 3)
+    batch.reset(seeds=[1, 2, 3])
+    twin = copy.deepcopy(batch)
+    before = [rng.bit_generator.state for rng in batch.rngs]
+    twin.restart[:] = True
+    twin.step_episodes(np.zeros((3, batch.n, 4)))  # restarts: draws from the twin's generators
+    assert [rng.bit_generator.state for rng in batch.rngs] == before
+    assert [rng.bit_generator.state for rng in twin.rngs] != before
+    batch.restart[:] = True
+    batch.step_episodes(np.zeros((3, batch.n, 4)))
+    np.testing.assert_array_equal(batch.obs, twin.obs)  # the same draws, from the same states
+
+
+def test_step_episodes_checks_its_arrays():
+    batch = FormationBatch(make_config(), 2)
+    batch.reset(seeds=[1, 2])
+    with pytest.raises(ValueError, match="actions: expected shape"):
+        batch.step_episodes(np.zeros((2, batch.n, 3)))
+    with pytest.raises(ValueError, match="obs: expected a C-contiguous float32"):
+        batch.step_episodes(np.zeros((2, batch.n, 4)), obs=np.zeros(batch.obs.shape))
+    with pytest.raises(ValueError, match="info: expected"):
+        batch.step_episodes(np.zeros((2, batch.n, 4)), info=np.zeros((N_INFO, 2, batch.n + 1)))
 
 
 def test_step_episodes_needs_every_copy_reset():

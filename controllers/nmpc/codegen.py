@@ -35,23 +35,30 @@ horizon 3), then loaded.
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import os
+import platform
 import re
 import shutil
 import subprocess
+import sys
 import tempfile
+import threading
+import warnings
 from pathlib import Path
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
-# -Bsymbolic: each library binds its own symbols (every solver exports the same names)
-CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off", "-Wl,-Bsymbolic")
+# -Bsymbolic: each library binds its own symbols (every solver exports the same names); macOS's
+# linker binds them so by default and has no such flag
+CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off") + (() if sys.platform == "darwin" else ("-Wl,-Bsymbolic",))
 COMPILE_TIMEOUT_S = 120.0
 _PTR = ctypes.POINTER(ctypes.c_double)
 _LOADED: dict[Path, ctypes.CDLL] = {}  # one handle per library file (dlopen shares it anyway)
+_LOCKS: dict[Path, threading.Lock] = {}  # one per library: its functions share a memory and a report
 _CHECKED_OUT: dict[tuple[Path, str], int] = {}  # one CasADi memory per function and library: calls are sequential
 
 # the generated sqpmethod's main loop (CasADi 3.8): its convergence test and iteration counter
@@ -129,9 +136,29 @@ def generate(function: ca.Function, solver: bool = False) -> str:
     return source[:end] + _REPORT + source[end:]
 
 
+@functools.cache
+def _compiler_version(cc: str) -> str:
+    """The compiler's ``--version`` banner (part of a library's cache key: a changed compiler rebuilds)."""
+    try:
+        return subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30).stdout
+    except (OSError, subprocess.SubprocessError):
+        return ""
+
+
+_WARNED: set[str] = set()
+
+
+def _fall_back(reason: str) -> None:
+    """Say once per reason that CasADi's own evaluation is used (about 2x slower at horizon 3)."""
+    if reason not in _WARNED:
+        _WARNED.add(reason)
+        warnings.warn(f"NMPC: the SQP is not compiled ({reason}); using CasADi's evaluation", stacklevel=3)
+
+
 def build(source: str, cc: str) -> Path:
     """The shared library of ``source`` in :func:`cache_dir` (compiled if not there yet)."""
-    key = hashlib.sha256("\0".join((source, cc, *CFLAGS)).encode()).hexdigest()[:20]
+    key = hashlib.sha256("\0".join((source, cc, _compiler_version(cc), platform.machine(), *CFLAGS)).encode())
+    key = key.hexdigest()[:20]
     folder = cache_dir()
     lib = folder / f"nmpc_{key}.so"
     if lib.exists():
@@ -196,15 +223,23 @@ class Compiled:
             ctypes.c_void_p(self._w.ctypes.data),
             _CHECKED_OUT[key],
         )
-        self._lib, self._flag, self.max_iter = lib, 0, max_iter
-        self._report = None
+        self._lib, self._path, self._flag, self.max_iter = lib, path, 0, max_iter
+        self._report, self._last = None, (0, False)
+        _LOCKS.setdefault(path, threading.Lock())
         if max_iter is not None:  # a patched solver: (iterations, converged) of its last call
             report = (ctypes.c_longlong * 2).in_dll(lib, "nmpc_report")
             self._report = np.ctypeslib.as_array(report)
 
     def __call__(self) -> list[np.ndarray]:
-        """Evaluate on the current inputs; raises ``RuntimeError`` if the compiled code reports an error."""
-        self._flag = self._call(*self._args)
+        """Evaluate on the current inputs; raises ``RuntimeError`` if the compiled code reports an error.
+
+        Functions of one library share its memory and report, and ctypes releases the GIL during
+        the call: calls on one library from several Python threads take turns on its lock.
+        """
+        with _LOCKS[self._path]:
+            self._flag = self._call(*self._args)
+            if self._report is not None:
+                self._last = (int(self._report[0]), bool(self._report[1]))
         if self._flag:
             raise RuntimeError(f"{self.name}: evaluation failed (flag {self._flag})")
         return self.outputs
@@ -214,13 +249,13 @@ class Compiled:
         ``sqpmethod`` names them); an empty dict for other functions."""
         if self._report is None:
             return {}
-        iterations, converged = int(self._report[0]), bool(self._report[1])
+        iterations, converged = self._last
         if converged:
             status = "Solve_Succeeded"
         elif iterations >= self.max_iter:
             status = "Maximum_Iterations_Exceeded"
-        else:
-            status = "Search_Direction_Becomes_Too_Small"
+        else:  # an evaluation that was not finite, or a step too short: the patched loop does not say which
+            status = "Solve_Failed"
         return {"success": converged, "iter_count": iterations, "return_status": status}
 
 
@@ -237,6 +272,7 @@ def compile_function(
     arrays are left as they were."""
     cc = compiler()
     if cc is None:
+        _fall_back("no C compiler: set CC or install cc/gcc")
         return None
     name = function.name()
     try:
@@ -244,7 +280,8 @@ def compile_function(
         path = build(source, cc)
         lib = _LOADED.get(path) or _LOADED.setdefault(path, ctypes.CDLL(str(path)))
         compiled = Compiled(lib, path, name, function, inputs, outputs, max_iter)
-    except (RuntimeError, OSError, ValueError, subprocess.SubprocessError, AttributeError):
+    except (RuntimeError, OSError, ValueError, subprocess.SubprocessError, AttributeError) as e:
+        _fall_back(f"{type(e).__name__}: {e}")
         return None
     values = [a.copy() for a in inputs]
     saved = [a.copy() for a in inputs], [a.copy() for a in outputs]
@@ -262,4 +299,6 @@ def compile_function(
         same = False
     for a, v in zip((*inputs, *outputs), (*saved[0], *saved[1])):
         a[:] = v
+    if not same:
+        _fall_back(f"{name}: the compiled code does not reproduce CasADi's outputs")
     return compiled if same else None

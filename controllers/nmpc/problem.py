@@ -250,6 +250,10 @@ class LocalProblem:
         # every solver reads and writes one set of numpy arrays (no DM conversions per call):
         # inputs x0, p, lbx, ubx, lbg, ubg, lam_x0, lam_g0; outputs x, f, g, lam_x, lam_g, lam_p
         self._in, self._out = arrays(ipopt, "in"), arrays(ipopt, "out")
+        # bounds prepared once: each solve only writes node 0 and the compatibility rows (set before
+        # any compiled solver checks itself against CasADi's on these arrays)
+        self._in[2][:], self._in[3][:] = -np.inf, np.inf
+        self._in[4][:], self._in[5][:] = self._lbg, self._ubg
         self.solver = Buffered(ipopt, self._in, self._out)
         self.fast = self.rescue = None  # Buffered, or codegen.Compiled (the same interface)
         if solver == "gauss-newton":
@@ -301,9 +305,6 @@ class LocalProblem:
         if sqp.codegen:
             self.post = compile_function(post, self.post.inputs, self.post.outputs) or self.post
         self._gains, self._terminal = np.asarray(weights.K, dtype=np.float64), np.array(TERMINAL)
-        # bounds prepared once: each solve only writes node 0 and the compatibility rows
-        self._in[2][:], self._in[3][:] = -np.inf, np.inf
-        self._in[4][:], self._in[5][:] = self._lbg, self._ubg
 
     @staticmethod
     def _options(max_iter: int, warm: bool = True) -> dict:

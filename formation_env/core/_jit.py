@@ -15,8 +15,8 @@ jit = njit(cache=True, nogil=True)
 # small per-equation helpers: inlined into their callers at numba's IR level (named tuples of arrays
 # passed across a call boundary cost about a microsecond per step)
 inline = njit(cache=True, nogil=True, inline="always")
-# the kernels: entry points that read and write the arrays they are given, allocate none and return
-# none. Compiled without numba's runtime (``_nrt=False``), so without its reference counts: numba
+# the kernels: functions that read and write the arrays they are given and allocate none; they
+# return no array to Python (the ``_unpack`` helpers return the caller's arrays to other kernels). Compiled without numba's runtime (``_nrt=False``), so without its reference counts: numba
 # keeps one on every array of a named tuple bound to an inlined helper that has a loop (about 5 ns
 # per array and call, a third of a step's cost), and these arrays are all owned by the caller.
 kernel = njit(cache=True, nogil=True, _nrt=False)

@@ -86,9 +86,11 @@ def at_rest(state: State, b: int) -> None:
 def project(state: State, path: PathTables, b: int, first: bool) -> None:
     """Each robot of copy ``b`` projected onto the path, tracked from the last step.
 
-    Newton's method from the last projection (:func:`formation_env.core.path_tables.track`); where it
-    gives up (far from the path, near a centre of curvature, a jump), a scan of ``PROJECTION_WINDOW``
-    around it, refined by Newton. At a reset (``first``) the search starts from the robot's own
+    Newton's method from the last projection (:func:`formation_env.core.path_tables.track`): the
+    local closest point it reaches, which keeps the projection continuous (inside a tight turn it
+    can differ from the closest point of the whole window). Where Newton gives up (near a centre of
+    curvature, a root beyond the window, no convergence), a scan of ``PROJECTION_WINDOW`` around the
+    last projection, refined by Newton. Only the metrics read the projection. At a reset (``first``) the search starts from the robot's own
     virtual vehicle, within ``RESET_WINDOW``: a robot starts near its reference, and where a path
     crosses itself a global search could pick the other branch, half a lap away.
     """

@@ -169,7 +169,7 @@ class FormationSim:
             z((batch, n)),
             z((batch, n)),
             z((batch, n)),
-            z((batch, n, 6)),
+            np.tile(np.array([0.0, 0.0, 0.0, 0.0, 1.0, 0.0]), (batch, n, 1)),  # a unit tangent until a reset
         )
         sc = self._formation_positions
         self.start_constants = Start(

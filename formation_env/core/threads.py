@@ -56,6 +56,14 @@ def threads_for(copies: int) -> int:
 _pool_lock = threading.Lock()
 
 
+def _after_fork() -> None:  # a child forked while another thread held the lock must not inherit it held
+    global _pool_lock
+    _pool_lock = threading.Lock()
+
+
+os.register_at_fork(after_in_child=_after_fork)
+
+
 def _worker(jobs: queue.SimpleQueue) -> None:
     while True:
         jobs.get()()
