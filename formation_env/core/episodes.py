@@ -21,6 +21,9 @@ import numpy as np
 
 from formation_env.core._jit import inline
 from formation_env.core.layout import N_METRIC, N_TERM
+from formation_env.core.physics import advance_copy
+from formation_env.core.start import Start, restart_copy
+from formation_env.core.task import observe_copy
 
 # rows of the info block an episode step writes, ``(N_INFO, B, N)``: the reward terms, the termination
 # penalty, the metrics, then the wheel speeds and the pose (3 rows each)
@@ -51,6 +54,24 @@ class Episodes(NamedTuple):
     max_steps: np.ndarray  # (P,) int64
     termination_penalty: np.ndarray  # (P,)
     path_end: np.ndarray  # (P,): an open path's end for the virtual vehicles (inf on closed paths)
+
+
+# where the episode kernels' flat argument list ends its Episodes and its Start constants
+EPISODES_END = len(Episodes._fields)
+START_END = EPISODES_END + len(Start._fields)
+
+
+@inline
+def episode_copy(ep, next_double, start, state, act, path, task, out, actions, b: int) -> None:
+    """Copy ``b`` of an episode step on its scenario's constants: restart or step, observe, book-keep."""
+    restarted = ep.restart[b]
+    if restarted:
+        draw_start(ep, next_double, b)
+        restart_copy(start, path, ep.draws, b, state, b)
+    else:
+        advance_copy(state, act, path, actions, b, act.dt)
+    observe_copy(state, path, task, out, restarted, b)
+    finish_copy(ep, state, out, b, restarted)
 
 
 @inline

@@ -19,11 +19,11 @@ import numpy as np
 from formation_env.core import threads
 from formation_env.core._jit import inline, kernel
 from formation_env.core.config import FormationConfig
-from formation_env.core.episodes import Episodes, draw_start, finish_copy
+from formation_env.core.episodes import EPISODES_END, START_END, Episodes, episode_copy
 from formation_env.core.path_tables import PathTables
-from formation_env.core.physics import Actuation, State, advance_copy, at_rest
+from formation_env.core.physics import Actuation, State, advance_copy
 from formation_env.core.sim import FormationSim, flat_bounds
-from formation_env.core.start import Start, start_copy
+from formation_env.core.start import Start, restart_copy
 from formation_env.core.task import Outputs, Task, observe_copy
 
 __all__ = ["MixedSim", "check_pool"]
@@ -191,34 +191,22 @@ def _mixed_start_kernel(copies, u, scenario, lead, formation_s, s_noise, half_wi
         b = copies[k]
         c = scenario[b]
         path = path_of(paths, c)
-        start_copy(start_of(starts, c), path, u, k, state.s, state.pose, b)
-        at_rest(state, b)
+        restart_copy(start_of(starts, c), path, u, k, state, b)
         observe_copy(state, path, task_of(tasks, c), out, True, b)
-
-
-_EPISODES_END = len(Episodes._fields)
-_START_END = _EPISODES_END + len(Start._fields)
 
 
 @kernel
 def _mixed_episode_kernel(lo, hi, actions, next_double, *args):
     """:func:`formation_env.core.sim._episode_kernel` with copy ``b`` on its scenario ``episodes.scenario[b]``."""
-    ep = Episodes(*args[:_EPISODES_END])
-    starts = Start(*args[_EPISODES_END:_START_END])
-    state, acts, paths, tasks, out = _unpack(args[_START_END:])
+    ep = Episodes(*args[:EPISODES_END])
+    starts = Start(*args[EPISODES_END:START_END])
+    state, acts, paths, tasks, out = _unpack(args[START_END:])
     for b in range(lo, hi):
         c = ep.scenario[b]
         path = path_of(paths, c)
-        restarted = ep.restart[b]
-        if restarted:
-            draw_start(ep, next_double, b)
-            start_copy(start_of(starts, c), path, ep.draws, b, state.s, state.pose, b)
-            at_rest(state, b)
-        else:
-            act = actuation_of(acts, c)
-            advance_copy(state, act, path, actions, b, act.dt)
-        observe_copy(state, path, task_of(tasks, c), out, restarted, b)
-        finish_copy(ep, state, out, b, restarted)
+        episode_copy(
+            ep, next_double, start_of(starts, c), state, actuation_of(acts, c), path, task_of(tasks, c), out, actions, b
+        )
 
 
 def check_pool(configs: Sequence[FormationConfig], name: str = "pool") -> list[FormationConfig]:

@@ -17,12 +17,12 @@ from numpy.typing import NDArray
 from formation_env.core import threads
 from formation_env.core._jit import kernel
 from formation_env.core.config import FormationConfig
-from formation_env.core.episodes import Episodes, draw_start, finish_copy
+from formation_env.core.episodes import EPISODES_END, START_END, Episodes, episode_copy
 from formation_env.core.kinematics import WheelGeometry, reference_pose, wrap_angle
 from formation_env.core.layout import N_METRIC, N_STATE, N_TERM, ObservationLayout
 from formation_env.core.path_tables import PathTables
-from formation_env.core.physics import Actuation, State, advance_copy, at_rest
-from formation_env.core.start import Start, draws, initial_states, start_copy
+from formation_env.core.physics import Actuation, State, advance_copy
+from formation_env.core.start import Start, draws, initial_states, restart_copy
 from formation_env.core.task import Outputs, Task, observe, observe_copy, observe_reset
 
 FloatArray = NDArray[np.float64]
@@ -88,32 +88,18 @@ def _start_kernel(copies, u, lead, formation_s, s_noise, half_width, q, *args):
     start = Start(lead, formation_s, s_noise, half_width, q)
     state, _, path, task, out = _unpack(args)
     for k in range(copies.shape[0]):
-        b = copies[k]
-        start_copy(start, path, u, k, state.s, state.pose, b)
-        at_rest(state, b)
-        observe_copy(state, path, task, out, True, b)
-
-
-_EPISODES_END = len(Episodes._fields)
-_START_END = _EPISODES_END + len(Start._fields)
+        restart_copy(start, path, u, k, state, copies[k])
+        observe_copy(state, path, task, out, True, copies[k])
 
 
 @kernel
 def _episode_kernel(lo, hi, actions, next_double, *args):
     """Copies ``lo <= b < hi`` of an episode step (:mod:`formation_env.core.episodes`): restart or step, then book-keep."""
-    ep = Episodes(*args[:_EPISODES_END])
-    start = Start(*args[_EPISODES_END:_START_END])
-    state, act, path, task, out = _unpack(args[_START_END:])
+    ep = Episodes(*args[:EPISODES_END])
+    start = Start(*args[EPISODES_END:START_END])
+    state, act, path, task, out = _unpack(args[START_END:])
     for b in range(lo, hi):
-        restarted = ep.restart[b]
-        if restarted:
-            draw_start(ep, next_double, b)
-            start_copy(start, path, ep.draws, b, state.s, state.pose, b)
-            at_rest(state, b)
-        else:
-            advance_copy(state, act, path, actions, b, act.dt)
-        observe_copy(state, path, task, out, restarted, b)
-        finish_copy(ep, state, out, b, restarted)
+        episode_copy(ep, next_double, start, state, act, path, task, out, actions, b)
 
 
 class FormationSim:

@@ -16,6 +16,7 @@ import numpy as np
 from formation_env.core._jit import inline, kernel
 from formation_env.core.kinematics import offset_point, wrap_angle1
 from formation_env.core.path_tables import PathTables, lookup, wrap_s
+from formation_env.core.physics import State, at_rest
 
 DRAWS_PER_ROBOT = 4  # uniforms a robot's start takes: its virtual vehicle, then x, y, theta
 
@@ -48,6 +49,13 @@ def start_copy(start: Start, path: PathTables, u: np.ndarray, k: int, s: np.ndar
         pose[b, i, 0] = xr + (-1.0 + 2.0 * u[k, base]) * start.half_width[0]
         pose[b, i, 1] = yr + (-1.0 + 2.0 * u[k, base + 1]) * start.half_width[1]
         pose[b, i, 2] = wrap_angle1(thp + (-1.0 + 2.0 * u[k, base + 2]) * start.half_width[2])
+
+
+@inline
+def restart_copy(start: Start, path: PathTables, u: np.ndarray, k: int, state: State, b: int) -> None:
+    """Copy ``b`` of the batch started at rest from row ``k`` of the draws ``u``."""
+    start_copy(start, path, u, k, state.s, state.pose, b)
+    at_rest(state, b)
 
 
 @kernel
