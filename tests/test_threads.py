@@ -1,6 +1,8 @@
 """Large batches on threads, and the bit-for-bit shortcuts of the kernels (wraps, reset draws)."""
 
 import multiprocessing
+import threading
+import time
 
 import gymnasium as gym
 import numba
@@ -12,6 +14,7 @@ from test_vector import assert_same, rollout
 import formation_env
 from formation_env import make_config
 from formation_env.core import threads
+from formation_env.core.claims import GEN, next_range
 from formation_env.core.kinematics import wrap_angle, wrap_angle1
 from formation_env.core.path_tables import wrap_ds, wrap_s
 from formation_env.core.sim import FormationSim
@@ -127,7 +130,10 @@ def _wraps(a, length):
 
 def test_the_scalar_wraps_are_the_modulo_bit_for_bit():
     length = 7.25
-    edges = [0.0, -0.0, np.pi, -np.pi, 2 * np.pi, -3 * np.pi, length, -length, 0.5 * length, -0.5 * length]
+    # the ends of each shortcut: x in (0, w), [w, 2w), [-w, 0) of the modulo, for angles (w = 2 pi, x = a + pi),
+    # arc lengths (w = L, x = s) and arc-length differences (w = L, x = ds + L / 2)
+    edges = [0.0, -0.0, np.pi, -np.pi, 2 * np.pi, 3 * np.pi, -3 * np.pi, 5 * np.pi, -5 * np.pi]
+    edges += [length, -length, 2 * length, -2 * length, 0.5 * length, -0.5 * length, 1.5 * length, -1.5 * length]
     a = np.concatenate([edges, np.nextafter(edges, np.inf), np.nextafter(edges, -np.inf)])
     a = np.concatenate([a, np.random.default_rng(0).uniform(-30, 30, 1000), [np.inf, np.nan]])
     got = _wraps(a, length)
@@ -139,18 +145,46 @@ def test_the_scalar_wraps_are_the_modulo_bit_for_bit():
     np.testing.assert_array_equal(got[:, 3], np.clip(a, 0.0, length))
 
 
-def test_every_part_runs_once_and_an_error_reaches_the_caller(thread_count):
+def _recording_kernel(seen, fail_at=None, stall_at=None):
+    """A Python kernel of the claims protocol that records the chunks it finished (thread, lo, hi)."""
+
+    def kernel(claims):
+        gen = claims[GEN]
+        lo, hi = next_range(claims, gen, 0, 0)
+        while lo < hi:
+            if lo == fail_at:
+                raise RuntimeError(f"chunk {lo} failed")
+            if lo == stall_at:
+                time.sleep(0.2)  # far beyond the caller's spin: it blocks until this chunk is done
+            seen.append((threading.get_ident(), lo, hi))
+            lo, hi = next_range(claims, gen, lo, hi)
+
+    return kernel
+
+
+@pytest.mark.parametrize("stall_at", [None, 0, threads.CHUNK])
+def test_every_copy_is_claimed_once_and_the_call_waits_for_the_last(thread_count, stall_at):
     thread_count(2)
     batch = 4 * threads.MIN_COPIES_PER_THREAD + 1
     seen = []
+    threads.run_on_ranges(_recording_kernel(seen, stall_at=stall_at), batch)
+    covered = np.concatenate([np.arange(lo, hi) for _, lo, hi in sorted(seen, key=lambda c: c[1])])
+    np.testing.assert_array_equal(covered, np.arange(batch))  # the stalled chunk included
+    assert max(hi - lo for _, lo, hi in seen) == threads.CHUNK
 
-    def kernel(lo, hi):
-        seen.append((lo, hi))
-        if lo == 0:
-            raise RuntimeError("part 0 failed")
 
-    with pytest.raises(RuntimeError, match="part 0 failed"):
-        threads.run_on_ranges(kernel, batch)
-    assert len(seen) == 2 * threads.PARTS_PER_THREAD
-    covered = np.concatenate([np.arange(lo, hi) for lo, hi in sorted(seen)])
-    np.testing.assert_array_equal(covered, np.arange(batch))
+def test_a_thread_that_raises_leaves_its_chunks_to_the_others_and_the_error_reaches_the_caller(thread_count):
+    thread_count(2)
+    batch = 4 * threads.MIN_COPIES_PER_THREAD + 1
+    seen = []
+    with pytest.raises(RuntimeError, match="chunk 0 failed"):
+        threads.run_on_ranges(_recording_kernel(seen, fail_at=0), batch)
+    covered = np.concatenate([np.arange(lo, hi) for _, lo, hi in sorted(seen, key=lambda c: c[1])])
+    np.testing.assert_array_equal(covered, np.arange(threads.CHUNK, batch))  # every other chunk, once
+
+
+def test_one_thread_claims_the_whole_batch_at_once(thread_count):
+    thread_count(1)
+    seen = []
+    threads.run_on_ranges(_recording_kernel(seen), 1000)
+    assert [(lo, hi) for _, lo, hi in seen] == [(0, 1000)]

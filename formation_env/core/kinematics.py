@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from formation_env.core._jit import inline, jit, kernel
+from formation_env.core.arith import modulo
 
 FloatArray = NDArray[np.float64]
 
@@ -43,13 +44,10 @@ def wrap_angle(a: Any) -> Any:
 def wrap_angle1(a: float) -> float:
     """:func:`wrap_angle` of one float, bit for bit, for compiled kernels.
 
-    A float modulo is a ``fmod`` call (~10 ns); an angle that is already in range (nearly every
-    call in a step) skips it: ``x % y == x`` exactly for ``0 < x < y``.
+    The modulo is :func:`formation_env.core.arith.modulo`, which skips the float modulo's ``fmod``
+    call for angles within a turn of the range (every angle a step wraps).
     """
-    x = a + np.pi
-    if 0.0 < x < TWO_PI:
-        return x - np.pi
-    return x % TWO_PI - np.pi
+    return modulo(a + np.pi, TWO_PI) - np.pi
 
 
 @jit

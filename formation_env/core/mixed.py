@@ -18,6 +18,7 @@ import numpy as np
 
 from formation_env.core import threads
 from formation_env.core._jit import inline, kernel
+from formation_env.core.claims import GEN, next_range
 from formation_env.core.config import FormationConfig
 from formation_env.core.episodes import EPISODES_END, START_END, Episodes, episode_copy
 from formation_env.core.path_tables import PathTables
@@ -150,15 +151,19 @@ def _unpack(args):
 
 
 @kernel
-def _mixed_step_kernel(lo, hi, actions, scenario, *args):
-    """Copies ``lo <= b < hi`` of a step (a range per thread, :mod:`formation_env.core.threads`)."""
+def _mixed_step_kernel(claims, actions, scenario, *args):
+    """The copies claimed from ``claims`` of a step (:mod:`formation_env.core.claims`)."""
     state, acts, paths, tasks, out = _unpack(args)
-    for b in range(lo, hi):
-        c = scenario[b]
-        act = actuation_of(acts, c)
-        path = path_of(paths, c)
-        advance_copy(state, act, path, actions, b, act.dt)
-        observe_copy(state, path, task_of(tasks, c), out, False, b)
+    gen = claims[GEN]
+    lo, hi = next_range(claims, gen, 0, 0)
+    while lo < hi:
+        for b in range(lo, hi):
+            c = scenario[b]
+            act = actuation_of(acts, c)
+            path = path_of(paths, c)
+            advance_copy(state, act, path, actions, b, act.dt)
+            observe_copy(state, path, task_of(tasks, c), out, False, b)
+        lo, hi = next_range(claims, gen, lo, hi)
 
 
 @kernel
@@ -176,11 +181,16 @@ def _mixed_split_step_kernel(first, second, fractions, scenario, *args):
 
 
 @kernel
-def _mixed_reset_kernel(copies, scenario, *args):
+def _mixed_reset_kernel(claims, copies, scenario, *args):
     state, _, paths, tasks, out = _unpack(args)
-    for b in copies:
-        c = scenario[b]
-        observe_copy(state, path_of(paths, c), task_of(tasks, c), out, True, b)
+    gen = claims[GEN]
+    lo, hi = next_range(claims, gen, 0, 0)
+    while lo < hi:
+        for k in range(lo, hi):
+            b = copies[k]
+            c = scenario[b]
+            observe_copy(state, path_of(paths, c), task_of(tasks, c), out, True, b)
+        lo, hi = next_range(claims, gen, lo, hi)
 
 
 @kernel
@@ -196,17 +206,21 @@ def _mixed_start_kernel(copies, u, scenario, lead, formation_s, s_noise, half_wi
 
 
 @kernel
-def _mixed_episode_kernel(lo, hi, actions, next_double, *args):
+def _mixed_episode_kernel(claims, actions, next_double, *args):
     """:func:`formation_env.core.sim._episode_kernel` with copy ``b`` on its scenario ``episodes.scenario[b]``."""
     ep = Episodes(*args[:EPISODES_END])
     starts = Start(*args[EPISODES_END:START_END])
     state, acts, paths, tasks, out = _unpack(args[START_END:])
-    for b in range(lo, hi):
-        c = ep.scenario[b]
-        path = path_of(paths, c)
-        episode_copy(
-            ep, next_double, start_of(starts, c), state, actuation_of(acts, c), path, task_of(tasks, c), out, actions, b
-        )
+    gen = claims[GEN]
+    lo, hi = next_range(claims, gen, 0, 0)
+    while lo < hi:
+        for b in range(lo, hi):
+            c = ep.scenario[b]
+            path = path_of(paths, c)
+            episode_copy(
+                ep, next_double, start_of(starts, c), state, actuation_of(acts, c), path, task_of(tasks, c), out, actions, b
+            )
+        lo, hi = next_range(claims, gen, lo, hi)
 
 
 def check_pool(configs: Sequence[FormationConfig], name: str = "pool") -> list[FormationConfig]:
@@ -293,7 +307,7 @@ class MixedSim(FormationSim):
         return np.array([self.members[self.scenario[b]].path.wrap(row) for b, row in zip(copies.tolist(), s)])
 
     def _reset_outputs(self, copies: np.ndarray, out: Outputs) -> None:
-        threads.run_on_parts(_mixed_reset_kernel, copies, self.scenario, *self._kernel_args(out))
+        threads.run_on_ranges(_mixed_reset_kernel, len(copies), copies, self.scenario, *self._kernel_args(out))
 
     def _step_episodes(self, actions: np.ndarray, next_double: Any, episodes: Episodes, out: Outputs) -> None:
         threads.run_on_ranges(

@@ -15,6 +15,7 @@ from typing import NamedTuple
 import numpy as np
 
 from formation_env.core._jit import inline, kernel
+from formation_env.core.arith import modulo
 
 
 class PathTables(NamedTuple):
@@ -59,9 +60,7 @@ def search_tables(table: np.ndarray, search_idx: np.ndarray) -> tuple[np.ndarray
 def wrap_s(length: float, closed: bool, s: float) -> float:
     """Arc length onto the path: modulo ``length`` if closed, clamped if open."""
     if closed:
-        if 0.0 < s < length:  # bit for bit the modulo, without its fmod call (~10 ns) in the common case
-            return s
-        return s % length
+        return modulo(s, length)  # bit for bit s % length, without its fmod call in a step
     return min(max(s, 0.0), length)
 
 
@@ -69,10 +68,7 @@ def wrap_s(length: float, closed: bool, s: float) -> float:
 def wrap_ds(length: float, closed: bool, ds: float) -> float:
     """Shortest signed arc-length difference on a closed path (unchanged on an open one)."""
     if closed:
-        x = ds + 0.5 * length
-        if 0.0 < x < length:  # bit for bit the modulo, without its fmod call in the common case
-            return x - 0.5 * length
-        return x % length - 0.5 * length
+        return modulo(ds + 0.5 * length, length) - 0.5 * length
     return ds
 
 

@@ -9,6 +9,7 @@ of :mod:`formation_env.core.layout`. The adapters in :mod:`formation_env.paralle
 
 from __future__ import annotations
 
+import weakref
 from typing import Any
 
 import numpy as np
@@ -16,6 +17,8 @@ from numpy.typing import NDArray
 
 from formation_env.core import threads
 from formation_env.core._jit import kernel
+from formation_env.core.claims import GEN, next_range
+from formation_env.core.resident import Residents, arrays_at, wait_for_step
 from formation_env.core.config import FormationConfig
 from formation_env.core.episodes import EPISODES_END, START_END, Episodes, episode_copy
 from formation_env.core.kinematics import WheelGeometry, reference_pose, wrap_angle
@@ -23,7 +26,7 @@ from formation_env.core.layout import N_METRIC, N_STATE, N_TERM, ObservationLayo
 from formation_env.core.path_tables import PathTables
 from formation_env.core.physics import Actuation, State, advance_copy
 from formation_env.core.start import Start, draws, initial_states, restart_copy
-from formation_env.core.task import Outputs, Task, observe, observe_copy, observe_reset
+from formation_env.core.task import Outputs, Task, observe, observe_copy
 
 FloatArray = NDArray[np.float64]
 StepOutput = Outputs  # what :meth:`FormationSim.step` and :meth:`FormationSim.reset` return
@@ -56,12 +59,16 @@ def _unpack(args):
 
 
 @kernel
-def _step_kernel(lo, hi, actions, *args):
-    """Copies ``lo <= b < hi`` of a step (a range per thread, :mod:`formation_env.core.threads`)."""
+def _step_kernel(claims, actions, *args):
+    """The copies claimed from ``claims`` of a step (:mod:`formation_env.core.claims`)."""
     state, act, path, task, out = _unpack(args)
-    for b in range(lo, hi):
-        advance_copy(state, act, path, actions, b, act.dt)
-        observe_copy(state, path, task, out, False, b)
+    gen = claims[GEN]
+    lo, hi = next_range(claims, gen, 0, 0)
+    while lo < hi:
+        for b in range(lo, hi):
+            advance_copy(state, act, path, actions, b, act.dt)
+            observe_copy(state, path, task, out, False, b)
+        lo, hi = next_range(claims, gen, lo, hi)
 
 
 @kernel
@@ -77,9 +84,15 @@ def _split_step_kernel(first, second, fractions, *args):
 
 
 @kernel
-def _reset_some_kernel(copies, *args):
+def _reset_some_kernel(claims, copies, *args):
+    """The first outputs of the copies ``copies[k]``, ``k`` claimed from ``claims``; the others' outputs stay."""
     state, _, path, task, out = _unpack(args)
-    observe_reset(state, path, task, out, copies)
+    gen = claims[GEN]
+    lo, hi = next_range(claims, gen, 0, 0)
+    while lo < hi:
+        for k in range(lo, hi):
+            observe_copy(state, path, task, out, True, copies[k])
+        lo, hi = next_range(claims, gen, lo, hi)
 
 
 @kernel
@@ -93,13 +106,49 @@ def _start_kernel(copies, u, lead, formation_s, s_noise, half_width, q, *args):
 
 
 @kernel
-def _episode_kernel(lo, hi, actions, next_double, *args):
-    """Copies ``lo <= b < hi`` of an episode step (:mod:`formation_env.core.episodes`): restart or step, then book-keep."""
+def _episode_kernel(claims, actions, next_double, *args):
+    """The copies claimed from ``claims`` of an episode step (:mod:`formation_env.core.episodes`)."""
     ep = Episodes(*args[:EPISODES_END])
     start = Start(*args[EPISODES_END:START_END])
     state, act, path, task, out = _unpack(args[START_END:])
-    for b in range(lo, hi):
-        episode_copy(ep, next_double, start, state, act, path, task, out, actions, b)
+    gen = claims[GEN]
+    lo, hi = next_range(claims, gen, 0, 0)
+    while lo < hi:
+        for b in range(lo, hi):
+            episode_copy(ep, next_double, start, state, act, path, task, out, actions, b)
+        lo, hi = next_range(claims, gen, lo, hi)
+
+
+_OBS_OUT = Episodes._fields.index("obs_out")
+_AFTER_OUTS = _OBS_OUT + 2  # (numba slices a tuple at constants only)
+assert Episodes._fields[_OBS_OUT + 1] == "info_out"
+
+
+@kernel
+def _episode_resident(mailbox, claims, spins, seen, actions_like, next_double, *args):
+    """A resident worker's share of episode steps after ``seen`` (:mod:`formation_env.core.resident`).
+
+    ``args`` are :func:`_episode_kernel`'s; their ``obs_out`` and ``info_out``, and ``actions_like``,
+    only give the shapes: each step's arrays are read from the mailbox.
+    Returns the last step served once none comes (-1 when stopped).
+    """
+    start = Start(*args[EPISODES_END:START_END])
+    state, act, path, task, out = _unpack(args[START_END:])
+    shapes = Episodes(*args[:EPISODES_END])
+    while True:
+        step = wait_for_step(mailbox, seen, spins)
+        if step < 0:
+            return -1
+        if step == seen:
+            return seen
+        seen = step
+        actions, obs_out, info_out = arrays_at(mailbox, actions_like, shapes.obs_out, shapes.info_out)
+        ep = Episodes(*(args[:_OBS_OUT] + (obs_out, info_out) + args[_AFTER_OUTS:EPISODES_END]))
+        lo, hi = next_range(claims, step, 0, 0)
+        while lo < hi:
+            for b in range(lo, hi):
+                episode_copy(ep, next_double, start, state, act, path, task, out, actions, b)
+            lo, hi = next_range(claims, step, lo, hi)
 
 
 class FormationSim:
@@ -166,6 +215,8 @@ class FormationSim:
             np.asarray(self.q, dtype=np.float64),
         )
         self._args: tuple[Outputs | None, tuple] = (None, ())
+        self._residents: Residents | None = None  # worker threads of the episode step (large batches)
+        self._residents_finalizer: Any = None
 
     # views of the state, written in place by the kernels
     pose = property(lambda self: self.state_arrays.pose, doc="(B, N, 3) poses x, y [m], theta [rad]")
@@ -295,7 +346,7 @@ class FormationSim:
         return self.path.wrap(s)
 
     def _reset_outputs(self, copies: NDArray[np.int64], out: Outputs) -> None:
-        threads.run_on_parts(_reset_some_kernel, copies, *self._kernel_args(out))
+        threads.run_on_ranges(_reset_some_kernel, len(copies), copies, *self._kernel_args(out))
 
     def step_episodes(self, actions: FloatArray, next_double: Any, episodes: Episodes, out: Outputs) -> None:
         """One vector step of every copy (:mod:`formation_env.core.episodes`): restart or step, then book-keep.
@@ -307,18 +358,38 @@ class FormationSim:
         self._step_episodes(actions, next_double, episodes, out)
 
     def _step_episodes(self, actions: FloatArray, next_double: Any, episodes: Episodes, out: Outputs) -> None:
-        threads.run_on_ranges(
-            _episode_kernel, self.batch, actions, next_double, *episodes, *self.start_constants, *self._kernel_args(out)
-        )
+        args = (next_double, *episodes, *self.start_constants, *self._kernel_args(out))
+        n = threads.threads_for(self.batch)
+        if n == 1:
+            threads.run_on_ranges(_episode_kernel, self.batch, actions, *args)
+            return
+        # what the residents hold: everything but the step's actions, observation and info arrays
+        key = (n, next_double, *episodes[:_OBS_OUT], *episodes[_OBS_OUT + 2 :], out)
+        if self._residents is None or not self._residents.matches(key):
+            self._start_residents(n - 1, key, actions, args)
+        self._residents.run(_episode_kernel, actions, episodes.obs_out, episodes.info_out, *args)
+
+    def _start_residents(self, n: int, key: tuple, actions: FloatArray, args: tuple) -> None:
+        if self._residents is not None:
+            self._residents_finalizer()
+        actions_like = np.empty_like(actions)  # the residents' template of the actions' shape and type
+        self._residents = Residents(_episode_resident, n, threads.CHUNK, self.batch, (actions_like, *args), key)
+        # stopped with the sim (they hold its arrays, not the sim)
+        self._residents_finalizer = weakref.finalize(self, self._residents.stop)
+
+    def __getstate__(self) -> dict[str, Any]:  # a copy makes residents of its own
+        state = self.__dict__.copy()
+        state["_residents"] = state["_residents_finalizer"] = None
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
 
     def _start(self, copies: NDArray[np.int64], u: FloatArray, out: Outputs) -> None:
         _start_kernel(copies, u, *self.start_constants, *self._kernel_args(out))
 
     def _step(self, actions: FloatArray, out: Outputs) -> None:
-        if self.batch < 2 * threads.MIN_COPIES_PER_THREAD:  # the single env's path: no thread planning
-            _step_kernel(0, self.batch, actions, *self._kernel_args(out))
-        else:
-            threads.run_on_ranges(_step_kernel, self.batch, actions, *self._kernel_args(out))
+        threads.run_on_ranges(_step_kernel, self.batch, actions, *self._kernel_args(out))
 
     def _split_step(self, first: FloatArray, actions: FloatArray, fractions: FloatArray, out: Outputs) -> None:
         _split_step_kernel(first, actions, fractions, *self._kernel_args(out))

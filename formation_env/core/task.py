@@ -214,10 +214,3 @@ def observe(state: State, path: PathTables, task: Task, out: Outputs, first: boo
     """
     for b in range(state.pose.shape[0]):
         observe_copy(state, path, task, out, first, b)
-
-
-@kernel
-def observe_reset(state: State, path: PathTables, task: Task, out: Outputs, copies: np.ndarray) -> None:
-    """:func:`observe` after a reset of the copies ``copies`` (K,) only; the others' outputs stay."""
-    for b in copies:
-        observe_copy(state, path, task, out, True, b)

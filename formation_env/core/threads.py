@@ -1,19 +1,22 @@
 """Threads over the copies of a large batch.
 
 A compiled kernel releases the GIL (``nogil``) and each copy of a batch reads and writes only its
-own rows, so a large batch is cut into contiguous parts, each run by the same serial kernel: the
-results are those of one call over the whole batch, bit for bit, whichever thread runs which part.
-The calling thread and a small pool of worker threads (made on first use) take the parts in turn,
-``PARTS_PER_THREAD`` per thread, until none is left: a worker that the operating system starts late
-(on a busy machine) finds the parts taken and the call is no slower than on one thread. Batches
-below ``2 * MIN_COPIES_PER_THREAD`` copies, the single env among them, run in the calling thread
-alone.
+own rows, so the calling thread and a small pool of worker threads (made on first use) run the same
+serial kernel side by side, each claiming ``CHUNK`` copies at a time until none is left
+(:mod:`formation_env.core.claims`): the results are those of one call over the whole batch, bit for
+bit, whichever thread steps which copy. The calling thread starts at once and a worker joins when
+the operating system wakes it (tens of microseconds); a worker that starts late, or a core that is
+busy with another process for a while, only means fewer chunks for that thread. Batches below
+``2 * MIN_COPIES_PER_THREAD`` copies, the single env among them, run in the calling thread alone.
 
 How many threads: ``numba.config.NUMBA_NUM_THREADS`` (the environment variable
-``NUMBA_NUM_THREADS``, by default the number of cores), or what :func:`set_threads` sets.
+``NUMBA_NUM_THREADS``, by default the number of cores), or what :func:`set_threads` sets. With
+``NUMBA_DISABLE_JIT=1`` the kernels are Python, which holds the GIL: one thread.
 
 (Why not ``numba.prange``: a parallel loop cannot take the kernels' named tuples of arrays; numba
-lowers it, but writes through them go to the wrong arrays, numba issue 5872.)
+lowers it, but writes through them go to the wrong arrays, numba issue 5872. Its thread pools also
+split a loop by default into one range per thread, so that a step waits for the thread that starts
+last.)
 """
 
 from __future__ import annotations
@@ -22,18 +25,21 @@ import itertools
 import os
 import queue
 import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
 import numba
-import numpy as np
 
 from formation_env.core import checks
+from formation_env.core.claims import claims_for, finished
 
-__all__ = ["MIN_COPIES_PER_THREAD", "PARTS_PER_THREAD", "run_on_parts", "run_on_ranges", "set_threads", "threads_for"]
+__all__ = ["CHUNK", "MIN_COPIES_PER_THREAD", "run_on_ranges", "set_threads", "threads_for"]
 
-PARTS_PER_THREAD = 1  # parts per thread, taken in turn: a thread that starts late leaves its part to the others
+CHUNK = 32  # copies per claim (~30 us of work): a thread waits at most this long for another's last chunk
 MIN_COPIES_PER_THREAD = 64  # a thread's share must outweigh handing it over (~20-40 us; a copy steps in ~1 us)
+SPIN_SECONDS = 5e-4  # how long the caller spins for the other threads' last chunks before blocking on an event
+_SPINS = 10_000  # checks per call of the caller's spin (~5-50 us)
 
 _threads: int | None = None  # set_threads; None: numba.config.NUMBA_NUM_THREADS
 _pool: tuple[int, int, queue.SimpleQueue] | None = None  # (process id, workers, the workers' queue)
@@ -49,6 +55,8 @@ def set_threads(n: int | None) -> None:
 
 def threads_for(copies: int) -> int:
     """Threads a batch of ``copies`` copies runs on."""
+    if numba.config.DISABLE_JIT:
+        return 1
     limit = numba.config.NUMBA_NUM_THREADS if _threads is None else _threads
     return max(1, min(limit, copies // MIN_COPIES_PER_THREAD))
 
@@ -73,9 +81,9 @@ def _submit(n: int, work: Callable[[], None]) -> None:
     """``work`` on ``n`` worker threads, made anew in a forked child (whose copy has no threads).
 
     The workers are daemon threads waiting on one queue (a ``ThreadPoolExecutor``'s futures cost
-    ~10 us per hand-over, a sixth of a part). They only grow in number: more are started when a call
-    needs more. Getting the queue and putting to it happen under one lock, so batches of different
-    sizes, or Python threads stepping batches side by side, share the workers safely.
+    ~10 us per hand-over). They only grow in number: more are started when a call needs more.
+    Getting the queue and putting to it happen under one lock, so batches of different sizes, or
+    Python threads stepping batches side by side, share the workers safely.
     """
     global _pool
     with _pool_lock:
@@ -89,45 +97,51 @@ def _submit(n: int, work: Callable[[], None]) -> None:
             jobs.put(work)
 
 
-def _run(kernel: Callable[..., None], calls: list[tuple[Any, ...]], n_threads: int) -> None:
-    """``kernel(*c)`` for every ``c`` in ``calls``, taken in turn by this thread and ``n_threads - 1`` workers."""
-    claim = itertools.count()  # next() under the GIL: each part is taken once
-    finished = itertools.count(1)
-    done = threading.Event()  # set by whichever thread finishes the last part
-    errors: list[BaseException] = []
-
-    def work() -> None:
-        while (c := next(claim)) < len(calls):
-            try:
-                kernel(*calls[c])
-            except BaseException as e:  # raised in the calling thread below
-                errors.append(e)
-            finally:
-                if next(finished) == len(calls):
-                    done.set()
-
-    _submit(n_threads - 1, work)
-    work()
-    done.wait()  # the parts a worker took; not the workers themselves, which may start late
-    if errors:
-        raise errors[0]
+def _spin(claims) -> bool:
+    """Whether every copy of ``claims`` finished within ``SPIN_SECONDS``."""
+    if finished(claims, _SPINS):
+        return True
+    deadline = time.perf_counter() + SPIN_SECONDS
+    while time.perf_counter() < deadline:
+        if finished(claims, _SPINS):
+            return True
+    return False
 
 
 def run_on_ranges(kernel: Callable[..., None], batch: int, *args: Any) -> None:
-    """``kernel(lo, hi, *args)`` over ``[0, batch)`` cut into contiguous ranges (``PARTS_PER_THREAD`` per thread)."""
-    t = threads_for(batch)
-    if t == 1:
-        kernel(0, batch, *args)
-        return
-    parts = t * PARTS_PER_THREAD
-    bounds = [batch * k // parts for k in range(parts + 1)]
-    _run(kernel, [(bounds[k], bounds[k + 1], *args) for k in range(parts)], t)
+    """``kernel(claims, *args)`` over the copies ``[0, batch)``, on as many threads as :func:`threads_for` gives.
 
-
-def run_on_parts(kernel: Callable[..., None], copies: np.ndarray, *args: Any) -> None:
-    """``kernel(part, *args)`` over the index array ``copies`` cut into contiguous parts (as many as ranges)."""
-    t = threads_for(len(copies))
-    if t == 1:
-        kernel(copies, *args)
+    ``claims`` is a :func:`formation_env.core.claims.claims_for` array: the kernel steps the copies it
+    claims from it with :func:`formation_env.core.claims.next_range`. On one thread the first claim
+    is the whole batch. The call returns when every copy is finished; if a thread raised, once
+    every thread has stopped, with the first error.
+    """
+    n_threads = threads_for(batch)
+    if n_threads == 1:
+        kernel(claims_for(batch, batch), *args)
         return
-    _run(kernel, [(part, *args) for part in np.array_split(copies, t * PARTS_PER_THREAD)], t)
+    claims = claims_for(batch, CHUNK)  # a fresh one per call: a worker that starts late finds it used up
+    errors: list[BaseException] = []
+    stopped = itertools.count(1)  # next() under the GIL
+    ended = threading.Event()  # every copy finished, or a thread raised
+    all_stopped = threading.Event()
+
+    def work() -> None:
+        try:
+            kernel(claims, *args)
+        except BaseException as e:  # raised in the calling thread below
+            errors.append(e)
+        if errors or finished(claims, 0):
+            ended.set()
+        if next(stopped) == n_threads:
+            all_stopped.set()
+
+    _submit(n_threads - 1, work)
+    work()
+    # the other threads' last chunks: a short spin outside the GIL (waking from an event takes tens of
+    # microseconds), then, for a thread held up, blocking
+    if not errors and not _spin(claims):
+        ended.wait()
+    if errors:
+        all_stopped.wait()  # no thread writes after the call returns
+        raise errors[0]

@@ -1,0 +1,156 @@
+"""Copies of a batch claimed in chunks from a shared counter, by whichever thread is free.
+
+A threaded kernel (:mod:`formation_env.core.threads`) does not get a fixed range of copies: every
+thread runs the same kernel on the same ``claims`` array and takes ``CHUNK`` copies at a time with
+an atomic add, until none is left. A thread that the operating system starts late, or that shares
+its core with another process for a while, simply takes fewer chunks; the others never wait for
+more than the chunk it is in. Each copy is stepped exactly once, by the same serial code, so the
+results are those of one thread, bit for bit.
+
+The kernels' loop::
+
+    gen = claims[GEN]
+    lo, hi = next_range(claims, gen, 0, 0)
+    while lo < hi:
+        for b in range(lo, hi):
+            ...  # copy b
+        lo, hi = next_range(claims, gen, lo, hi)
+
+A claim is tagged with the call's generation: ``claims[NEXT]`` holds ``GEN << 32 | next copy``, so
+that a claims array can serve call after call (:mod:`formation_env.core.resident`), and a thread
+still in an earlier call claims nothing of a later one. A fresh array is generation 0.
+
+numba has no atomic operations outside CUDA, so the few used here (an atomic add, a
+compare-and-swap, an exchange, a load with acquire order) are written as numba intrinsics, each one
+LLVM instruction. With ``NUMBA_DISABLE_JIT=1`` they are plain Python, and batches run on one thread.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from formation_env.core._jit import inline, kernel
+
+# the claims array: generation << 32 | next unclaimed copy, copies finished, chunk, batch size, generation
+NEXT, DONE, CHUNK, END, GEN = range(5)
+_LOW = (1 << 32) - 1
+
+__all__ = ["CHUNK", "DONE", "END", "GEN", "NEXT", "claims_for", "finished", "next_range"]
+
+
+def claims_for(batch: int, chunk: int) -> np.ndarray:
+    """A fresh claims array (generation 0) over copies ``[0, batch)`` in chunks of ``chunk``."""
+    if not 0 <= batch < 1 << 31:
+        raise ValueError(f"batch: expected fewer than 2**31 copies, got {batch}")
+    return np.array([0, 0, max(chunk, 1), batch, 0], dtype=np.int64)
+
+
+if numba.config.DISABLE_JIT:
+
+    def fetch_add(a: np.ndarray, i: int, value: int) -> int:
+        old = int(a[i])
+        a[i] = old + value
+        return old
+
+    def load_acquire(a: np.ndarray, i: int) -> int:
+        return int(a[i])
+
+    def compare_exchange(a: np.ndarray, i: int, expected: int, value: int) -> bool:
+        if a[i] != expected:
+            return False
+        a[i] = value
+        return True
+
+    def exchange(a: np.ndarray, i: int, value: int) -> int:
+        old = int(a[i])
+        a[i] = value
+        return old
+
+else:
+    from numba import types
+    from numba.core import cgutils
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def fetch_add(typingctx, a, i, value):
+        """``a[i] += value`` as one atomic read-modify-write; the value before."""
+        sig = types.int64(types.Array(types.int64, 1, "C"), types.intp, types.int64)
+
+        def codegen(context, builder, signature, args):
+            array, index, amount = args
+            arraytype = signature.args[0]
+            view = context.make_array(arraytype)(context, builder, array)
+            pointer = cgutils.get_item_pointer(context, builder, arraytype, view, [index])
+            return builder.atomic_rmw("add", pointer, amount, "seq_cst")
+
+        return sig, codegen
+
+    @intrinsic
+    def load_acquire(typingctx, a, i):
+        """``a[i]``, read atomically after every write another thread made before its release."""
+        sig = types.int64(types.Array(types.int64, 1, "C"), types.intp)
+
+        def codegen(context, builder, signature, args):
+            array, index = args
+            arraytype = signature.args[0]
+            view = context.make_array(arraytype)(context, builder, array)
+            pointer = cgutils.get_item_pointer(context, builder, arraytype, view, [index])
+            return builder.load_atomic(pointer, "acquire", 8)
+
+        return sig, codegen
+
+    @intrinsic
+    def compare_exchange(typingctx, a, i, expected, value):
+        """``a[i] = value`` if ``a[i] == expected``, atomically; whether it was."""
+        sig = types.boolean(types.Array(types.int64, 1, "C"), types.intp, types.int64, types.int64)
+
+        def codegen(context, builder, signature, args):
+            array, index, old, new = args
+            arraytype = signature.args[0]
+            view = context.make_array(arraytype)(context, builder, array)
+            pointer = cgutils.get_item_pointer(context, builder, arraytype, view, [index])
+            result = builder.cmpxchg(pointer, old, new, "seq_cst", "seq_cst")
+            return builder.extract_value(result, 1)
+
+        return sig, codegen
+
+    @intrinsic
+    def exchange(typingctx, a, i, value):
+        """``a[i] = value`` as one atomic read-modify-write (ordered with every other); the value before."""
+        sig = types.int64(types.Array(types.int64, 1, "C"), types.intp, types.int64)
+
+        def codegen(context, builder, signature, args):
+            array, index, amount = args
+            arraytype = signature.args[0]
+            view = context.make_array(arraytype)(context, builder, array)
+            pointer = cgutils.get_item_pointer(context, builder, arraytype, view, [index])
+            return builder.atomic_rmw("xchg", pointer, amount, "seq_cst")
+
+        return sig, codegen
+
+
+@inline
+def next_range(claims: np.ndarray, gen: int, lo: int, hi: int) -> tuple[int, int]:
+    """Count the copies ``[lo, hi)`` as finished, then claim the next chunk of call ``gen``: ``(lo, hi)``, empty when none is left."""
+    if hi > lo:
+        fetch_add(claims, DONE, hi - lo)
+    end = claims[END]
+    while True:
+        word = load_acquire(claims, NEXT)
+        start = word & _LOW
+        if word >> 32 != gen or start >= end:
+            return end, end
+        stop = min(start + claims[CHUNK], end)
+        if compare_exchange(claims, NEXT, word, word + (stop - start)):
+            return start, stop
+
+
+@kernel
+def finished(claims: np.ndarray, spins: int) -> bool:
+    """Whether every copy is finished, checked up to ``spins + 1`` times (a spin outside the GIL)."""
+    for _ in range(spins + 1):
+        if load_acquire(claims, DONE) >= claims[END]:
+            return True
+    return False
+
