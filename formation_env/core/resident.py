@@ -37,7 +37,7 @@ from formation_env.core.claims import DONE, GEN, NEXT, claims_for, exchange, fet
 # the mailbox: the step's generation (-1: stop), the addresses of its actions (float64), observation
 # (float32) and info (float64) arrays, and how many residents are in their compiled loop
 STEP, ACTIONS, OBS, INFO, AWAKE = range(5)
-SPIN_SECONDS = 5e-4  # a resident's spin for the next step before it sleeps
+SPIN_SECONDS = 5e-4  # a resident's spin for the next step before it sleeps (read when a batch starts its residents)
 _SPINS = 10_000  # checks per call of the caller's spin for the residents' last chunks
 
 __all__ = ["Residents", "SPIN_SECONDS", "array_at", "arrays_at", "publish", "wait_for_step"]
@@ -142,9 +142,14 @@ class Residents:
         for thread in self._threads:
             thread.start()
 
-    def matches(self, key: tuple) -> bool:
-        """Whether these residents serve ``key`` in this process (a forked child has none running)."""
-        return self.pid == os.getpid() and len(key) == len(self.key) and all(a is b for a, b in zip(key, self.key))
+    def matches(self, n: int, key: tuple) -> bool:
+        """Whether these are ``n`` residents holding the objects ``key`` in this process (a forked child has none)."""
+        return (
+            self.pid == os.getpid()
+            and self.n == n
+            and len(key) == len(self.key)
+            and all(a is b for a, b in zip(key, self.key))
+        )
 
     def run(self, kernel: Callable[..., None], actions: np.ndarray, obs: np.ndarray, info: np.ndarray, *args: Any):
         """One step: ``kernel(claims, actions, *args)`` here, alongside the residents; returns when every copy is done."""

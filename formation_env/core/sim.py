@@ -364,8 +364,8 @@ class FormationSim:
             threads.run_on_ranges(_episode_kernel, self.batch, actions, *args)
             return
         # what the residents hold: everything but the step's actions, observation and info arrays
-        key = (n, next_double, *episodes[:_OBS_OUT], *episodes[_OBS_OUT + 2 :], out)
-        if self._residents is None or not self._residents.matches(key):
+        key = (next_double, *episodes[:_OBS_OUT], *episodes[_AFTER_OUTS:], out)
+        if self._residents is None or not self._residents.matches(n - 1, key):
             self._start_residents(n - 1, key, actions, args)
         self._residents.run(_episode_kernel, actions, episodes.obs_out, episodes.info_out, *args)
 

@@ -8,6 +8,8 @@ bit, whichever thread steps which copy. The calling thread starts at once and a 
 the operating system wakes it (tens of microseconds); a worker that starts late, or a core that is
 busy with another process for a while, only means fewer chunks for that thread. Batches below
 ``2 * MIN_COPIES_PER_THREAD`` copies, the single env among them, run in the calling thread alone.
+The episode step of a large batch has workers of its own that stay in compiled code between steps
+(:mod:`formation_env.core.resident`); these pool workers serve every other threaded call.
 
 How many threads: ``numba.config.NUMBA_NUM_THREADS`` (the environment variable
 ``NUMBA_NUM_THREADS``, by default the number of cores), or what :func:`set_threads` sets. With
