@@ -3,9 +3,11 @@
     python benchmarks/bench_step.py [--steps 20000] [--repeats 3] [--envs 1000] [--threads N] [--vmas-threads 1]
                                     [--out runs/bench_step.json]
 
-Both envs get the same treatment: 3 agents, continuous actions drawn beforehand from a seeded
-generator (so sampling is not timed), a reset whenever the episode ends, a warm-up before the
-clock starts, and the best of ``--repeats`` runs. MPE2 is optional (``pip install mpe2``, part of
+Single env: both envs get the same treatment: 3 agents, continuous actions drawn beforehand from a
+seeded generator (so sampling is not timed), a reset whenever the episode ends, a warm-up before the
+clock starts, and ``--repeats`` timed runs of ``--steps`` steps each, in alternation so that both see
+the same machine load, each timed run after a few untimed steps of its own; best and mean of the
+runs, and of the ratios of the runs side by side. MPE2 is optional (``pip install mpe2``, part of
 the ``dev`` extra; ``simple_formation_v2`` in mpe2 1.2, ``simple_formation_v1`` before).
 
 Batched: ``--envs`` copies of the paper scenario through ``gymnasium.make_vec(...,
@@ -21,30 +23,47 @@ from __future__ import annotations
 import argparse
 import platform
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 
-def steps_per_second(env, steps: int, repeats: int, seed: int = 0) -> float:
-    """Best-of-``repeats`` env.step rate of a PettingZoo parallel env under random actions."""
+def single_stepper(env, seed: int = 0) -> Callable[[int], float]:
+    """``run(n)``: the env.step rate of ``n`` steps of a PettingZoo parallel env under random actions.
+
+    The actions are drawn here, beforehand, from a seeded generator; the env resets whenever its
+    episode ends, and one call carries on from the state the last one left.
+    """
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
     agents = list(env.possible_agents)
     spaces = [env.action_space(a) for a in agents]
     pool = [{a: rng.uniform(sp.low, sp.high).astype(sp.dtype) for a, sp in zip(agents, spaces)} for _ in range(1000)]
-    best = 0.0
-    for rep in range(repeats + 1):  # the first pass is the warm-up
-        n = steps if rep else min(steps, 2000)
+
+    def run(n: int) -> float:
         start = time.perf_counter()
         for k in range(n):
             if not env.agents:
                 env.reset()
             env.step(pool[k % len(pool)])
-        rate = n / (time.perf_counter() - start)
-        if rep:
-            best = max(best, rate)
-    return best
+        return n / (time.perf_counter() - start)
+
+    return run
+
+
+def single_rates(envs: dict[str, Any], steps: int, repeats: int) -> dict[str, list[float]]:
+    """Env-steps/s of each single env of ``envs`` (name: env), ``repeats`` timed runs each, alternating."""
+    runs = {name: single_stepper(env) for name, env in envs.items()}
+    for run in runs.values():  # the warm-up (compiled code loaded, caches filled)
+        run(min(steps, 2000))
+    rates: dict[str, list[float]] = {name: [] for name in envs}
+    for _ in range(repeats):  # each timed run right after a short warm-up of its own (the other env ran in between)
+        for name, run in runs.items():
+            run(20)
+            rates[name].append(run(steps))
+    return rates
 
 
 def batched_steps_per_second(batch: int, steps: int) -> float:
@@ -113,7 +132,7 @@ def vector_rates(n_envs: int, steps: int, repeats: int, vmas_threads: int = 1) -
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20_000, help="timed steps per repeat")
-    parser.add_argument("--repeats", type=int, default=3, help="timed repeats (best is kept)")
+    parser.add_argument("--repeats", type=int, default=3, help="timed repeats (best and mean are kept)")
     parser.add_argument("--envs", type=int, default=1000, help="copies for the batched figures")
     parser.add_argument("--threads", type=int, default=None, help="threads of our batch (default NUMBA_NUM_THREADS)")
     parser.add_argument("--vmas-threads", type=int, default=1, help="torch threads of VMAS")
@@ -129,7 +148,7 @@ def main() -> None:
     results: dict[str, float | str] = {"python": platform.python_version(), "machine": platform.machine()}
     results["threads"] = str(threads.threads_for(args.envs))
     results["vmas_threads"] = str(args.vmas_threads)
-    results["formation_env"] = steps_per_second(formation_env.parallel_env(), args.steps, args.repeats)
+    singles: dict[str, Any] = {"formation_env": formation_env.parallel_env()}
     mpe_module = None
     for name in ("simple_formation_v2", "simple_formation_v1"):  # mpe2 1.2 renamed v1 to v2
         try:
@@ -141,9 +160,14 @@ def main() -> None:
     if mpe_module is None:
         print("mpe2 (simple_formation_v2 or _v1) is not installed (pip install mpe2): skipping the single-env figure")
     else:
-        mpe = mpe_module.parallel_env(N=3, continuous_actions=True)
-        results[mpe_name] = steps_per_second(mpe, args.steps, args.repeats)
-        results["ratio_single"] = results["formation_env"] / results[mpe_name]
+        singles[mpe_name] = mpe_module.parallel_env(N=3, continuous_actions=True)
+    rates = single_rates(singles, args.steps, args.repeats)
+    for key, values in rates.items():  # the bare name is the best run, as before
+        results[key], results[f"{key}_mean"] = max(values), float(np.mean(values))
+    if mpe_module is not None:
+        ratios = [a / b for a, b in zip(rates["formation_env"], rates[mpe_name])]
+        results["ratio_single_best"], results["ratio_single_mean"] = max(ratios), float(np.mean(ratios))
+        results["ratio_single"] = results["ratio_single_mean"]
     runs = vector_rates(args.envs, max(args.steps // 200, 20), args.repeats, args.vmas_threads)
     for key, values in runs.items():
         results[f"{key}_vector_{args.envs}_best"] = max(values)
@@ -157,7 +181,10 @@ def main() -> None:
         if isinstance(value, float) and not key.startswith("ratio"):
             print(f"{key:44s} {value:14,.0f}")
     if "ratio_single" in results:
-        print(f"single env, formation_env / mpe2: {results['ratio_single']:.1f}x (target: at least 10x)")
+        print(
+            f"single env, formation_env / mpe2: best {results['ratio_single_best']:.1f}x, "
+            f"mean {results['ratio_single_mean']:.1f}x (target: at least 10x)"
+        )
     if "ratio_vector_best" in results:
         print(
             f"{args.envs} envs, make_vec ({results['threads']} threads) / VMAS navigation ({args.vmas_threads} torch "

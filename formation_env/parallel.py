@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import itertools
-from typing import Any
+import math
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import numpy as np
 from gymnasium import spaces
@@ -13,8 +15,10 @@ from formation_env.core import checks
 from formation_env.core.config import FormationConfig
 from formation_env.core.config_checks import check_reset_options
 from formation_env.core.faults import FaultModel
-from formation_env.core.layout import METRIC_FIELDS, N_STATE, N_TERM, TERM_FIELDS
-from formation_env.core.sim import FormationSim, StepOutput
+from formation_env.core.layout import METRIC_FIELDS, N_METRIC, N_STATE, N_TERM, TERM_FIELDS
+from formation_env.core.physics import State
+from formation_env.core.sim import FormationSim
+from formation_env.core.task import Outputs
 from formation_env.scenarios import make_config
 
 __all__ = ["INFO_KEYS", "FormationParallelEnv", "parallel_env"]
@@ -24,18 +28,86 @@ REWARD_KEYS = tuple(f"reward/{name}" for name in (*TERM_FIELDS, "termination"))
 INFO_KEYS = (*REWARD_KEYS, *METRIC_FIELDS, "wheel_speeds", "pose")  # every robot's info, every step and at reset
 
 
-def _compile_info_dict() -> Any:
-    """``(terms, metrics, wheels, pose, penalty) -> {INFO_KEYS...}`` as one dict display.
+def _display(params: str, agents: list[str], item: Callable[[int, str], str], brackets: str = "{}") -> Any:
+    """``lambda params: {item(0, agent 0), item(1, agent 1), ...}``: one display over the robots, compiled.
 
-    Built once from the layout's names: a dict display costs about half of ``dict(zip(INFO_KEYS, ...))``,
-    and the infos are the adapter's largest cost per step.
+    ``item(i, name)`` is the source of robot ``i``'s entry, ``name`` its agent's name as a literal.
+    Every step builds five dicts keyed by agent (and a list of the actions): a display with the
+    names as constants costs about half of ``dict(zip(agents, values))`` or a comprehension (no
+    iterator, no call per robot). The source holds only the agents' names and the layout's.
     """
-    items = [f"{k!r}: t[{i}]" for i, k in enumerate(REWARD_KEYS[:N_TERM])] + [f"{REWARD_KEYS[N_TERM]!r}: penalty"]
-    items += [f"{k!r}: m[{i}]" for i, k in enumerate(METRIC_FIELDS)] + ["'wheel_speeds': w", "'pose': p"]
-    return eval(f"lambda t, m, w, p, penalty: {{{', '.join(items)}}}")  # names only from the layout
+    items = ", ".join(item(i, repr(a)) for i, a in enumerate(agents))
+    return eval(f"lambda {params}: {brackets[0]}{items}{brackets[1]}")
 
 
-_info_dict = _compile_info_dict()
+def _info_source(term: int, metric: int, w: str, p: str) -> str:
+    """Source of one robot's info as a dict display (``INFO_KEYS``).
+
+    Its reward terms are ``t[term]``, ``t[term + 1]``, ... and its metrics ``m[metric]``, ... (flat
+    lists of floats), its wheel speeds and pose the arrays ``w`` and ``p``; ``penalty`` is the
+    termination penalty of the step.
+    """
+    items = [f"{k!r}: t[{term + j}]" for j, k in enumerate(REWARD_KEYS[:N_TERM])] + [
+        f"{REWARD_KEYS[N_TERM]!r}: penalty"
+    ]
+    items += [f"{k!r}: m[{metric + j}]" for j, k in enumerate(METRIC_FIELDS)]
+    items += [f"'wheel_speeds': {w}", f"'pose': {p}"]
+    return f"{{{', '.join(items)}}}"
+
+
+# ``(terms, metrics, wheels, pose, penalty) -> {INFO_KEYS...}`` of one robot (baselines.vec_env builds its infos
+# with it); names only from the layout
+_info_dict = eval(f"lambda t, m, w, p, penalty: {_info_source(0, 0, 'w', 'p')}")
+
+
+def _robot_info(i: int) -> str:
+    """Robot ``i``'s info from every robot's terms ``t`` and metrics ``m`` (flat lists), wheels ``w``, poses ``p``."""
+    return _info_source(N_TERM * i, N_METRIC * i, f"w[{i}]", f"p[{i}]")
+
+
+class _Builders(NamedTuple):
+    """The per-agent containers of a step, each one compiled display (:func:`_display`)."""
+
+    actions: Any  # (actions dict) -> [each robot's action, in robot order]
+    values: Any  # (list of N values) -> {agent: its value}
+    same: Any  # (value) -> {agent: value}
+    infos: Any  # (terms, metrics, wheels, pose, penalty) -> {agent: {INFO_KEYS...}}, terms and metrics flat
+
+    @classmethod
+    def of(cls, agents: list[str]) -> _Builders:
+        return cls(
+            _display("a", agents, lambda i, name: f"a[{name}]", "[]"),
+            _display("v", agents, lambda i, name: f"{name}: v[{i}]"),
+            _display("v", agents, lambda i, name: f"{name}: v"),
+            _display("t, m, w, p, penalty", agents, lambda i, name: f"{name}: {_robot_info(i)}"),
+        )
+
+
+class _Copy0(NamedTuple):
+    """Copy 0's part of the sim's output buffers and state: the single env's arrays, as views made once."""
+
+    obs: np.ndarray  # (N, obs_dim)
+    reward_terms: np.ndarray  # (N * N_TERM,): flat, robot after robot (one list, one index per entry)
+    reward: np.ndarray  # (N,)
+    metrics: np.ndarray  # (N * N_METRIC,): flat likewise
+    wheels: np.ndarray  # (N, 3)
+    pose: np.ndarray  # (N, 3)
+
+    @classmethod
+    def of(cls, out: Outputs, state: State) -> _Copy0:
+        return cls(
+            out.obs[0], _flat(out.reward_terms[0]), out.reward[0], _flat(out.metrics[0]), state.wheels[0], state.pose[0]
+        )
+
+
+def _flat(rows: np.ndarray) -> np.ndarray:
+    """``rows`` as a 1-d view: the sim writes every step into the buffers, which a copy would not see."""
+    flat = rows.reshape(-1)
+    assert np.shares_memory(flat, rows), "the output buffers are contiguous"
+    return flat
+
+
+_FIRST_COPY = np.zeros(1, dtype=np.int64)  # the copies the single env resets: its one
 
 
 class FormationParallelEnv(ParallelEnv):
@@ -170,6 +242,20 @@ class FormationParallelEnv(ParallelEnv):
         )
         self._steps = 0
         self._renderer: Any = None
+        self._max_steps = config.max_steps  # the episode's rules, read every step
+        self._termination_penalty = float(config.termination_penalty)
+        self._action_shape = (config.n_robots, ACTION_DIM)
+        self._no_actions = np.zeros(self._action_shape)  # for the finiteness check
+        self._derive()
+
+    def _derive(self) -> None:
+        """What every step reads, made from the rest of the env (again after a copy or unpickling).
+
+        A copy could not keep them: ``copy.deepcopy`` and pickle turn a view into an array of its
+        own, no longer the sim's, and pickle takes no compiled lambda.
+        """
+        self._copy0 = _Copy0.of(self._buffers, self.sim.state_arrays)
+        self._build = _Builders.of(self.possible_agents)
 
     # ------------------------------------------------------------------ spaces
     def observation_space(self, agent: str) -> spaces.Box:
@@ -230,14 +316,17 @@ class FormationParallelEnv(ParallelEnv):
         given = check_reset_options(self.config, options, self.sim.geometry)
         if seed is not None or self._rng is None:
             self._rng = np.random.default_rng(seed)
-        start = self._initial_state(given)
+        out = self._buffers
+        if given:
+            self.sim.reset([self._initial_state(given)], out=out)
+        else:  # the same numbers as sim.reset of sim.initial_state, in one compiled call (about 5x faster)
+            self.sim.start(_FIRST_COPY, [self._rng], out)
         self.agents = list(self.possible_agents)
         self._steps = 0
-        out = self.sim.reset([start], out=self._buffers)
         if self._faults is not None:  # a generator of the faults' own, drawn only when there are faults
             self._faults.reset(np.random.default_rng(self._rng.integers(2**63)), out.obs)
-        obs = self._split_obs(out.obs[0] if self._faults is None else self._faults.observe(out.obs)[0])
-        infos = self._infos(out, 0.0)
+        obs = self._split_obs(self._copy0.obs if self._faults is None else self._faults.observe(out.obs)[0])
+        infos = self._infos(0.0)
         if self.render_mode == "human":
             self.render()
         return obs, infos
@@ -251,24 +340,26 @@ class FormationParallelEnv(ParallelEnv):
             raise RuntimeError("step() called on a finished episode: call reset() first")
         stacked = self._stack_actions(actions)[None]
         if self._faults is None:
-            out = self.sim.step(stacked, out=self._buffers)
+            self.sim.step(stacked, out=self._buffers)
+            obs = self._split_obs(self._copy0.obs)
         else:
             first, second, fraction = self._faults.actuate(stacked)
             out = self.sim.step(second, out=self._buffers, first=first, fraction=fraction)
+            obs = self._split_obs(self._faults.observe(out.obs)[0])
         self._steps += 1
-        obs = self._split_obs(out.obs[0] if self._faults is None else self._faults.observe(out.obs)[0])
-        term = bool(out.terminated[0])
-        trunc = self._steps >= self.config.max_steps or self._at_path_end()
-        penalty = float(self.config.termination_penalty) if term else 0.0
-        rewards = dict(zip(self.possible_agents, (out.reward[0] - penalty).tolist()))
-        terminations = dict.fromkeys(self.possible_agents, term)
-        truncations = dict.fromkeys(self.possible_agents, trunc)
-        infos = self._infos(out, penalty)
+        build = self._build
+        term = bool(self._buffers.terminated[0])
+        trunc = self._steps >= self._max_steps or self._at_path_end()
+        penalty = self._termination_penalty if term else 0.0
+        reward = self._copy0.reward
+        # x - 0.0 is x, bit for bit (-0.0 included): only a terminating step subtracts
+        rewards = build.values((reward - penalty if term else reward).tolist())
+        infos = self._infos(penalty)
         if term or trunc:
             self.agents = []
         if self.render_mode == "human":
             self.render()
-        return obs, rewards, terminations, truncations, infos
+        return obs, rewards, build.same(term), build.same(trunc), infos
 
     def _at_path_end(self) -> bool:
         """Open paths: a virtual vehicle is within one step at ``s_dot_max`` of the end (next, it would clamp)."""
@@ -286,37 +377,29 @@ class FormationParallelEnv(ParallelEnv):
             )
             raise ValueError("actions: " + "; ".join(parts))
         try:
-            stacked = np.array([actions[a] for a in self.possible_agents], dtype=np.float64)
+            stacked = np.array(self._build.actions(actions), dtype=np.float64)
         except (ValueError, TypeError):
             stacked = None
-        if stacked is None or stacked.shape != (len(self.possible_agents), ACTION_DIM):
+        if stacked is None or stacked.shape != self._action_shape:
             for a in self.possible_agents:
                 shape = np.shape(actions[a])
                 if shape != (ACTION_DIM,):
                     raise ValueError(f"actions[{a!r}]: expected shape ({ACTION_DIM},), got {shape}")
             raise ValueError("actions: expected numeric arrays of shape (4,)")
-        if not np.isfinite(stacked).all():
+        # x * 0 is 0 for a finite x and NaN for inf or NaN: one dot product checks them all (and cannot overflow)
+        if not math.isfinite(np.vdot(stacked, self._no_actions)):
             bad = [a for a, row in zip(self.possible_agents, stacked) if not np.isfinite(row).all()]
             raise ValueError(f"actions[{bad[0]!r}]: expected finite values, got {np.asarray(actions[bad[0]]).tolist()}")
         return stacked
 
     def _split_obs(self, obs: np.ndarray) -> dict[str, np.ndarray]:
-        o = obs.astype(np.float32)
-        return dict(zip(self.possible_agents, o))
+        """Each robot's row of a new float32 array (never the buffers the next step overwrites)."""
+        return self._build.values(obs.astype(np.float32))
 
-    def _infos(self, out: StepOutput, penalty: float) -> dict[str, dict[str, Any]]:
-        # this runs every step and is the adapter's largest cost (see benchmarks/)
-        build = _info_dict
-        return {
-            a: build(t, m, w, p, penalty)
-            for a, t, m, w, p in zip(
-                self.possible_agents,
-                out.reward_terms[0].tolist(),
-                out.metrics[0].tolist(),
-                self.sim.wheels[0].copy(),
-                self.sim.pose[0].copy(),
-            )
-        }
+    def _infos(self, penalty: float) -> dict[str, dict[str, Any]]:
+        """New dicts and arrays every call: a user may keep the infos of a step (see ``_Builders``)."""
+        c = self._copy0
+        return self._build.infos(c.reward_terms.tolist(), c.metrics.tolist(), c.wheels.copy(), c.pose.copy(), penalty)
 
     def state(self) -> np.ndarray:
         """Global state, flattened ``(N * N_STATE,)``: per robot ``formation_env.core.layout.STATE_FIELDS``."""
@@ -334,8 +417,15 @@ class FormationParallelEnv(ParallelEnv):
         return self._renderer.draw(self.sim, self._steps)
 
     def __getstate__(self) -> dict[str, Any]:
-        # a matplotlib figure loses its canvas when copied or pickled: copies rebuild their renderer
-        return {**self.__dict__, "_renderer": None}
+        # a matplotlib figure loses its canvas when copied or pickled: copies rebuild their renderer;
+        # the views and the info builder are made again from the copied state (see _derive)
+        state = {**self.__dict__, "_renderer": None}
+        del state["_copy0"], state["_build"]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._derive()
 
     def close(self) -> None:
         if self._renderer is not None:

@@ -1,5 +1,7 @@
 """The PettingZoo env and the Gymnasium view: ecosystem checkers, determinism, validation, episode ends."""
 
+import warnings
+
 import gymnasium
 import numpy as np
 import pettingzoo
@@ -268,6 +270,53 @@ def test_returned_arrays_are_not_overwritten_by_later_steps():
         env.step({a: np.full(4, 0.5) for a in env.agents})
     assert all(np.array_equal(obs[a], keep_obs[a]) for a in obs)
     assert np.array_equal(infos["robot_0"]["pose"], keep_pose)
+
+
+def _same_bits(a, b):
+    """Outputs equal bit for bit: the same containers, keys, types, dtypes and bytes."""
+    if isinstance(a, dict):
+        return type(a) is type(b) and list(a) == list(b) and all(_same_bits(a[k], b[k]) for k in a)
+    if isinstance(a, (tuple, list)):
+        return type(a) is type(b) and len(a) == len(b) and all(map(_same_bits, a, b))
+    if isinstance(a, np.ndarray):
+        return isinstance(b, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+    return type(a) is type(b) and np.array(a).tobytes() == np.array(b).tobytes()
+
+
+def test_copied_and_unpickled_envs_step_on_as_the_original():
+    import copy
+    import pickle
+
+    env = parallel_env()
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    for _ in range(5):
+        env.step(random_actions(env, rng))
+    copies = [copy.deepcopy(env), pickle.loads(pickle.dumps(env))]
+    for _ in range(60):  # through an episode end and a reset
+        actions = random_actions(env, rng)
+        ends = [e.step(actions) if e.agents else e.reset() for e in (env, *copies)]
+        assert all(_same_bits(ends[0], other) for other in ends[1:])
+
+
+@pytest.mark.parametrize("scenario", ["paper-triangle", "line-triangle", "figure8-column"])
+def test_a_seeded_reset_equals_a_reset_to_the_same_state(scenario):
+    """reset() starts the copy in compiled code; reset(options=...) sets a state from Python: the same numbers."""
+    for seed in range(5):
+        env, given = parallel_env(scenario=scenario), parallel_env(scenario=scenario)
+        start = given.sim.initial_state(np.random.default_rng(seed))
+        assert _same_bits(env.reset(seed=seed), given.reset(options=dict(start)))
+        assert np.array_equal(env.state(), given.state())
+
+
+def test_huge_finite_actions_are_clipped_without_warnings():
+    env, clipped = parallel_env(), parallel_env()
+    env.reset(seed=0)
+    clipped.reset(seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = env.step({a: np.array([1e308, -1e308, 1e308, 1e308]) for a in env.agents})
+    assert _same_bits(out, clipped.step({a: np.array([1.0, -1.0, 1.0, 1.0]) for a in env.agents}))
 
 
 def test_metrics_at_a_reset_on_the_crossing_of_a_figure_eight():
