@@ -33,8 +33,9 @@ def _display(params: str, agents: list[str], item: Callable[[int, str], str], br
 
     ``item(i, name)`` is the source of robot ``i``'s entry, ``name`` its agent's name as a literal.
     Every step builds five dicts keyed by agent (and a list of the actions): a display with the
-    names as constants costs about half of ``dict(zip(agents, values))`` or a comprehension (no
-    iterator, no call per robot). The source holds only the agents' names and the layout's.
+    names as constants costs half to two thirds of ``dict(zip(agents, values))``, ``dict.fromkeys``
+    or a comprehension (no iterator, no call per robot). The source holds only the agents' names
+    and the layout's.
     """
     items = ", ".join(item(i, repr(a)) for i, a in enumerate(agents))
     return eval(f"lambda {params}: {brackets[0]}{items}{brackets[1]}")
@@ -47,9 +48,8 @@ def _info_source(term: int, metric: int, w: str, p: str) -> str:
     lists of floats), its wheel speeds and pose the arrays ``w`` and ``p``; ``penalty`` is the
     termination penalty of the step.
     """
-    items = [f"{k!r}: t[{term + j}]" for j, k in enumerate(REWARD_KEYS[:N_TERM])] + [
-        f"{REWARD_KEYS[N_TERM]!r}: penalty"
-    ]
+    items = [f"{k!r}: t[{term + j}]" for j, k in enumerate(REWARD_KEYS[:N_TERM])]
+    items += [f"{REWARD_KEYS[N_TERM]!r}: penalty"]
     items += [f"{k!r}: m[{metric + j}]" for j, k in enumerate(METRIC_FIELDS)]
     items += [f"'wheel_speeds': {w}", f"'pose': {p}"]
     return f"{{{', '.join(items)}}}"
@@ -319,7 +319,7 @@ class FormationParallelEnv(ParallelEnv):
         out = self._buffers
         if given:
             self.sim.reset([self._initial_state(given)], out=out)
-        else:  # the same numbers as sim.reset of sim.initial_state, in one compiled call (about 5x faster)
+        else:  # the same numbers as sim.reset of sim.initial_state, in one compiled call (~4 us against ~25 us)
             self.sim.start(_FIRST_COPY, [self._rng], out)
         self.agents = list(self.possible_agents)
         self._steps = 0
