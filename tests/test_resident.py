@@ -1,6 +1,7 @@
 """Resident workers of the episode step: the same results as one thread, asleep or awake, and their lifecycle."""
 
 import copy
+import dataclasses
 import gc
 import pickle
 import threading
@@ -14,6 +15,7 @@ from formation_env.batch import FormationBatch
 from formation_env.core import resident, threads
 from formation_env.core.claims import next_range
 from formation_env.core.resident import Residents, wait_for_step
+from formation_env.splits import train_pool
 
 BIG = 3 * threads.MIN_COPIES_PER_THREAD + 7  # two threads' worth, not a whole number of chunks
 
@@ -52,6 +54,25 @@ def test_residents_give_the_one_thread_results_across_autoresets_awake_or_asleep
     for k, (a, b) in enumerate(zip(got, want)):
         np.testing.assert_array_equal(a, b, err_msg=f"output {k}")
     assert np.concatenate(got[2::4]).any()  # autoresets happened
+
+
+@pytest.mark.parametrize("n_threads", [2, 3])
+def test_residents_of_a_pool_batch_give_the_one_thread_results(n_threads):
+    """Copies on the scenarios of a pool (``assignment="cycle"``): the pooled episode kernel on residents."""
+    pool = [dataclasses.replace(s.config(), max_steps=20) for s in train_pool(5, 3, first_seed=0)]
+    runs = []
+    for threads_now in (n_threads, 1):
+        threads.set_threads(threads_now)
+        try:
+            batch = FormationBatch(pool, BIG)
+            batch.reset(seeds=list(range(BIG)))
+            runs.append(episode_run(batch, 45))
+            assert (batch.sim._residents is not None) == (threads_now > 1)
+        finally:
+            threads.set_threads(None)
+    for k, (a, b) in enumerate(zip(*runs)):
+        np.testing.assert_array_equal(a, b, err_msg=f"output {k}")
+    assert np.concatenate(runs[1][2::4]).any()  # autoresets happened
 
 
 def test_residents_stop_with_their_batch(two_threads):

@@ -58,6 +58,11 @@ class Episodes(NamedTuple):
 
 # where the episode kernels' flat argument list ends its Episodes and its Start constants
 EPISODES_END = len(Episodes._fields)
+# where the arrays a caller hands out sit in it (a resident worker swaps in each step's; numba slices
+# a tuple at constants only)
+OBS_OUT = Episodes._fields.index("obs_out")
+AFTER_OUTS = OBS_OUT + 2
+assert Episodes._fields[OBS_OUT + 1] == "info_out"
 START_END = EPISODES_END + len(Start._fields)
 
 

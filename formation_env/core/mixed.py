@@ -20,9 +20,10 @@ from formation_env.core import threads
 from formation_env.core._jit import inline, kernel
 from formation_env.core.claims import GEN, next_range
 from formation_env.core.config import FormationConfig
-from formation_env.core.episodes import EPISODES_END, START_END, Episodes, episode_copy
+from formation_env.core.episodes import AFTER_OUTS, EPISODES_END, OBS_OUT, START_END, Episodes, episode_copy
 from formation_env.core.path_tables import PathTables
 from formation_env.core.physics import Actuation, State, advance_copy
+from formation_env.core.resident import arrays_at, wait_for_step
 from formation_env.core.sim import FormationSim, flat_bounds
 from formation_env.core.start import Start, restart_copy
 from formation_env.core.task import Outputs, Task, observe_copy
@@ -223,6 +224,31 @@ def _mixed_episode_kernel(claims, actions, next_double, *args):
         lo, hi = next_range(claims, gen, lo, hi)
 
 
+@kernel
+def _mixed_episode_resident(mailbox, claims, spins, seen, actions_like, next_double, *args):
+    """:func:`formation_env.core.sim._episode_resident` with copy ``b`` on its scenario ``episodes.scenario[b]``."""
+    starts = Start(*args[EPISODES_END:START_END])
+    state, acts, paths, tasks, out = _unpack(args[START_END:])
+    shapes = Episodes(*args[:EPISODES_END])
+    while True:
+        step = wait_for_step(mailbox, seen, spins)
+        if step < 0:
+            return -1
+        if step == seen:
+            return seen
+        seen = step
+        actions, obs_out, info_out = arrays_at(mailbox, actions_like, shapes.obs_out, shapes.info_out)
+        ep = Episodes(*(args[:OBS_OUT] + (obs_out, info_out) + args[AFTER_OUTS:EPISODES_END]))
+        lo, hi = next_range(claims, step, 0, 0)
+        while lo < hi:
+            for b in range(lo, hi):
+                c = ep.scenario[b]
+                path = path_of(paths, c)
+                act, task = actuation_of(acts, c), task_of(tasks, c)
+                episode_copy(ep, next_double, start_of(starts, c), state, act, path, task, out, actions, b)
+            lo, hi = next_range(claims, step, lo, hi)
+
+
 def check_pool(configs: Sequence[FormationConfig], name: str = "pool") -> list[FormationConfig]:
     """The configs of a pool, checked to share what one batch's arrays, spaces and wheels need.
 
@@ -310,9 +336,8 @@ class MixedSim(FormationSim):
         threads.run_on_ranges(_mixed_reset_kernel, len(copies), copies, self.scenario, *self._kernel_args(out))
 
     def _step_episodes(self, actions: np.ndarray, next_double: Any, episodes: Episodes, out: Outputs) -> None:
-        threads.run_on_ranges(
-            _mixed_episode_kernel, self.batch, actions, next_double, *episodes, *self._starts, *self._kernel_args(out)
-        )
+        args = (next_double, *episodes, *self._starts, *self._kernel_args(out))
+        self._run_episodes(_mixed_episode_kernel, _mixed_episode_resident, actions, args, episodes, out)
 
     def _start(self, copies: np.ndarray, u: np.ndarray, out: Outputs) -> None:
         _mixed_start_kernel(copies, u, self.scenario, *self._starts, *self._kernel_args(out))

@@ -17,10 +17,10 @@ from numpy.typing import NDArray
 
 from formation_env.core import threads
 from formation_env.core._jit import kernel
-from formation_env.core.claims import GEN, next_range
+from formation_env.core.claims import GEN, NEXT, claims_for, next_range
 from formation_env.core.resident import Residents, arrays_at, wait_for_step
 from formation_env.core.config import FormationConfig
-from formation_env.core.episodes import EPISODES_END, START_END, Episodes, episode_copy
+from formation_env.core.episodes import AFTER_OUTS, EPISODES_END, OBS_OUT, START_END, Episodes, episode_copy
 from formation_env.core.kinematics import WheelGeometry, reference_pose, wrap_angle
 from formation_env.core.layout import N_METRIC, N_STATE, N_TERM, ObservationLayout
 from formation_env.core.path_tables import PathTables
@@ -119,11 +119,6 @@ def _episode_kernel(claims, actions, next_double, *args):
         lo, hi = next_range(claims, gen, lo, hi)
 
 
-_OBS_OUT = Episodes._fields.index("obs_out")
-_AFTER_OUTS = _OBS_OUT + 2  # (numba slices a tuple at constants only)
-assert Episodes._fields[_OBS_OUT + 1] == "info_out"
-
-
 @kernel
 def _episode_resident(mailbox, claims, spins, seen, actions_like, next_double, *args):
     """A resident worker's share of episode steps after ``seen`` (:mod:`formation_env.core.resident`).
@@ -143,7 +138,7 @@ def _episode_resident(mailbox, claims, spins, seen, actions_like, next_double, *
             return seen
         seen = step
         actions, obs_out, info_out = arrays_at(mailbox, actions_like, shapes.obs_out, shapes.info_out)
-        ep = Episodes(*(args[:_OBS_OUT] + (obs_out, info_out) + args[_AFTER_OUTS:EPISODES_END]))
+        ep = Episodes(*(args[:OBS_OUT] + (obs_out, info_out) + args[AFTER_OUTS:EPISODES_END]))
         lo, hi = next_range(claims, step, 0, 0)
         while lo < hi:
             for b in range(lo, hi):
@@ -216,6 +211,7 @@ class FormationSim:
         )
         self._args: tuple[Outputs | None, tuple] = (None, ())
         self._residents: Residents | None = None  # worker threads of the episode step (large batches)
+        self._whole = claims_for(batch, batch)  # the claims of a step on the calling thread alone
         self._residents_finalizer: Any = None
 
     # views of the state, written in place by the kernels
@@ -359,23 +355,26 @@ class FormationSim:
 
     def _step_episodes(self, actions: FloatArray, next_double: Any, episodes: Episodes, out: Outputs) -> None:
         args = (next_double, *episodes, *self.start_constants, *self._kernel_args(out))
+        self._run_episodes(_episode_kernel, _episode_resident, actions, args, episodes, out)
+
+    def _run_episodes(
+        self, kernel: Any, resident: Any, actions: FloatArray, args: tuple, episodes: Episodes, out: Outputs
+    ) -> None:
+        """``kernel(claims, actions, *args)`` over the batch: here alone, or with residents running ``resident``."""
         n = threads.threads_for(self.batch)
         if n == 1:
-            threads.run_on_ranges(_episode_kernel, self.batch, actions, *args)
+            threads.run_on_ranges(kernel, self.batch, actions, *args)
             return
         # what the residents hold: everything but the step's actions, observation and info arrays
-        key = (next_double, *episodes[:_OBS_OUT], *episodes[_AFTER_OUTS:], out)
+        key = (resident, args[0], *episodes[:OBS_OUT], *episodes[AFTER_OUTS:], out)
         if self._residents is None or not self._residents.matches(n - 1, key):
-            self._start_residents(n - 1, key, actions, args)
-        self._residents.run(_episode_kernel, actions, episodes.obs_out, episodes.info_out, *args)
-
-    def _start_residents(self, n: int, key: tuple, actions: FloatArray, args: tuple) -> None:
-        if self._residents is not None:
-            self._residents_finalizer()
-        actions_like = np.empty_like(actions)  # the residents' template of the actions' shape and type
-        self._residents = Residents(_episode_resident, n, threads.CHUNK, self.batch, (actions_like, *args), key)
-        # stopped with the sim (they hold its arrays, not the sim)
-        self._residents_finalizer = weakref.finalize(self, self._residents.stop)
+            if self._residents is not None:
+                self._residents_finalizer()
+            actions_like = np.empty_like(actions)  # the residents' template of the actions' shape and type
+            self._residents = Residents(resident, n - 1, threads.CHUNK, self.batch, (actions_like, *args), key)
+            # stopped with the sim (they hold its arrays, not the sim)
+            self._residents_finalizer = weakref.finalize(self, self._residents.stop)
+        self._residents.run(kernel, actions, episodes.obs_out, episodes.info_out, *args)
 
     def __getstate__(self) -> dict[str, Any]:  # a copy makes residents of its own
         state = self.__dict__.copy()
@@ -389,7 +388,11 @@ class FormationSim:
         _start_kernel(copies, u, *self.start_constants, *self._kernel_args(out))
 
     def _step(self, actions: FloatArray, out: Outputs) -> None:
-        threads.run_on_ranges(_step_kernel, self.batch, actions, *self._kernel_args(out))
+        if self.batch < 2 * threads.MIN_COPIES_PER_THREAD:  # the single env's path: no thread planning
+            self._whole[NEXT] = 0  # one claim of the whole batch
+            _step_kernel(self._whole, actions, *self._kernel_args(out))
+        else:
+            threads.run_on_ranges(_step_kernel, self.batch, actions, *self._kernel_args(out))
 
     def _split_step(self, first: FloatArray, actions: FloatArray, fractions: FloatArray, out: Outputs) -> None:
         _split_step_kernel(first, actions, fractions, *self._kernel_args(out))
