@@ -153,4 +153,3 @@ def finished(claims: np.ndarray, spins: int) -> bool:
         if load_acquire(claims, DONE) >= claims[END]:
             return True
     return False
-

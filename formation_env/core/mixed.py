@@ -219,7 +219,16 @@ def _mixed_episode_kernel(claims, actions, next_double, *args):
             c = ep.scenario[b]
             path = path_of(paths, c)
             episode_copy(
-                ep, next_double, start_of(starts, c), state, actuation_of(acts, c), path, task_of(tasks, c), out, actions, b
+                ep,
+                next_double,
+                start_of(starts, c),
+                state,
+                actuation_of(acts, c),
+                path,
+                task_of(tasks, c),
+                out,
+                actions,
+                b,
             )
         lo, hi = next_range(claims, gen, lo, hi)
 

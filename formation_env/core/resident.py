@@ -62,7 +62,12 @@ if not numba.config.DISABLE_JIT:
             view = make_array(arraytype)(context, builder)
             data = builder.inttoptr(args[0], template.data.type)
             populate_array(
-                view, data=data, shape=template.shape, strides=template.strides, itemsize=template.itemsize, meminfo=None
+                view,
+                data=data,
+                shape=template.shape,
+                strides=template.strides,
+                itemsize=template.itemsize,
+                meminfo=None,
             )
             return view._getvalue()
 
@@ -72,7 +77,11 @@ if not numba.config.DISABLE_JIT:
 @inline
 def arrays_at(mailbox: np.ndarray, actions_like, obs_like, info_like):
     """The step's actions, observation and info arrays, from their addresses in the mailbox."""
-    return array_at(mailbox[ACTIONS], actions_like), array_at(mailbox[OBS], obs_like), array_at(mailbox[INFO], info_like)
+    return (
+        array_at(mailbox[ACTIONS], actions_like),
+        array_at(mailbox[OBS], obs_like),
+        array_at(mailbox[INFO], info_like),
+    )
 
 
 @inline

@@ -18,13 +18,13 @@ from numpy.typing import NDArray
 from formation_env.core import threads
 from formation_env.core._jit import kernel
 from formation_env.core.claims import GEN, NEXT, claims_for, next_range
-from formation_env.core.resident import Residents, arrays_at, wait_for_step
 from formation_env.core.config import FormationConfig
 from formation_env.core.episodes import AFTER_OUTS, EPISODES_END, OBS_OUT, START_END, Episodes, episode_copy
 from formation_env.core.kinematics import WheelGeometry, reference_pose, wrap_angle
 from formation_env.core.layout import N_METRIC, N_STATE, N_TERM, ObservationLayout
 from formation_env.core.path_tables import PathTables
 from formation_env.core.physics import Actuation, State, advance_copy
+from formation_env.core.resident import Residents, arrays_at, wait_for_step
 from formation_env.core.start import Start, draws, initial_states, restart_copy
 from formation_env.core.task import Outputs, Task, observe, observe_copy
 
