@@ -14,7 +14,7 @@ from formation_env import make_config
 from formation_env.batch import FormationBatch
 from formation_env.core import resident, threads
 from formation_env.core.claims import next_range
-from formation_env.core.resident import Residents, wait_for_step
+from formation_env.core.resident import Residents, enter, leave, wait_for_step
 from formation_env.splits import train_pool
 
 BIG = 3 * threads.MIN_COPIES_PER_THREAD + 7  # two threads' worth, not a whole number of chunks
@@ -121,16 +121,53 @@ def test_the_caller_waits_for_a_resident_that_is_held_up_and_each_copy_runs_once
             step = wait_for_step(mailbox, last, spins)
             if step < 0 or step == last:
                 return step
+            enter(mailbox)
             _claim_all(claims, step, seen, pause=0.02)
+            leave(mailbox)
             last = step
 
     crew = Residents(slow_loop, 1, threads.CHUNK, BIG, (), ())
+    crew.step_count = resident._MAX_STEP - 1  # the generations wrap round on the way
     try:
         for step in range(1, 4):
             seen.clear()
             crew.run(lambda claims, actions: _claim_all(claims, int(claims[4]), seen), *_arrays())
             covered = np.concatenate([np.arange(lo, hi) for lo, hi in sorted(seen)])
             np.testing.assert_array_equal(covered, np.arange(BIG), err_msg=f"step {step}")
+    finally:
+        crew.stop()
+
+
+def test_an_interrupted_step_returns_only_once_no_resident_writes_into_it():
+    """Ctrl-C in the caller's share: the step closes to further claims and waits for the resident's chunk."""
+    finished_at: list[float] = []
+
+    def slow_loop(mailbox, claims, spins, last):
+        while True:
+            step = wait_for_step(mailbox, last, spins)
+            if step < 0 or step == last:
+                return step
+            enter(mailbox)
+            lo, hi = next_range(claims, step, 0, 0)
+            while lo < hi:
+                time.sleep(0.1)
+                finished_at.append(time.perf_counter())
+                lo, hi = next_range(claims, step, lo, hi)
+            leave(mailbox)
+            last = step
+
+    def interrupted(claims, actions):
+        time.sleep(0.02)  # the resident has taken its first chunk by now
+        raise KeyboardInterrupt
+
+    crew = Residents(slow_loop, 1, threads.CHUNK, BIG, (), ())
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            crew.run(interrupted, *_arrays())
+        raised_at = time.perf_counter()
+        assert len(finished_at) == 1 and finished_at[0] <= raised_at  # one chunk, finished before the raise
+        time.sleep(0.3)
+        assert len(finished_at) == 1  # and none claimed after it
     finally:
         crew.stop()
 

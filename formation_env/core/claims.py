@@ -21,7 +21,7 @@ that a claims array can serve call after call (:mod:`formation_env.core.resident
 still in an earlier call claims nothing of a later one. A fresh array is generation 0.
 
 numba has no atomic operations outside CUDA, so the few used here (an atomic add, a
-compare-and-swap, an exchange, a load with acquire order) are written as numba intrinsics, each one
+compare-and-swap, an exchange, loads with acquire or sequentially consistent order) are written as numba intrinsics, each one
 LLVM instruction. With ``NUMBA_DISABLE_JIT=1`` they are plain Python, and batches run on one thread.
 """
 
@@ -54,6 +54,9 @@ if numba.config.DISABLE_JIT:
         return old
 
     def load_acquire(a: np.ndarray, i: int) -> int:
+        return int(a[i])
+
+    def load_seq_cst(a: np.ndarray, i: int) -> int:
         return int(a[i])
 
     def compare_exchange(a: np.ndarray, i: int, expected: int, value: int) -> bool:
@@ -97,6 +100,20 @@ else:
             view = context.make_array(arraytype)(context, builder, array)
             pointer = cgutils.get_item_pointer(context, builder, arraytype, view, [index])
             return builder.load_atomic(pointer, "acquire", 8)
+
+        return sig, codegen
+
+    @intrinsic
+    def load_seq_cst(typingctx, a, i):
+        """``a[i]``, read atomically in the one order of every sequentially consistent operation."""
+        sig = types.int64(types.Array(types.int64, 1, "C"), types.intp)
+
+        def codegen(context, builder, signature, args):
+            array, index = args
+            arraytype = signature.args[0]
+            view = context.make_array(arraytype)(context, builder, array)
+            pointer = cgutils.get_item_pointer(context, builder, arraytype, view, [index])
+            return builder.load_atomic(pointer, "seq_cst", 8)
 
         return sig, codegen
 

@@ -23,7 +23,7 @@ from formation_env.core.config import FormationConfig
 from formation_env.core.episodes import AFTER_OUTS, EPISODES_END, OBS_OUT, START_END, Episodes, episode_copy
 from formation_env.core.path_tables import PathTables
 from formation_env.core.physics import Actuation, State, advance_copy
-from formation_env.core.resident import arrays_at, wait_for_step
+from formation_env.core.resident import arrays_at, enter, leave, wait_for_step
 from formation_env.core.sim import FormationSim, flat_bounds
 from formation_env.core.start import Start, restart_copy
 from formation_env.core.task import Outputs, Task, observe_copy
@@ -248,6 +248,7 @@ def _mixed_episode_resident(mailbox, claims, spins, seen, actions_like, next_dou
         seen = step
         actions, obs_out, info_out = arrays_at(mailbox, actions_like, shapes.obs_out, shapes.info_out)
         ep = Episodes(*(args[:OBS_OUT] + (obs_out, info_out) + args[AFTER_OUTS:EPISODES_END]))
+        enter(mailbox)
         lo, hi = next_range(claims, step, 0, 0)
         while lo < hi:
             for b in range(lo, hi):
@@ -256,6 +257,7 @@ def _mixed_episode_resident(mailbox, claims, spins, seen, actions_like, next_dou
                 act, task = actuation_of(acts, c), task_of(tasks, c)
                 episode_copy(ep, next_double, start_of(starts, c), state, act, path, task, out, actions, b)
             lo, hi = next_range(claims, step, lo, hi)
+        leave(mailbox)
 
 
 def check_pool(configs: Sequence[FormationConfig], name: str = "pool") -> list[FormationConfig]:

@@ -32,15 +32,29 @@ import numba
 import numpy as np
 
 from formation_env.core._jit import inline, kernel
-from formation_env.core.claims import DONE, GEN, NEXT, claims_for, exchange, fetch_add, finished, load_acquire
+from formation_env.core.claims import (
+    DONE,
+    END,
+    GEN,
+    NEXT,
+    claims_for,
+    exchange,
+    fetch_add,
+    finished,
+    load_acquire,
+    load_seq_cst,
+)
 
 # the mailbox: the step's generation (-1: stop), the addresses of its actions (float64), observation
-# (float32) and info (float64) arrays, and how many residents are in their compiled loop
-STEP, ACTIONS, OBS, INFO, AWAKE = range(5)
-SPIN_SECONDS = 5e-4  # a resident's spin for the next step before it sleeps (read when a batch starts its residents)
+# (float32) and info (float64) arrays, how many residents are in their compiled loop, and how many
+# are inside a step (from before their first claim to after their last)
+STEP, ACTIONS, OBS, INFO, AWAKE, BUSY = range(6)
+_MAX_STEP = 2**31 - 1  # generations run 1.._MAX_STEP, then again from 1 (a claim keeps them in 32 bits)
+SPIN_SECONDS = 5e-4  # a resident's spin for the next step before it sleeps (read when a batch starts its
+# residents), and the caller's for the residents' last chunks
 _SPINS = 10_000  # checks per call of the caller's spin for the residents' last chunks
 
-__all__ = ["Residents", "SPIN_SECONDS", "array_at", "arrays_at", "publish", "wait_for_step"]
+__all__ = ["Residents", "SPIN_SECONDS", "arrays_at", "enter", "leave", "publish", "wait_for_step"]
 
 if not numba.config.DISABLE_JIT:
     from numba import types
@@ -51,8 +65,8 @@ if not numba.config.DISABLE_JIT:
     def array_at(typingctx, address, like):
         """The array at ``address`` shaped and typed as the C-contiguous array ``like`` (held by the caller).
 
-        What ``numba.carray`` does, as one intrinsic: the kernels compile without numba's runtime,
-        which refuses a compiled helper that returns an array it was not given.
+        What ``numba.carray`` does from a typed pointer, here from the integer address the mailbox
+        holds, as one intrinsic (no numba runtime: the array owns nothing).
         """
         sig = like(types.int64, like)
 
@@ -96,10 +110,22 @@ def wait_for_step(mailbox: np.ndarray, seen: int, spins: int) -> int:
         if step != seen:
             return step
     fetch_add(mailbox, AWAKE, -1)
-    step = load_acquire(mailbox, STEP)
+    step = load_seq_cst(mailbox, STEP)
     if step != seen:
         fetch_add(mailbox, AWAKE, 1)
     return step
+
+
+@inline
+def enter(mailbox: np.ndarray) -> None:
+    """A resident is inside a step from now on (before its first claim)."""
+    fetch_add(mailbox, BUSY, 1)
+
+
+@inline
+def leave(mailbox: np.ndarray) -> None:
+    """A resident is done with the step (after its last claim)."""
+    fetch_add(mailbox, BUSY, -1)
 
 
 @kernel
@@ -112,7 +138,15 @@ def publish(mailbox, claims, step, actions, obs, info) -> int:
     mailbox[OBS] = obs.ctypes.data
     mailbox[INFO] = info.ctypes.data
     exchange(mailbox, STEP, step)
-    return load_acquire(mailbox, AWAKE)
+    return load_seq_cst(mailbox, AWAKE)
+
+
+@kernel
+def _drain(mailbox, claims, step, failed) -> None:
+    """Close step ``step`` to further claims, then wait until no resident is inside it (``failed`` died there)."""
+    exchange(claims, NEXT, (step << 32) | claims[END])
+    while load_seq_cst(mailbox, BUSY) > failed:
+        pass
 
 
 @kernel
@@ -133,10 +167,11 @@ class Residents:
         self.pid = os.getpid()
         self.n = n
         self.key = key
-        self.mailbox = np.zeros(5, dtype=np.int64)
+        self.mailbox = np.zeros(6, dtype=np.int64)
         self.claims = claims_for(batch, chunk)
         self.step_count = 0
         self.errors: list[BaseException] = []
+        self._held: tuple = ()
         self._wakeups: queue.SimpleQueue = queue.SimpleQueue()
         spins = int(_loads_per_second() * SPIN_SECONDS)
         self._threads = [
@@ -164,19 +199,24 @@ class Residents:
         """One step: ``kernel(claims, actions, *args)`` here, alongside the residents; returns when every copy is done."""
         if self.errors:
             raise RuntimeError("a resident worker thread of the batch failed") from self.errors[0]
-        self.step_count += 1
+        self.step_count = self.step_count % _MAX_STEP + 1
+        self._held = (actions, obs, info)  # the residents read them by address: alive until the next step
         awake = publish(self.mailbox, self.claims, self.step_count, actions, obs, info)
         for _ in range(self.n - awake):
             self._wakeups.put(None)
-        kernel(self.claims, actions, *args)
-        if finished(self.claims, _SPINS):
-            return
-        deadline = time.perf_counter() + SPIN_SECONDS
-        while not finished(self.claims, _SPINS):
-            if self.errors:  # a resident raised, perhaps in the middle of its chunk
-                raise RuntimeError("a resident worker thread of the batch failed") from self.errors[0]
-            if time.perf_counter() > deadline:
-                time.sleep(1e-5)  # a resident held up (its core taken for a while): wait without spinning
+        try:
+            kernel(self.claims, actions, *args)
+            if finished(self.claims, _SPINS):
+                return
+            deadline = time.perf_counter() + SPIN_SECONDS
+            while not finished(self.claims, _SPINS):
+                if self.errors:  # a resident raised, perhaps in the middle of its chunk
+                    raise RuntimeError("a resident worker thread of the batch failed") from self.errors[0]
+                if time.perf_counter() > deadline:
+                    time.sleep(1e-5)  # a resident held up (its core taken for a while): wait without spinning
+        except BaseException:  # Ctrl-C included: no resident writes into this step once the error is raised
+            _drain(self.mailbox, self.claims, self.step_count, len(self.errors))
+            raise
 
     def stop(self) -> None:
         """Stop the residents (they let go of the batch's arrays)."""
@@ -211,7 +251,7 @@ def _loads_per_second() -> float:
     """How many mailbox checks a resident makes per second on this machine (measured once)."""
     global _rate
     if _rate is None:
-        probe = np.zeros(5, dtype=np.int64)
+        probe = np.zeros(6, dtype=np.int64)
         _spin_probe(probe, 1)
         n = 200_000
         best = np.inf

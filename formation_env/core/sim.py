@@ -24,7 +24,7 @@ from formation_env.core.kinematics import WheelGeometry, reference_pose, wrap_an
 from formation_env.core.layout import N_METRIC, N_STATE, N_TERM, ObservationLayout
 from formation_env.core.path_tables import PathTables
 from formation_env.core.physics import Actuation, State, advance_copy
-from formation_env.core.resident import Residents, arrays_at, wait_for_step
+from formation_env.core.resident import Residents, arrays_at, enter, leave, wait_for_step
 from formation_env.core.start import Start, draws, initial_states, restart_copy
 from formation_env.core.task import Outputs, Task, observe, observe_copy
 
@@ -139,11 +139,13 @@ def _episode_resident(mailbox, claims, spins, seen, actions_like, next_double, *
         seen = step
         actions, obs_out, info_out = arrays_at(mailbox, actions_like, shapes.obs_out, shapes.info_out)
         ep = Episodes(*(args[:OBS_OUT] + (obs_out, info_out) + args[AFTER_OUTS:EPISODES_END]))
+        enter(mailbox)
         lo, hi = next_range(claims, step, 0, 0)
         while lo < hi:
             for b in range(lo, hi):
                 episode_copy(ep, next_double, start, state, act, path, task, out, actions, b)
             lo, hi = next_range(claims, step, lo, hi)
+        leave(mailbox)
 
 
 class FormationSim:
@@ -363,15 +365,20 @@ class FormationSim:
         """``kernel(claims, actions, *args)`` over the batch: here alone, or with residents running ``resident``."""
         n = threads.threads_for(self.batch)
         if n == 1:
-            threads.run_on_ranges(kernel, self.batch, actions, *args)
+            self._whole[NEXT] = 0  # one claim of the whole batch
+            kernel(self._whole, actions, *args)
             return
         # what the residents hold: everything but the step's actions, observation and info arrays
         key = (resident, args[0], *episodes[:OBS_OUT], *episodes[AFTER_OUTS:], out)
         if self._residents is None or not self._residents.matches(n - 1, key):
             if self._residents is not None:
                 self._residents_finalizer()
-            actions_like = np.empty_like(actions)  # the residents' template of the actions' shape and type
-            self._residents = Residents(resident, n - 1, threads.CHUNK, self.batch, (actions_like, *args), key)
+            # templates of the step's arrays (the residents read each step's from the mailbox)
+            templates = list(args)
+            templates[1 + OBS_OUT] = np.empty_like(episodes.obs_out)
+            templates[2 + OBS_OUT] = np.empty_like(episodes.info_out)
+            crew_args = (np.empty_like(actions), *templates)
+            self._residents = Residents(resident, n - 1, threads.CHUNK, self.batch, crew_args, key)
             # stopped with the sim (they hold its arrays, not the sim)
             self._residents_finalizer = weakref.finalize(self, self._residents.stop)
         self._residents.run(kernel, actions, episodes.obs_out, episodes.info_out, *args)
