@@ -188,3 +188,38 @@ def test_one_thread_claims_the_whole_batch_at_once(thread_count):
     seen = []
     threads.run_on_ranges(_recording_kernel(seen), 1000)
     assert [(lo, hi) for _, lo, hi in seen] == [(0, 1000)]
+
+
+def test_a_call_interrupted_while_waiting_returns_only_once_no_thread_writes_into_it(thread_count):
+    """Ctrl-C (here an alarm) while the caller waits for a worker's slow chunk: that chunk finishes first."""
+    import signal
+
+    thread_count(2)
+    done: list[tuple[int, float]] = []
+    main = threading.get_ident()
+
+    def kernel(claims):
+        gen = claims[4]
+        lo, hi = next_range(claims, gen, 0, 0)
+        while lo < hi:
+            # the worker's chunk outlasts the alarm; the caller's are slow enough for the worker to join
+            time.sleep(0.4 if threading.get_ident() != main else 0.005)
+            done.append((lo, time.perf_counter()))
+            lo, hi = next_range(claims, gen, lo, hi)
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGALRM, interrupt)
+    try:
+        signal.setitimer(signal.ITIMER_REAL, 0.15)
+        with pytest.raises(KeyboardInterrupt):
+            threads.run_on_ranges(kernel, 4 * threads.MIN_COPIES_PER_THREAD + 1)
+        raised_at = time.perf_counter()
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+    assert all(t <= raised_at for _, t in done)
+    count = len(done)
+    time.sleep(0.5)
+    assert len(done) == count  # nothing claimed after the call returned

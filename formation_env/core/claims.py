@@ -36,7 +36,7 @@ from formation_env.core._jit import inline, kernel
 NEXT, DONE, CHUNK, END, GEN = range(5)
 _LOW = (1 << 32) - 1
 
-__all__ = ["CHUNK", "DONE", "END", "GEN", "NEXT", "claims_for", "finished", "next_range"]
+__all__ = ["CHUNK", "DONE", "END", "GEN", "NEXT", "claims_for", "close", "finished", "next_range"]
 
 
 def claims_for(batch: int, chunk: int) -> np.ndarray:
@@ -161,6 +161,12 @@ def next_range(claims: np.ndarray, gen: int, lo: int, hi: int) -> tuple[int, int
         stop = min(start + claims[CHUNK], end)
         if compare_exchange(claims, NEXT, word, word + (stop - start)):
             return start, stop
+
+
+@kernel
+def close(claims: np.ndarray) -> None:
+    """No copy of the call can be claimed from now on (an interrupted call; those claimed still finish)."""
+    exchange(claims, NEXT, (claims[GEN] << 32) | claims[END])
 
 
 @kernel

@@ -34,7 +34,7 @@ from typing import Any
 import numba
 
 from formation_env.core import checks
-from formation_env.core.claims import claims_for, finished
+from formation_env.core.claims import claims_for, close, finished
 
 __all__ = ["CHUNK", "MIN_COPIES_PER_THREAD", "run_on_ranges", "set_threads", "threads_for"]
 
@@ -142,8 +142,13 @@ def run_on_ranges(kernel: Callable[..., None], batch: int, *args: Any) -> None:
     work()
     # the other threads' last chunks: a short spin outside the GIL (waking from an event takes tens of
     # microseconds), then, for a thread held up, blocking
-    if not errors and not _spin(claims):
-        ended.wait()
+    try:
+        if not errors and not _spin(claims):
+            ended.wait()
+    except BaseException:  # Ctrl-C while waiting: no thread writes into the call once it is raised
+        close(claims)
+        all_stopped.wait()
+        raise
     if errors:
         all_stopped.wait()  # no thread writes after the call returns
         raise errors[0]
