@@ -443,6 +443,7 @@ def compile_kernels() -> None:
     path = Circle(1.0)
     sim = FormationSim(FormationConfig(n_robots=1, path=path, offsets=(0.0,), edges=()))
     sim.reset([sim.initial_state(np.random.default_rng(0))])
+    sim.start(np.zeros(1, dtype=np.int64), [np.random.default_rng(0)], sim.new_output())  # the env's reset
     sim.step(np.zeros((1, 1, 4)))
     path.evaluate(np.zeros(1))
     path.project(np.zeros((1, 2)))
