@@ -327,3 +327,18 @@ def test_metrics_at_a_reset_on_the_crossing_of_a_figure_eight():
         _, infos = env.reset(seed=seed)
         assert max(i["formation_error"] for i in infos.values()) < 1.0, seed
         assert max(i["cross_track_error"] for i in infos.values()) < 1.0, seed
+
+
+def test_compile_kernels_leaves_nothing_for_the_env_to_compile_in_a_timed_loop():
+    """The experiment calls ``compile_kernels`` before its clock: an env's resets and steps add no signature."""
+    from formation_env.core import sim as sim_module
+
+    sim_module.compile_kernels()
+    dispatchers = [getattr(sim_module, name) for name in dir(sim_module) if name.endswith("_kernel")]
+    before = {d: len(d.signatures) for d in dispatchers}
+    env = formation_env.parallel_env()
+    env.reset(seed=0)
+    for _ in range(3):
+        env.step({a: np.zeros(4, dtype=np.float32) for a in env.agents})
+    env.reset()
+    assert {d: len(d.signatures) for d in dispatchers} == before
