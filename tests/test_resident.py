@@ -162,12 +162,15 @@ def test_an_interrupted_step_returns_only_once_no_resident_writes_into_it():
 
     crew = Residents(slow_loop, 1, threads.CHUNK, BIG, (), ())
     try:
+        crew.run(lambda claims, actions: None, *_arrays())  # a whole step on the resident: compiled, and spinning
+        finished_at.clear()
         with pytest.raises(KeyboardInterrupt):
             crew.run(interrupted, *_arrays())
         raised_at = time.perf_counter()
-        assert len(finished_at) == 1 and finished_at[0] <= raised_at  # one chunk, finished before the raise
+        assert finished_at and all(t <= raised_at for t in finished_at)  # its chunks finished before the raise
+        count = len(finished_at)
         time.sleep(0.3)
-        assert len(finished_at) == 1  # and none claimed after it
+        assert len(finished_at) == count  # and none claimed after it
     finally:
         crew.stop()
 

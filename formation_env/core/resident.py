@@ -174,6 +174,7 @@ class Residents:
         self._held: tuple = ()
         self._wakeups: queue.SimpleQueue = queue.SimpleQueue()
         spins = int(_loads_per_second() * SPIN_SECONDS)
+        _drain(self.mailbox, claims_for(0, 1), 0, 0)  # compiled now, not when a step is interrupted
         self._threads = [
             threading.Thread(
                 target=_serve,
