@@ -22,7 +22,6 @@ from formation_env.core.config_checks import check_reset_options
 from formation_env.core.episodes import INFO_METRICS, INFO_PENALTY, INFO_POSE, INFO_TERMS, INFO_WHEELS, N_INFO, Episodes
 from formation_env.core.faults import FaultModel
 from formation_env.core.layout import METRIC_FIELDS, N_TERM
-from formation_env.core.mixed import MixedSim
 from formation_env.core.sim import FormationSim
 from formation_env.parallel import INFO_KEYS, REWARD_KEYS, FormationParallelEnv
 
@@ -38,7 +37,7 @@ class FormationBatch:
     Args:
         config: the episode definition of every copy, or a pool of them (a sequence of configs of one
             team size, observation layout, ``dt`` and faults: a scenario family's training pool; see
-            :class:`formation_env.core.mixed.MixedSim`).
+            :mod:`formation_env.core.pool`).
         batch: number of copies ``B``.
         assignment: with a pool, which scenario a copy runs: ``"cycle"``, copy ``b`` always runs
             ``config[b % P]``; ``"sample"``, each reset of a copy draws one uniformly, from a generator
@@ -59,14 +58,9 @@ class FormationBatch:
             raise ValueError(f"assignment: expected one of {ASSIGNMENTS}, got {assignment!r}")
         self.assignment = assignment
         self.batch = batch
-        if isinstance(config, FormationConfig):
-            self.sim = FormationSim(config, batch=batch)
-            self.pool = [config]
-            self.scenario = np.zeros(batch, dtype=np.int64)
-        else:
-            self.sim = MixedSim(config, batch=batch, name="config")
-            self.pool = self.sim.configs
-            self.scenario = self.sim.scenario  # the simulator's array, shared
+        self.sim = FormationSim(config, batch=batch, name="config")
+        self.pool = self.sim.configs
+        self.scenario = self.sim.scenario  # the simulator's array, shared
         self.config = self.pool[0]
         config = self.config
         self._max_steps = np.array([c.max_steps for c in self.pool], dtype=np.int64)
@@ -83,7 +77,6 @@ class FormationBatch:
         self.penalty = np.zeros(batch)
         self.restart = np.zeros(batch, dtype=np.bool_)
         self.reward_sum = np.zeros(batch)
-        self._next_double: Any = None  # PCG64's ctypes next_double, from the first generator made
         self._ready = False  # every copy has a generator (has been reset)
         self.episodes = Episodes(
             self.restart,
@@ -101,7 +94,7 @@ class FormationBatch:
             self.scenario,
             self._max_steps,
             self._penalty,
-            np.array([float(np.max(self.sim.path_end))]) if len(self.pool) == 1 else self.sim._pool_end,
+            self.sim._pool_end,
         )
         faults = config.faults
         self._faults = (
@@ -131,10 +124,8 @@ class FormationBatch:
             if seed is not None or self.rngs[b] is None:
                 rng = self.rngs[b] = np.random.default_rng(seed)
                 self._pickers[b] = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1,)))
-                interface = rng.bit_generator.ctypes  # what the episode kernels draw restarts through
-                self.episodes.rng_state[b] = interface.state_address
-                if self._next_double is None:
-                    self._next_double = interface.next_double
+                # what the episode steps draw restarts from
+                self.episodes.rng_state[b] = rng.bit_generator.ctypes.state_address
         if self.assignment == "sample" and len(self.pool) > 1:
             self.sim.assign(idx, [self._pickers[b].integers(len(self.pool)) for b in idx.tolist()])
         rngs = [self.rngs[b] for b in idx.tolist()]
@@ -231,7 +222,7 @@ class FormationBatch:
                 obs_out=episodes.obs_out if obs is None else obs, info_out=episodes.info_out if info is None else info
             )
         if self._faults is None and (self.assignment == "cycle" or len(self.pool) == 1):
-            self.sim.step_episodes(actions, self._next_double, episodes, self.out)
+            self.sim.step_episodes(actions, episodes, self.out)
             return
         # faults, or restarts that draw their scenario: the steps and resets in Python
         due = np.flatnonzero(self.restart)
@@ -269,20 +260,13 @@ class FormationBatch:
         assert tuple(infos) == INFO_KEYS
         return infos
 
-    # the kernels draw through raw addresses of the generators' states: a copy (pickle, deepcopy) has
-    # generators of its own, whose addresses are taken anew, and the ctypes function is not pickled
-    def __getstate__(self) -> dict[str, Any]:
-        state = self.__dict__.copy()
-        state["_next_double"] = None
-        return state
-
+    # the kernel draws through raw addresses of the generators' states: a copy (pickle, deepcopy) has
+    # generators of its own, whose addresses are taken anew
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         for b, rng in enumerate(self.rngs):
             if rng is not None:
-                interface = rng.bit_generator.ctypes
-                self.episodes.rng_state[b] = interface.state_address
-                self._next_double = interface.next_double
+                self.episodes.rng_state[b] = rng.bit_generator.ctypes.state_address
 
     def observation_space(self) -> Any:
         """One robot's observation space: the parallel env's, or the smallest box holding every pool entry's."""

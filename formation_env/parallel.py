@@ -363,7 +363,8 @@ class FormationParallelEnv(ParallelEnv):
 
     def _at_path_end(self) -> bool:
         """Open paths: a virtual vehicle is within one step at ``s_dot_max`` of the end (next, it would clamp)."""
-        return self.sim.path_end != np.inf and float(self.sim.s[0].max()) >= self.sim.path_end
+        end = float(self.sim.path_end[0])
+        return end != np.inf and float(self.sim.s[0].max()) >= end
 
     def _stack_actions(self, actions: dict[str, Any]) -> np.ndarray:
         """Validate the action dict (fast path first) and stack it to ``(N, 4)``."""

@@ -23,7 +23,7 @@ from torchrl.envs import EnvBase
 
 from formation_env.batch import FormationBatch
 from formation_env.core.config import FormationConfig
-from formation_env.core.mixed import check_pool
+from formation_env.core.pool import check_pool
 from formation_env.parallel import ACTION_DIM, INFO_KEYS, FormationParallelEnv
 
 __all__ = ["GROUP", "FormationTorchRLEnv"]

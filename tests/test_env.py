@@ -334,7 +334,7 @@ def test_compile_kernels_leaves_nothing_for_the_env_to_compile_in_a_timed_loop()
     from formation_env.core import sim as sim_module
 
     sim_module.compile_kernels()
-    dispatchers = [getattr(sim_module, name) for name in dir(sim_module) if name.endswith("_kernel")]
+    dispatchers = [sim_module._run, sim_module._initial_states]
     before = {d: len(d.signatures) for d in dispatchers}
     env = formation_env.parallel_env()
     env.reset(seed=0)

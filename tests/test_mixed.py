@@ -7,7 +7,7 @@ import pytest
 
 from formation_env import FormationParallelEnv
 from formation_env.batch import FormationBatch
-from formation_env.core.mixed import MixedSim, check_pool
+from formation_env.core.pool import check_pool
 from formation_env.core.sim import FormationSim
 from formation_env.splits import TEST_SEED_BASE, train_pool
 
@@ -20,7 +20,7 @@ def pool():
 
 def test_each_copy_steps_as_a_single_scenario_sim(pool):
     batch = 8
-    mixed = MixedSim(pool, batch=batch)
+    mixed = FormationSim(pool, batch=batch)
     assert mixed.scenario.tolist() == [b % 4 for b in range(batch)]
     singles = [FormationSim(pool[b % 4], 1) for b in range(batch)]
     out = mixed.reset(mixed.initial_states([np.random.default_rng(b) for b in range(batch)]))
@@ -99,7 +99,7 @@ def test_pool_errors_name_the_field(pool):
     with pytest.raises(ValueError, match="assignment: expected one of"):
         FormationBatch(pool, 2, assignment="random")
     with pytest.raises(ValueError, match=r"scenario: expected indices in \[0, 4\)"):
-        MixedSim(pool, 2).assign([0], 4)
+        FormationSim(pool, 2).assign([0], 4)
     with pytest.raises(ValueError, match="first_seed"):
         train_pool(3, 10, first_seed=TEST_SEED_BASE - 5)  # would reach the test suite's seeds
 

@@ -14,7 +14,7 @@ from test_vector import assert_same, rollout
 import formation_env
 from formation_env import make_config
 from formation_env.core import threads
-from formation_env.core.claims import GEN, next_range
+from formation_env.core.claims import next_range
 from formation_env.core.kinematics import wrap_angle, wrap_angle1
 from formation_env.core.path_tables import wrap_ds, wrap_s
 from formation_env.core.sim import FormationSim
@@ -149,15 +149,14 @@ def _recording_kernel(seen, fail_at=None, stall_at=None):
     """A Python kernel of the claims protocol that records the chunks it finished (thread, lo, hi)."""
 
     def kernel(claims):
-        gen = claims[GEN]
-        lo, hi = next_range(claims, gen, 0, 0)
+        lo, hi = next_range(claims, 0, 0)
         while lo < hi:
             if lo == fail_at:
                 raise RuntimeError(f"chunk {lo} failed")
             if lo == stall_at:
                 time.sleep(0.2)  # far beyond the caller's spin: it blocks until this chunk is done
             seen.append((threading.get_ident(), lo, hi))
-            lo, hi = next_range(claims, gen, lo, hi)
+            lo, hi = next_range(claims, lo, hi)
 
     return kernel
 
@@ -199,13 +198,12 @@ def test_a_call_interrupted_while_waiting_returns_only_once_no_thread_writes_int
     main = threading.get_ident()
 
     def kernel(claims):
-        gen = claims[4]
-        lo, hi = next_range(claims, gen, 0, 0)
+        lo, hi = next_range(claims, 0, 0)
         while lo < hi:
             # the worker's chunk outlasts the alarm; the caller's are slow enough for the worker to join
             time.sleep(0.4 if threading.get_ident() != main else 0.005)
             done.append((lo, time.perf_counter()))
-            lo, hi = next_range(claims, gen, lo, hi)
+            lo, hi = next_range(claims, lo, hi)
 
     def interrupt(signum, frame):
         raise KeyboardInterrupt

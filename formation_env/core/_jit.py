@@ -1,24 +1,68 @@
-"""The one compiler switch of the core.
+"""The compiler switches of the core.
 
 The core is numpy code over batch-first arrays, but a formation step touches ~3 robots: numpy's
 per-call overhead (~0.5-1 us per ufunc on tiny arrays, ~100 calls per step) would make a single
 env 5x slower than the peers. numba compiles the same loops to machine code (cached on disk
 after the first run). With ``NUMBA_DISABLE_JIT=1`` everything runs as plain Python, bit for bit
 the same algorithm, which is handy for debugging.
+
+Compilation time is part of the speed a user sees (the first ``reset()`` waits for it), so
+helpers are compiled once each and called, and LLVM inlines the small ones; only a few helpers
+with long named-tuple arguments are inlined at numba's IR level (``inline``), which costs
+compilation time in every caller: measured, inlining every helper made the first step compile
+for ~70 s instead of ~14 s, while inlining none made a copy's step ~25% slower.
 """
 
 from __future__ import annotations
 
+import sys
+
 from numba import njit
+from numba.core import event
 
+# functions called from Python that may allocate (numba's runtime counts the references of their arrays)
 jit = njit(cache=True, nogil=True)
-# small per-equation helpers: inlined into their callers at numba's IR level (named tuples of arrays
-# passed across a call boundary cost about a microsecond per step)
-inline = njit(cache=True, nogil=True, inline="always")
-# the kernels: functions that read and write the arrays they are given and allocate none; they
-# return no array to Python (the ``_unpack`` helpers return the caller's arrays to other kernels). Compiled without numba's runtime (``_nrt=False``), so without its reference counts: numba
-# keeps one on every array of a named tuple bound to an inlined helper that has a loop (about 5 ns
-# per array and call, a third of a step's cost), and these arrays are all owned by the caller.
+# the kernels and their helpers: functions that read and write the arrays they are given and
+# allocate none; a kernel returns no array to Python (the ``_unpack`` helpers return the caller's
+# arrays to other kernels). Compiled without numba's runtime (``_nrt=False``), so without its
+# reference counts: numba keeps one on every array of a named tuple passed to a function with a
+# loop (about 5 ns per array and call, a third of a step's cost), and these arrays are all owned
+# by the caller.
 kernel = njit(cache=True, nogil=True, _nrt=False)
+helper = kernel
+# the per-copy step's big pieces (a copy's observation, projection and tracking): inlined into the
+# one kernel that calls them, which then passes no named tuples of arrays across calls per copy
+inline = njit(cache=True, nogil=True, _nrt=False, inline="always")
 
-__all__ = ["inline", "jit", "kernel"]
+__all__ = ["helper", "inline", "jit", "kernel"]
+
+
+# The first compilation of a group of kernels in a process says so on stderr, once: on a fresh
+# machine the first reset() (or NMPC controller) waits for it, and silence reads as a hang. numba
+# fires "numba:compile" only when it compiles (not when it loads a function from its disk cache).
+_GROUPS = {  # module prefix: what is compiled, and roughly how long it takes on a 2-core machine [s]
+    "formation_env.": ("the simulator", 15),
+    "controllers.": ("the NMPC controller's kernels", 10),
+}
+_announced: set[str] = set()
+_depth = [0]
+
+
+class _FirstCompile(event.Listener):
+    def on_start(self, ev: event.Event) -> None:
+        _depth[0] += 1
+        if _depth[0] > 1:
+            return
+        module = getattr(ev.data["dispatcher"].py_func, "__module__", "") or ""
+        for prefix, (what, seconds) in _GROUPS.items():
+            if module.startswith(prefix) and prefix not in _announced:
+                _announced.add(prefix)
+                print(
+                    f"formation_env: compiling {what} (first run only, about {seconds} s)", file=sys.stderr, flush=True
+                )
+
+    def on_end(self, ev: event.Event) -> None:
+        _depth[0] -= 1
+
+
+event.register("numba:compile", _FirstCompile())

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from formation_env.core._jit import inline
+from formation_env.core._jit import helper
 
 
-@inline
+@helper
 def modulo(x: float, w: float) -> float:
     """Python's ``x % w`` for ``w > 0``, bit for bit, without its ``fmod`` call (~15 ns) for ``-w <= x < 2 w``.
 

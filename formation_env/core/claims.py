@@ -9,20 +9,15 @@ results are those of one thread, bit for bit.
 
 The kernels' loop::
 
-    gen = claims[GEN]
-    lo, hi = next_range(claims, gen, 0, 0)
+    lo, hi = next_range(claims, 0, 0)
     while lo < hi:
         for b in range(lo, hi):
             ...  # copy b
-        lo, hi = next_range(claims, gen, lo, hi)
+        lo, hi = next_range(claims, lo, hi)
 
-A claim is tagged with the call's generation: ``claims[NEXT]`` holds ``GEN << 32 | next copy``, so
-that a claims array can serve call after call (:mod:`formation_env.core.resident`), and a thread
-still in an earlier call claims nothing of a later one. A fresh array is generation 0.
-
-numba has no atomic operations outside CUDA, so the few used here (an atomic add, a
-compare-and-swap, an exchange, loads with acquire or sequentially consistent order) are written as numba intrinsics, each one
-LLVM instruction. With ``NUMBA_DISABLE_JIT=1`` they are plain Python, and batches run on one thread.
+numba has no atomic operations outside CUDA, so the two used here (an atomic add and an acquire
+load) are written as numba intrinsics, each one LLVM instruction. With ``NUMBA_DISABLE_JIT=1`` they
+are plain Python, and batches run on one thread.
 """
 
 from __future__ import annotations
@@ -30,20 +25,19 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from formation_env.core._jit import inline, kernel
+from formation_env.core._jit import helper, kernel
 
-# the claims array: generation << 32 | next unclaimed copy, copies finished, chunk, batch size, generation
-NEXT, DONE, CHUNK, END, GEN = range(5)
-_LOW = (1 << 32) - 1
+# the claims array: next unclaimed copy, copies finished, chunk, batch size
+NEXT, DONE, CHUNK, END = range(4)
 
-__all__ = ["CHUNK", "DONE", "END", "GEN", "NEXT", "claims_for", "close", "finished", "next_range"]
+__all__ = ["CHUNK", "DONE", "END", "NEXT", "claims_for", "close", "finished", "next_range"]
 
 
 def claims_for(batch: int, chunk: int) -> np.ndarray:
-    """A fresh claims array (generation 0) over copies ``[0, batch)`` in chunks of ``chunk``."""
-    if not 0 <= batch < 1 << 31:
-        raise ValueError(f"batch: expected fewer than 2**31 copies, got {batch}")
-    return np.array([0, 0, max(chunk, 1), batch, 0], dtype=np.int64)
+    """A fresh claims array over copies ``[0, batch)`` in chunks of ``chunk``."""
+    if not 0 <= batch < 1 << 62:
+        raise ValueError(f"batch: expected fewer than 2**62 copies, got {batch}")
+    return np.array([0, 0, max(chunk, 1), batch], dtype=np.int64)
 
 
 if numba.config.DISABLE_JIT:
@@ -55,20 +49,6 @@ if numba.config.DISABLE_JIT:
 
     def load_acquire(a: np.ndarray, i: int) -> int:
         return int(a[i])
-
-    def load_seq_cst(a: np.ndarray, i: int) -> int:
-        return int(a[i])
-
-    def compare_exchange(a: np.ndarray, i: int, expected: int, value: int) -> bool:
-        if a[i] != expected:
-            return False
-        a[i] = value
-        return True
-
-    def exchange(a: np.ndarray, i: int, value: int) -> int:
-        old = int(a[i])
-        a[i] = value
-        return old
 
 else:
     from numba import types
@@ -103,70 +83,25 @@ else:
 
         return sig, codegen
 
-    @intrinsic
-    def load_seq_cst(typingctx, a, i):
-        """``a[i]``, read atomically in the one order of every sequentially consistent operation."""
-        sig = types.int64(types.Array(types.int64, 1, "C"), types.intp)
 
-        def codegen(context, builder, signature, args):
-            array, index = args
-            arraytype = signature.args[0]
-            view = context.make_array(arraytype)(context, builder, array)
-            pointer = cgutils.get_item_pointer(context, builder, arraytype, view, [index])
-            return builder.load_atomic(pointer, "seq_cst", 8)
-
-        return sig, codegen
-
-    @intrinsic
-    def compare_exchange(typingctx, a, i, expected, value):
-        """``a[i] = value`` if ``a[i] == expected``, atomically; whether it was."""
-        sig = types.boolean(types.Array(types.int64, 1, "C"), types.intp, types.int64, types.int64)
-
-        def codegen(context, builder, signature, args):
-            array, index, old, new = args
-            arraytype = signature.args[0]
-            view = context.make_array(arraytype)(context, builder, array)
-            pointer = cgutils.get_item_pointer(context, builder, arraytype, view, [index])
-            result = builder.cmpxchg(pointer, old, new, "seq_cst", "seq_cst")
-            return builder.extract_value(result, 1)
-
-        return sig, codegen
-
-    @intrinsic
-    def exchange(typingctx, a, i, value):
-        """``a[i] = value`` as one atomic read-modify-write (ordered with every other); the value before."""
-        sig = types.int64(types.Array(types.int64, 1, "C"), types.intp, types.int64)
-
-        def codegen(context, builder, signature, args):
-            array, index, amount = args
-            arraytype = signature.args[0]
-            view = context.make_array(arraytype)(context, builder, array)
-            pointer = cgutils.get_item_pointer(context, builder, arraytype, view, [index])
-            return builder.atomic_rmw("xchg", pointer, amount, "seq_cst")
-
-        return sig, codegen
-
-
-@inline
-def next_range(claims: np.ndarray, gen: int, lo: int, hi: int) -> tuple[int, int]:
-    """Count the copies ``[lo, hi)`` as finished, then claim the next chunk of call ``gen``: ``(lo, hi)``, empty when none is left."""
+@helper
+def next_range(claims: np.ndarray, lo: int, hi: int) -> tuple[int, int]:
+    """Count the copies ``[lo, hi)`` as finished, then claim the next chunk: ``(lo, hi)``, empty when none is left."""
     if hi > lo:
         fetch_add(claims, DONE, hi - lo)
     end = claims[END]
-    while True:
-        word = load_acquire(claims, NEXT)
-        start = word & _LOW
-        if word >> 32 != gen or start >= end:
-            return end, end
-        stop = min(start + claims[CHUNK], end)
-        if compare_exchange(claims, NEXT, word, word + (stop - start)):
-            return start, stop
+    if load_acquire(claims, NEXT) >= end:  # spent: no add (the counter stays far from overflowing)
+        return end, end
+    start = fetch_add(claims, NEXT, claims[CHUNK])
+    if start >= end:
+        return end, end
+    return start, min(start + claims[CHUNK], end)
 
 
 @kernel
 def close(claims: np.ndarray) -> None:
-    """No copy of the call can be claimed from now on (an interrupted call; those claimed still finish)."""
-    exchange(claims, NEXT, (claims[GEN] << 32) | claims[END])
+    """No copy can be claimed from now on (an interrupted call; those claimed still finish)."""
+    fetch_add(claims, NEXT, claims[END])
 
 
 @kernel

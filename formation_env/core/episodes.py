@@ -2,7 +2,7 @@
 
 A vector env steps every copy at once and resets, on the next step, the copies whose episode ended
 (Gymnasium's ``NEXT_STEP`` autoreset). :class:`Episodes` holds what that needs per copy, and the
-sims' episode kernels (:meth:`formation_env.core.sim.FormationSim.step_episodes`) run a whole vector
+simulator's episode step (:meth:`formation_env.core.sim.FormationSim.step_episodes`) runs a whole vector
 step in one compiled call: copy ``b`` either restarts from fresh draws of its own generator or
 steps, then its counters, flags, rewards and ``float32`` observation are written.
 
@@ -15,15 +15,15 @@ would cost about 1.5 us, as much as stepping the copy.)
 
 from __future__ import annotations
 
+import ctypes
 from typing import NamedTuple
 
+import numba
 import numpy as np
 
-from formation_env.core._jit import inline
+from formation_env.core._jit import helper
 from formation_env.core.layout import N_METRIC, N_TERM
-from formation_env.core.physics import advance_copy
-from formation_env.core.start import Start, restart_copy
-from formation_env.core.task import observe_copy
+from formation_env.core.start import Start
 
 # rows of the info block an episode step writes, ``(N_INFO, B, N)``: the reward terms, the termination
 # penalty, the metrics, then the wheel speeds and the pose (3 rows each)
@@ -56,37 +56,79 @@ class Episodes(NamedTuple):
     path_end: np.ndarray  # (P,): an open path's end for the virtual vehicles (inf on closed paths)
 
 
-# where the episode kernels' flat argument list ends its Episodes and its Start constants
+# where the kernel's flat argument list ends its Episodes and its Start constants
 EPISODES_END = len(Episodes._fields)
-# where the arrays a caller hands out sit in it (a resident worker swaps in each step's; numba slices
-# a tuple at constants only)
-OBS_OUT = Episodes._fields.index("obs_out")
-AFTER_OUTS = OBS_OUT + 2
-assert Episodes._fields[OBS_OUT + 1] == "info_out"
 START_END = EPISODES_END + len(Start._fields)
 
 
-@inline
-def episode_copy(ep, next_double, start, state, act, path, task, out, actions, b: int) -> None:
-    """Copy ``b`` of an episode step on its scenario's constants: restart or step, observe, book-keep."""
-    restarted = ep.restart[b]
-    if restarted:
-        draw_start(ep, next_double, b)
-        restart_copy(start, path, ep.draws, b, state, b)
-    else:
-        advance_copy(state, act, path, actions, b, act.dt)
-    observe_copy(state, path, task, out, restarted, b)
-    finish_copy(ep, state, out, b, restarted)
+def idle_episodes(scenario: np.ndarray, path_end: np.ndarray) -> Episodes:
+    """Episodes that a call other than an episode step passes: no copy's, only the copies' ``scenario``.
+
+    Arrays of the episode step's types (so that one compiled kernel serves every call), empty but
+    for ``scenario`` ``(B,)`` and the pool's ``path_end`` ``(P,)``.
+    """
+    n = np.zeros(0)
+    return Episodes(
+        np.zeros(0, dtype=np.bool_),
+        np.zeros(0, dtype=np.uint64),
+        np.zeros((0, 0)),
+        np.zeros(0, dtype=np.int64),
+        np.zeros(0, dtype=np.bool_),
+        np.zeros(0, dtype=np.bool_),
+        n,
+        np.zeros((0, 0)),
+        n,
+        np.zeros((0, 0, 0), dtype=np.float32),
+        np.zeros((0, 0, 0), dtype=np.float32),
+        np.zeros((0, 0, 0)),
+        scenario,
+        np.zeros(len(path_end), dtype=np.int64),
+        np.zeros(len(path_end)),
+        path_end,
+    )
 
 
-@inline
-def draw_start(ep: Episodes, next_double, b: int) -> None:
-    """Copy ``b``'s start draws into ``ep.draws[b]`` from its generator (``Generator.random``, element by element)."""
+# The address of PCG64's ``next_double`` in this process, passed to the kernel as an integer: numba
+# types a ctypes function argument in ~3 us per call (as long as a single env's whole step), an
+# integer in nanoseconds; and a compiled constant would be stale in the next process, which loads
+# numpy elsewhere.
+NEXT_DOUBLE = ctypes.cast(np.random.PCG64(0).ctypes.next_double, ctypes.c_void_p).value
+
+if numba.config.DISABLE_JIT:
+    _next_double_type = ctypes.CFUNCTYPE(ctypes.c_double, ctypes.c_void_p)
+
+    def call_next_double(address: int, state: int) -> float:
+        return _next_double_type(address)(state)
+
+else:
+    from llvmlite import ir
+    from numba import types
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def call_next_double(typingctx, address, state):
+        """``next_double(state)`` of the bit generator function at ``address``: a draw of ``Generator.random``."""
+        sig = types.float64(types.int64, types.uint64)
+
+        def codegen(context, builder, signature, args):
+            pointer = ir.IntType(8).as_pointer()
+            function = builder.inttoptr(args[0], ir.FunctionType(ir.DoubleType(), [pointer]).as_pointer())
+            return builder.call(function, [builder.inttoptr(args[1], pointer)])
+
+        return sig, codegen
+
+
+@helper
+def draw_start(ep: Episodes, next_double: int, b: int) -> None:
+    """Copy ``b``'s start draws into ``ep.draws[b]`` from its generator (``Generator.random``, element by element).
+
+    ``next_double`` is :data:`NEXT_DOUBLE`, the address of the function that draws them.
+    """
     for j in range(ep.draws.shape[1]):
-        ep.draws[b, j] = next_double(ep.rng_state[b])
+        ep.draws[b, j] = call_next_double(next_double, ep.rng_state[b])
 
 
-@inline
+@helper
 def finish_copy(ep: Episodes, state, out, b: int, restarted: bool) -> None:
     """Copy ``b``'s counters, episode ends, rewards, ``float32`` observation and info block after its step or restart.
 

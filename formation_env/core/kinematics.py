@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from formation_env.core._jit import inline, jit, kernel
+from formation_env.core._jit import helper, jit, kernel
 from formation_env.core.arith import modulo
 
 FloatArray = NDArray[np.float64]
@@ -40,7 +40,7 @@ def wrap_angle(a: Any) -> Any:
     return (a + np.pi) % TWO_PI - np.pi
 
 
-@inline
+@helper
 def wrap_angle1(a: float) -> float:
     """:func:`wrap_angle` of one float, bit for bit, for compiled kernels.
 

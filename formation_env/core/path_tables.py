@@ -14,7 +14,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from formation_env.core._jit import inline, kernel
+from formation_env.core._jit import helper, inline, kernel
 from formation_env.core.arith import modulo
 
 
@@ -56,7 +56,7 @@ def search_tables(table: np.ndarray, search_idx: np.ndarray) -> tuple[np.ndarray
     return xy, cs, centres, radii, tangent, np.diff(tangent, axis=0)
 
 
-@inline
+@helper
 def wrap_s(length: float, closed: bool, s: float) -> float:
     """Arc length onto the path: modulo ``length`` if closed, clamped if open."""
     if closed:
@@ -64,7 +64,7 @@ def wrap_s(length: float, closed: bool, s: float) -> float:
     return min(max(s, 0.0), length)
 
 
-@inline
+@helper
 def wrap_ds(length: float, closed: bool, ds: float) -> float:
     """Shortest signed arc-length difference on a closed path (unchanged on an open one)."""
     if closed:
@@ -72,7 +72,7 @@ def wrap_ds(length: float, closed: bool, ds: float) -> float:
     return ds
 
 
-@inline
+@helper
 def row(path: PathTables, s: float) -> tuple[int, float]:
     """The table interval ``i`` holding arc length ``s`` and the fraction ``f`` of the way through it."""
     u = wrap_s(path.length, path.closed, s) / path.h
@@ -80,7 +80,7 @@ def row(path: PathTables, s: float) -> tuple[int, float]:
     return i, u - i
 
 
-@inline
+@helper
 def lookup(path: PathTables, s: float) -> tuple[float, float, float, float]:
     """``(x, y, theta, kappa)`` at arc length ``s``: linear blend of the arc-length table."""
     i, f = row(path, s)
@@ -88,7 +88,7 @@ def lookup(path: PathTables, s: float) -> tuple[float, float, float, float]:
     return t[i, 0] + f * d[i, 0], t[i, 1] + f * d[i, 1], t[i, 2] + f * d[i, 2], t[i, 3] + f * d[i, 3]
 
 
-@inline
+@helper
 def frame(path: PathTables, s: float) -> tuple[float, float, float, float, float, float]:
     """``(x, y, theta, kappa, cos theta, sin theta)`` at ``s``: :func:`lookup` and the blended tangent.
 
@@ -152,7 +152,7 @@ def track(path: PathTables, px: float, py: float, s: float, at_s: tuple, reach: 
     return s, False, fr
 
 
-@inline
+@helper
 def _scan(path: PathTables, px: float, py: float, lo: int, hi: int, best: float, k: int, bound: float):
     """The nearest of the search samples ``lo <= m < hi`` to ``(px, py)`` if nearer than ``best``.
 
@@ -182,7 +182,7 @@ def _scan(path: PathTables, px: float, py: float, lo: int, hi: int, best: float,
     return best, k, bound
 
 
-@inline
+@helper
 def closest(path: PathTables, px: float, py: float, s_prev: float = 0.0, window: float = -1.0) -> float:
     """Arc length of the point of the path closest to ``(px, py)``: scan, then one Newton step (global searches).
 

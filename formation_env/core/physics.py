@@ -9,7 +9,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from formation_env.core._jit import inline, kernel
+from formation_env.core._jit import helper, inline, kernel
 from formation_env.core.kinematics import advance_pose, wrap_angle1
 from formation_env.core.path_tables import PathTables, closest, frame, track, wrap_s
 
@@ -47,7 +47,7 @@ def advance(state: State, act: Actuation, path: PathTables, actions: np.ndarray)
         advance_copy(state, act, path, actions, b, act.dt)
 
 
-@inline
+@helper
 def advance_copy(state: State, act: Actuation, path: PathTables, actions: np.ndarray, b: int, dt: float) -> None:
     """:func:`advance` of copy ``b`` alone, for ``dt`` (a part of a period under computation latency)."""
     pose, twist, wheels = state.pose, state.twist, state.wheels
@@ -72,7 +72,7 @@ def advance_copy(state: State, act: Actuation, path: PathTables, actions: np.nda
         state.s[b, i] = wrap_s(path.length, path.closed, state.s[b, i] + state.s_dot[b, i] * dt)
 
 
-@inline
+@helper
 def at_rest(state: State, b: int) -> None:
     """Copy ``b``'s robots at rest: no twist, no wheel speed, virtual vehicles stopped."""
     for i in range(state.pose.shape[1]):

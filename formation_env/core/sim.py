@@ -5,46 +5,70 @@ This is the whole environment minus the PettingZoo/Gymnasium plumbing: physics
 (:mod:`formation_env.core.task`: eq. (7)-(10), observation, metrics, termination), in the layouts
 of :mod:`formation_env.core.layout`. The adapters in :mod:`formation_env.parallel` and
 :mod:`formation_env.gym_env` only translate dicts and spaces.
+
+A simulator runs one config or a pool of them (:mod:`formation_env.core.pool`; one config is a pool
+of one). Every reset, step and episode step of every copy is one per-copy function,
+:func:`run_copy`, and one kernel runs it over the copies a call names, on the threads of
+:mod:`formation_env.core.threads`: the first ``reset()`` compiles that kernel once, and every later
+call, a vector env's included, reuses it.
 """
 
 from __future__ import annotations
 
-import weakref
+from collections.abc import Sequence
 from typing import Any
 
+import numba
 import numpy as np
+from numba.core import types
 from numpy.typing import NDArray
 
 from formation_env.core import threads
-from formation_env.core._jit import kernel
-from formation_env.core.claims import GEN, NEXT, claims_for, next_range
+from formation_env.core._jit import inline, kernel
+from formation_env.core.claims import END, NEXT, claims_for, next_range
 from formation_env.core.config import FormationConfig
-from formation_env.core.episodes import AFTER_OUTS, EPISODES_END, OBS_OUT, START_END, Episodes, episode_copy
+from formation_env.core.episodes import (
+    EPISODES_END,
+    NEXT_DOUBLE,
+    START_END,
+    Episodes,
+    draw_start,
+    finish_copy,
+    idle_episodes,
+)
 from formation_env.core.kinematics import WheelGeometry, reference_pose, wrap_angle
 from formation_env.core.layout import N_METRIC, N_STATE, N_TERM, ObservationLayout
-from formation_env.core.path_tables import PathTables
 from formation_env.core.physics import Actuation, State, advance_copy
-from formation_env.core.resident import Residents, arrays_at, enter, leave, wait_for_step
-from formation_env.core.start import Start, draws, initial_states, restart_copy
-from formation_env.core.task import Outputs, Task, observe, observe_copy
+from formation_env.core.pool import (
+    PathStack,
+    actuation_of,
+    check_pool,
+    path_of,
+    stack_paths,
+    stack_tuples,
+    start_of,
+    task_of,
+)
+from formation_env.core.start import Start, draws, restart_copy, start_copy
+from formation_env.core.task import Outputs, Task, observe_copy
 
 FloatArray = NDArray[np.float64]
 StepOutput = Outputs  # what :meth:`FormationSim.step` and :meth:`FormationSim.reset` return
 
-
-# The kernels' entry points take the named tuples unpacked: numba types a tuple argument field by
-# field on every call from Python (microseconds), plain arrays and scalars in nanoseconds. These
-# bounds cut the flat argument list back into the named tuples inside compiled code.
-def flat_bounds(path_fields: int) -> tuple[int, int, int, int, int]:
-    """Where the state, actuation, path tables (``path_fields`` of them), task and outputs end in the flat list."""
-    state = len(State._fields)
-    actuation = state + len(Actuation._fields)
-    path = actuation + path_fields
-    task = path + len(Task._fields)
-    return state, actuation, path, task, task + len(Outputs._fields)
+# what run_copy does with a copy: step it; observe a state set from Python (a reset to given poses);
+# start it from a row of draws; or an episode step (restart it from its generator if its episode
+# ended, else step it, then book-keep: :mod:`formation_env.core.episodes`)
+STEP, OBSERVE, START, EPISODE = range(4)
 
 
-_STATE_END, _ACTUATION_END, _PATH_END, _TASK_END, _OUTPUTS_END = flat_bounds(len(PathTables._fields))
+# The kernel takes the named tuples unpacked: numba types a tuple argument field by field on every
+# call from Python (microseconds), plain arrays and scalars in tens of nanoseconds. These bounds cut
+# the flat argument list back into the named tuples inside compiled code.
+_STATE_END = len(State._fields)
+_ACTUATION_END = _STATE_END + len(Actuation._fields)
+_PATH_END = _ACTUATION_END + len(PathStack._fields)
+_TASK_END = _PATH_END + len(Task._fields)
+_OUTPUTS_END = _TASK_END + len(Outputs._fields)
 
 
 @kernel
@@ -52,128 +76,88 @@ def _unpack(args):
     return (
         State(*args[:_STATE_END]),
         Actuation(*args[_STATE_END:_ACTUATION_END]),
-        PathTables(*args[_ACTUATION_END:_PATH_END]),
+        PathStack(*args[_ACTUATION_END:_PATH_END]),
         Task(*args[_PATH_END:_TASK_END]),
         Outputs(*args[_TASK_END:_OUTPUTS_END]),
     )
 
 
-@kernel
-def _step_kernel(claims, actions, *args):
-    """The copies claimed from ``claims`` of a step (:mod:`formation_env.core.claims`)."""
-    state, act, path, task, out = _unpack(args)
-    gen = claims[GEN]
-    lo, hi = next_range(claims, gen, 0, 0)
-    while lo < hi:
-        for b in range(lo, hi):
-            advance_copy(state, act, path, actions, b, act.dt)
-            observe_copy(state, path, task, out, False, b)
-        lo, hi = next_range(claims, gen, lo, hi)
+@inline
+def run_copy(mode, k, b, ep, next_double, start, state, act, path, task, out, actions, first, fractions, u) -> None:
+    """Copy ``b`` (the ``k``-th named by the call) on its scenario's constants, as ``mode`` says.
 
-
-@kernel
-def _split_step_kernel(first, second, fractions, *args):
-    """Copy ``b``: ``first`` for ``fractions[b] dt``, then ``second`` for the rest of the period (latency)."""
-    state, act, path, task, out = _unpack(args)
-    for b in range(state.pose.shape[0]):
+    A step applies ``first`` for ``fractions[b] dt`` (computation latency), then ``actions`` for
+    the rest of the period.
+    """
+    restarted = mode != STEP
+    if mode == EPISODE:
+        restarted = ep.restart[b]
+        if restarted:
+            draw_start(ep, next_double, b)
+            restart_copy(start, path, ep.draws, b, state, b)
+    elif mode == START:
+        restart_copy(start, path, u, k, state, b)
+    if not restarted:
         f = fractions[b]
         if f > 0.0:
             advance_copy(state, act, path, first, b, f * act.dt)
-        advance_copy(state, act, path, second, b, (1.0 - f) * act.dt)
-    observe(state, path, task, out, False)
+        advance_copy(state, act, path, actions, b, (1.0 - f) * act.dt)
+    observe_copy(state, path, task, out, restarted, b)
+    if mode == EPISODE:
+        finish_copy(ep, state, out, b, restarted)
 
 
 @kernel
-def _reset_some_kernel(claims, copies, *args):
-    """The first outputs of the copies ``copies[k]``, ``k`` claimed from ``claims``; the others' outputs stay."""
-    state, _, path, task, out = _unpack(args)
-    gen = claims[GEN]
-    lo, hi = next_range(claims, gen, 0, 0)
+def _run(claims, mode, copies, actions, first, fractions, u, next_double, *args):
+    """:func:`run_copy` of the copies ``copies[k]``, ``k`` claimed from ``claims`` (:mod:`formation_env.core.claims`)."""
+    ep = Episodes(*args[:EPISODES_END])
+    starts = Start(*args[EPISODES_END:START_END])
+    state, acts, paths, tasks, out = _unpack(args[START_END:])
+    lo, hi = next_range(claims, 0, 0)
     while lo < hi:
         for k in range(lo, hi):
-            observe_copy(state, path, task, out, True, copies[k])
-        lo, hi = next_range(claims, gen, lo, hi)
+            b = copies[k]
+            c = ep.scenario[b]
+            run_copy(
+                mode,
+                k,
+                b,
+                ep,
+                next_double,
+                start_of(starts, c),
+                state,
+                actuation_of(acts, c),
+                path_of(paths, c),
+                task_of(tasks, c),
+                out,
+                actions,
+                first,
+                fractions,
+                u,
+            )
+        lo, hi = next_range(claims, lo, hi)
 
 
 @kernel
-def _start_kernel(copies, u, lead, formation_s, s_noise, half_width, q, *args):
-    """Copies ``copies[k]`` started from the draws ``u[k]`` (at rest), and their first outputs."""
-    start = Start(lead, formation_s, s_noise, half_width, q)
-    state, _, path, task, out = _unpack(args)
-    for k in range(copies.shape[0]):
-        restart_copy(start, path, u, k, state, copies[k])
-        observe_copy(state, path, task, out, True, copies[k])
+def _initial_states(u, s, pose, scenario, lead, formation_s, s_noise, half_width, q, *paths):
+    """``s[k]`` and ``pose[k]`` from the draws ``u[k]`` on scenario ``scenario[k]``, for every row ``k``."""
+    starts = Start(lead, formation_s, s_noise, half_width, q)
+    stack = PathStack(*paths)
+    for k in range(u.shape[0]):
+        c = scenario[k]
+        start_copy(start_of(starts, c), path_of(stack, c), u, k, s, pose, k)
 
 
-@kernel
-def _episode_kernel(claims, actions, next_double, *args):
-    """The copies claimed from ``claims`` of an episode step (:mod:`formation_env.core.episodes`)."""
-    ep = Episodes(*args[:EPISODES_END])
-    start = Start(*args[EPISODES_END:START_END])
-    state, act, path, task, out = _unpack(args[START_END:])
-    gen = claims[GEN]
-    lo, hi = next_range(claims, gen, 0, 0)
-    while lo < hi:
-        for b in range(lo, hi):
-            episode_copy(ep, next_double, start, state, act, path, task, out, actions, b)
-        lo, hi = next_range(claims, gen, lo, hi)
+class _Scenario:
+    """One config's constants, as the kernel reads them (stacked over a pool by :class:`FormationSim`)."""
 
-
-@kernel
-def _episode_resident(mailbox, claims, spins, seen, actions_like, next_double, *args):
-    """A resident worker's share of episode steps after ``seen`` (:mod:`formation_env.core.resident`).
-
-    ``args`` are :func:`_episode_kernel`'s; their ``obs_out`` and ``info_out``, and ``actions_like``,
-    only give the shapes: each step's arrays are read from the mailbox.
-    Returns the last step served once none comes (-1 when stopped).
-    """
-    start = Start(*args[EPISODES_END:START_END])
-    state, act, path, task, out = _unpack(args[START_END:])
-    shapes = Episodes(*args[:EPISODES_END])
-    while True:
-        step = wait_for_step(mailbox, seen, spins)
-        if step < 0:
-            return -1
-        if step == seen:
-            return seen
-        seen = step
-        actions, obs_out, info_out = arrays_at(mailbox, actions_like, shapes.obs_out, shapes.info_out)
-        ep = Episodes(*(args[:OBS_OUT] + (obs_out, info_out) + args[AFTER_OUTS:EPISODES_END]))
-        enter(mailbox)
-        lo, hi = next_range(claims, step, 0, 0)
-        while lo < hi:
-            for b in range(lo, hi):
-                episode_copy(ep, next_double, start, state, act, path, task, out, actions, b)
-            lo, hi = next_range(claims, step, lo, hi)
-        leave(mailbox)
-
-
-class FormationSim:
-    """The formation task over a batch of independent copies.
-
-    Args:
-        config: the episode definition.
-        batch: number of independent copies simulated together.
-    """
-
-    def __init__(self, config: FormationConfig, batch: int = 1):
-        self.config = config
-        self.batch = batch
+    def __init__(self, config: FormationConfig, geometry: WheelGeometry):
         self.path = config.resolved_path
-        self.graph = config.graph
-        self.geometry = WheelGeometry(config.wheel_alpha, config.wheel_base, config.wheel_speed_limit)
-        n = config.n_robots
-        self.n = n
-        self.q = np.asarray(config.offsets)  # (N,)
-        self.layout = ObservationLayout.of(config.preview, config.observation_degree)
-        self.obs_dim = self.layout.dim
-        # open paths: an episode ends once a virtual vehicle is within one step at s_dot_max of the end
-        # (one more step would clamp it there); closed paths never end this way
-        self.path_end = np.inf if self.path.closed else self.path.length - config.virtual_speed_limit * config.dt
-        self._formation_positions = self.graph.formation_positions()  # s^c, leader at 0
-        nbr_idx, nbr_mask, nbr_p = self.graph.neighbour_table(config.observation_degree)  # (N, D)
+        self.formation_positions = config.graph.formation_positions()  # s^c, leader at 0
+        nbr_idx, nbr_mask, nbr_p = config.graph.neighbour_table(config.observation_degree)  # (N, D)
+        q = np.asarray(config.offsets, dtype=np.float64)
         self.task = Task(
-            self.q,
+            q,
             np.asarray(config.state_weights),
             np.asarray(config.input_weights),
             float(config.formation_weight),
@@ -186,11 +170,64 @@ class FormationSim:
             float(config.max_tracking_error),
         )
         self.actuation = Actuation(
-            self.geometry.inverse * config.wheel_speed_limit,
+            geometry.inverse * config.wheel_speed_limit,
             float(config.wheel_speed_limit),
             0.5 * config.virtual_speed_limit,
             float(config.dt),
         )
+        sc = self.formation_positions
+        closed = self.path.closed
+        self.start = Start(
+            float(config.start_s if closed else config.start_s - sc.min() + config.init_s_noise),
+            np.asarray(sc, dtype=np.float64),
+            float(config.init_s_noise),
+            np.array([config.init_position_noise, config.init_position_noise, config.init_heading_noise]),
+            q,
+        )
+        # open paths: an episode ends once a virtual vehicle is within one step at s_dot_max of the end
+        # (one more step would clamp it there); closed paths never end this way
+        self.path_end = np.inf if closed else self.path.length - config.virtual_speed_limit * config.dt
+
+
+class FormationSim:
+    """The formation task over a batch of independent copies, of one config or of a pool of them.
+
+    Args:
+        config: the episode definition, or a pool of them (a sequence of configs of one team size,
+            observation layout, ``dt``, faults and wheels, checked by
+            :func:`formation_env.core.pool.check_pool`; its errors name the argument ``name``).
+        batch: number of independent copies simulated together.
+        scenario: with a pool, each copy's initial scenario (default ``b % len(pool)``); change it
+            with :meth:`assign`, then reset the copies moved.
+
+    ``config`` is the first config of the pool, ``path`` its path; ``path_end`` is per copy ``(B,)``.
+    """
+
+    def __init__(
+        self,
+        config: FormationConfig | Sequence[FormationConfig],
+        batch: int = 1,
+        scenario: Any = None,
+        name: str = "config",
+    ):
+        self.configs = [config] if isinstance(config, FormationConfig) else check_pool(config, name)
+        config = self.config = self.configs[0]
+        self.batch = batch
+        self.geometry = WheelGeometry(config.wheel_alpha, config.wheel_base, config.wheel_speed_limit)
+        members = [_Scenario(cfg, self.geometry) for cfg in self.configs]
+        self.path = members[0].path
+        self.graph = config.graph
+        self.n = n = config.n_robots
+        self.q = np.asarray(config.offsets)  # (N,) of the first config
+        self.layout = ObservationLayout.of(config.preview, config.observation_degree)
+        self.obs_dim = self.layout.dim
+        self._formation_positions = members[0].formation_positions
+        self._members = members
+        self._paths = stack_paths([m.path.tables for m in members])
+        self._tasks = stack_tuples(Task, [m.task for m in members])
+        self._actuations = stack_tuples(Actuation, [m.actuation for m in members])
+        self._starts = stack_tuples(Start, [m.start for m in members])
+        self._pool_end = np.array([m.path_end for m in members])
         z = np.zeros
         self.state_arrays = State(
             z((batch, n, 3)),
@@ -203,18 +240,16 @@ class FormationSim:
             z((batch, n)),
             np.tile(np.array([0.0, 0.0, 0.0, 0.0, 1.0, 0.0]), (batch, n, 1)),  # a unit tangent until a reset
         )
-        sc = self._formation_positions
-        self.start_constants = Start(
-            float(config.start_s if self.path.closed else config.start_s - sc.min() + config.init_s_noise),
-            np.asarray(sc, dtype=np.float64),
-            float(config.init_s_noise),
-            np.array([config.init_position_noise, config.init_position_noise, config.init_heading_noise]),
-            np.asarray(self.q, dtype=np.float64),
-        )
-        self._args: tuple[Outputs | None, tuple] = (None, ())
-        self._residents: Residents | None = None  # worker threads of the episode step (large batches)
-        self._whole = claims_for(batch, batch)  # the claims of a step on the calling thread alone
-        self._residents_finalizer: Any = None
+        self.scenario = np.zeros(batch, dtype=np.int64)
+        self._all = np.arange(batch, dtype=np.int64)
+        self._no_latency = np.zeros(batch)
+        self._no_draws = np.zeros((0, 4 * n))
+        self._idle = idle_episodes(self.scenario, self._pool_end)  # what calls other than episode steps pass
+        self._args: tuple = (None, None, None, ())
+        self._entries: dict[bool, Any] = {}  # the kernel's entry points for out: without episodes, with
+        self._one = claims_for(batch, batch)  # the claims of a call on the calling thread alone
+        self._action_shape = (batch, n, 4)
+        self.assign(self._all, self._all % len(self.configs) if scenario is None else scenario)
 
     # views of the state, written in place by the kernels
     pose = property(lambda self: self.state_arrays.pose, doc="(B, N, 3) poses x, y [m], theta [rad]")
@@ -224,13 +259,26 @@ class FormationSim:
     s_dot = property(lambda self: self.state_arrays.s_dot, doc="(B, N) virtual vehicles' speeds [m/s]")
     s_proj = property(lambda self: self.state_arrays.s_proj, doc="(B, N) robots projected onto the path [m]")
 
+    @property
+    def pool_size(self) -> int:
+        return len(self.configs)
+
+    def assign(self, copies: Any, scenario: Any) -> None:
+        """Move ``copies`` to the pool's scenarios ``scenario`` (reset them before stepping)."""
+        idx = np.ascontiguousarray(copies, dtype=np.int64).reshape(-1)
+        which = np.broadcast_to(np.asarray(scenario, dtype=np.int64), idx.shape)
+        if which.size and (which.min() < 0 or which.max() >= self.pool_size):
+            raise ValueError(f"scenario: expected indices in [0, {self.pool_size}), got {which.tolist()}")
+        self.scenario[idx] = which
+        self.path_end = self._pool_end[self.scenario]
+
     # ------------------------------------------------------------------ reset
     def initial_state(self, rng: np.random.Generator) -> dict[str, FloatArray]:
-        """Seeded initial poses and virtual vehicles for one copy: near the formation at the start."""
+        """Seeded initial poses and virtual vehicles for copy 0: near the formation at the start."""
         return self.initial_states([rng])[0]
 
     def initial_states(self, rngs: list[np.random.Generator], copies: Any = None) -> list[dict[str, FloatArray]]:
-        """:meth:`initial_state` of several copies, copy ``k`` drawn from ``rngs[k]`` (one vectorised pass)."""
+        """:meth:`initial_state` of several copies, copy ``copies[k]`` drawn from ``rngs[k]`` (one compiled pass)."""
         poses, s = self.initial_arrays(rngs, copies)
         return [{"poses": poses[k], "s": s[k]} for k in range(len(rngs))]
 
@@ -239,19 +287,22 @@ class FormationSim:
 
         Each generator draws exactly what it draws for a single copy (``4 N`` uniforms: the spread of
         the virtual vehicles, then of the poses; :mod:`formation_env.core.start`), and the compiled
-        start turns them into states, as :meth:`start` does inside the batch. ``copies`` names the
-        copies the states are for (every copy runs the same scenario here, so only a
-        :class:`formation_env.core.mixed.MixedSim` reads it).
+        start turns them into states on each copy's scenario, as :meth:`start` does inside the batch.
+        ``copies`` (default ``0 .. K-1``) names the copies the states are for (with a pool: whose
+        scenarios they start).
         """
+        k = len(rngs)
+        if self.pool_size == 1:  # any number of states, for any copies
+            rows = np.zeros(k, dtype=np.int64)
+        else:
+            rows = self.scenario[
+                np.arange(k) if copies is None else np.ascontiguousarray(copies, dtype=np.int64).reshape(-1)
+            ]
         u = draws(rngs, self.n)
-        s = np.empty((len(rngs), self.n))
-        poses = np.empty((len(rngs), self.n, 3))
-        initial_states(u, s, poses, *self._start_of(copies, len(rngs)), *self.path.tables)
+        s = np.empty((k, self.n))
+        poses = np.empty((k, self.n, 3))
+        _initial_states(u, s, poses, rows, *self._starts, *self._paths)
         return poses, s
-
-    def _start_of(self, copies: Any, k: int) -> Start:
-        """The start constants of ``k`` copies ``copies`` (one scenario here: the config's)."""
-        return self.start_constants
 
     def reset(self, states: list[dict[str, Any]], out: StepOutput | None = None, copies: Any = None) -> StepOutput:
         """Reset copies from ``states`` (keys ``poses`` (N, 3), ``s`` (N,), optional ``twists``).
@@ -284,16 +335,17 @@ class FormationSim:
 
         Arrays that broadcast to those shapes (one state for every copy reset) are taken too.
         """
-        idx = np.arange(self.batch) if copies is None else np.asarray(copies, dtype=np.int64).reshape(-1)
+        idx = self._all if copies is None else np.ascontiguousarray(copies, dtype=np.int64).reshape(-1)
         sel = slice(None) if copies is None else idx
+        s = np.broadcast_to(s, (len(idx), self.n))
         self.pose[sel] = poses
-        self.s[sel] = self._wrap(idx, np.broadcast_to(s, (len(idx), self.n)))
+        self.s[sel] = [self._members[c].path.wrap(row) for c, row in zip(self.scenario[idx].tolist(), s)]
         self.twist[sel] = 0.0 if twists is None else twists
         self.wheels[sel] = self.geometry.wheels_from_twist(self.twist[sel])
         self.s_dot[sel] = 0.0
         out = self.new_output() if out is None else out
         if len(idx):
-            self._reset_outputs(idx, out)
+            self._call(OBSERVE, idx, out)
         return out
 
     def start(self, copies: Any, rngs: list[np.random.Generator], out: StepOutput) -> StepOutput:
@@ -302,11 +354,11 @@ class FormationSim:
         The same states as ``reset_arrays(*initial_arrays(rngs, copies), copies=copies)``, in one
         compiled call.
         """
-        idx = np.asarray(copies, dtype=np.int64).reshape(-1)
+        idx = np.ascontiguousarray(copies, dtype=np.int64).reshape(-1)
         if len(rngs) != len(idx):
             raise ValueError(f"rngs: expected one per copy reset ({len(idx)}), got {len(rngs)}")
         if len(idx):
-            self._start(idx, draws(rngs, self.n), out)
+            self._call(START, idx, out, u=draws(rngs, self.n))
         return out
 
     # ------------------------------------------------------------------ step
@@ -329,89 +381,79 @@ class FormationSim:
         """
         actions = np.ascontiguousarray(actions, dtype=np.float64)
         out = self.new_output() if out is None else out
-        if first is not None:  # the fractions are only built here: the plain step is the hot path
-            fractions = np.broadcast_to(np.asarray(fraction, dtype=np.float64), (self.batch,))
-            if fractions.any():
-                first = np.ascontiguousarray(first, dtype=np.float64)
-                self._split_step(first, actions, np.ascontiguousarray(fractions), out)
-                return out
-        self._step(actions, out)
+        if first is None:  # the plain step is the hot path: nothing else is built
+            self._call(STEP, self._all, out, actions)
+            return out
+        fractions = np.ascontiguousarray(np.broadcast_to(np.asarray(fraction, dtype=np.float64), (self.batch,)))
+        self._call(STEP, self._all, out, actions, np.ascontiguousarray(first, dtype=np.float64), fractions)
         return out
 
-    # the kernel calls and scenario constants, overridden by formation_env.core.mixed.MixedSim
-    def _wrap(self, copies: NDArray[np.int64], s: FloatArray) -> FloatArray:
-        """Arc lengths ``s`` ``(K, N)`` of the copies ``copies`` onto their paths."""
-        return self.path.wrap(s)
-
-    def _reset_outputs(self, copies: NDArray[np.int64], out: Outputs) -> None:
-        threads.run_on_ranges(_reset_some_kernel, len(copies), copies, *self._kernel_args(out))
-
-    def step_episodes(self, actions: FloatArray, next_double: Any, episodes: Episodes, out: Outputs) -> None:
+    def step_episodes(self, actions: FloatArray, episodes: Episodes, out: Outputs) -> None:
         """One vector step of every copy (:mod:`formation_env.core.episodes`): restart or step, then book-keep.
 
-        ``next_double`` is numpy's ctypes ``next_double`` of PCG64, ``episodes.rng_state`` the copies'
-        state addresses; the restarting copies draw their starts from them.
+        ``episodes.rng_state`` holds the addresses of the copies' PCG64 states; the restarting copies
+        draw their starts from them.
         """
         actions = np.ascontiguousarray(actions, dtype=np.float64)
-        self._step_episodes(actions, next_double, episodes, out)
+        self._call(EPISODE, self._all, out, actions, episodes=episodes)
 
-    def _step_episodes(self, actions: FloatArray, next_double: Any, episodes: Episodes, out: Outputs) -> None:
-        args = (next_double, *episodes, *self.start_constants, *self._kernel_args(out))
-        self._run_episodes(_episode_kernel, _episode_resident, actions, args, episodes, out)
-
-    def _run_episodes(
-        self, kernel: Any, resident: Any, actions: FloatArray, args: tuple, episodes: Episodes, out: Outputs
+    def _call(
+        self,
+        mode: int,
+        copies: NDArray[np.int64],
+        out: Outputs,
+        actions: FloatArray | None = None,
+        first: FloatArray | None = None,
+        fractions: FloatArray | None = None,
+        u: FloatArray | None = None,
+        episodes: Episodes | None = None,
     ) -> None:
-        """``kernel(claims, actions, *args)`` over the batch: here alone, or with residents running ``resident``."""
-        n = threads.threads_for(self.batch)
-        if n == 1:
-            self._whole[NEXT] = 0  # one claim of the whole batch
-            kernel(self._whole, actions, *args)
-            return
-        # what the residents hold: everything but the step's actions, observation and info arrays
-        key = (resident, args[0], *episodes[:OBS_OUT], *episodes[AFTER_OUTS:], out)
-        if self._residents is None or not self._residents.matches(n - 1, key):
-            if self._residents is not None:
-                self._residents_finalizer()
-            # templates of the step's arrays (the residents read each step's from the mailbox)
-            templates = list(args)
-            templates[1 + OBS_OUT] = np.empty_like(episodes.obs_out)
-            templates[2 + OBS_OUT] = np.empty_like(episodes.info_out)
-            crew_args = (np.empty_like(actions), *templates)
-            self._residents = Residents(resident, n - 1, threads.CHUNK, self.batch, crew_args, key)
-            # stopped with the sim (they hold its arrays, not the sim)
-            self._residents_finalizer = weakref.finalize(self, self._residents.stop)
-        self._residents.run(kernel, actions, episodes.obs_out, episodes.info_out, *args)
-
-    def __getstate__(self) -> dict[str, Any]:  # a copy makes residents of its own
-        state = self.__dict__.copy()
-        state["_residents"] = state["_residents_finalizer"] = None
-        return state
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
-
-    def _start(self, copies: NDArray[np.int64], u: FloatArray, out: Outputs) -> None:
-        _start_kernel(copies, u, *self.start_constants, *self._kernel_args(out))
-
-    def _step(self, actions: FloatArray, out: Outputs) -> None:
-        if self.batch < 2 * threads.MIN_COPIES_PER_THREAD:  # the single env's path: no thread planning
-            self._whole[NEXT] = 0  # one claim of the whole batch
-            _step_kernel(self._whole, actions, *self._kernel_args(out))
+        """The kernel over ``copies``, on the threads :func:`formation_env.core.threads.threads_for` gives."""
+        if actions is None:
+            actions = _NO_ACTIONS
+        elif actions.shape != self._action_shape:
+            raise ValueError(f"actions: expected shape {self._action_shape}, got {actions.shape}")
+        if first is None:
+            first = actions
+        elif first.shape != self._action_shape:
+            raise ValueError(f"first: expected shape {self._action_shape}, got {first.shape}")
+        run, flat = self._kernel_args(out, episodes)
+        fractions = self._no_latency if fractions is None else fractions
+        u = self._no_draws if u is None else u
+        if len(copies) < 2 * threads.MIN_COPIES_PER_THREAD:  # the single env's path: no thread planning
+            self._one[NEXT] = 0  # one claim of every copy
+            self._one[END] = len(copies)
+            run(self._one, mode, copies, actions, first, fractions, u, NEXT_DOUBLE, flat)
         else:
-            threads.run_on_ranges(_step_kernel, self.batch, actions, *self._kernel_args(out))
+            threads.run_on_ranges(run, len(copies), mode, copies, actions, first, fractions, u, NEXT_DOUBLE, flat)
 
-    def _split_step(self, first: FloatArray, actions: FloatArray, fractions: FloatArray, out: Outputs) -> None:
-        _split_step_kernel(first, actions, fractions, *self._kernel_args(out))
+    def _kernel_args(self, out: Outputs, episodes: Episodes | None) -> tuple[Any, tuple]:
+        """The kernel's entry point and its flat arguments after the call's own (see ``_unpack``).
 
-    def _constants(self) -> tuple:
-        return (*self.actuation, *self.path.tables, *self.task)
+        The episodes, the state, the pool's constants and the outputs, kept while ``out`` and
+        ``episodes`` stay the same (a single env's step passes the same ones every time). The entry
+        point is the compiled function of the argument types these arrays give: calling it skips
+        numba's dispatch, which types each argument anew on every call (~60 ns each, ~5 us for the
+        kernel's ~80, as long as a quarter of a single env's step). The per-call arguments are this
+        class's own arrays or checked by :meth:`_call`, and episodes are :class:`FormationBatch`'s
+        (whose ``obs_out`` and ``info_out``, the only arrays that change between its calls, it
+        checks), so their types are those the entry point was found for.
+        """
+        if self._args[0] is not out or self._args[1] is not episodes:
+            ep = self._idle if episodes is None else episodes
+            flat = (*ep, *self._starts, *self.state_arrays, *self._actuations, *self._paths, *self._tasks, *out)
+            if self._args[0] is not out:
+                self._entries = {}
+            key = episodes is None
+            if key not in self._entries:
+                self._entries[key] = _entry_point(flat)
+            self._args = (out, episodes, self._entries[key], flat)
+        return self._args[2], self._args[3]
 
-    def _kernel_args(self, out: Outputs) -> tuple:
-        """The kernels' flat argument list (see ``_unpack``), kept while ``out`` stays the same."""
-        if self._args[0] is not out:
-            self._args = (out, (*self.state_arrays, *self._constants(), *out))
-        return self._args[1]
+    def __getstate__(self) -> dict[str, Any]:  # a copy finds its entry points anew (compiled functions do not pickle)
+        state = self.__dict__.copy()
+        state["_args"], state["_entries"] = (None, None, None, ()), {}
+        return state
 
     def new_output(self) -> StepOutput:
         """Fresh arrays for one step's outputs."""
@@ -431,11 +473,31 @@ class FormationSim:
         return out
 
 
+_NO_ACTIONS = np.zeros((0, 0, 4))  # the actions of calls that step no copy (typed as a step's)
+
+
+def _entry_point(flat: tuple) -> Any:
+    """``_run``'s compiled function for the flat arguments ``flat`` and the per-call arguments' types.
+
+    Compiled (or loaded from the disk cache) on first use; a callable taking ``_run``'s fixed
+    arguments, then ``flat`` as one tuple. Plain Python with ``NUMBA_DISABLE_JIT=1``.
+    """
+    if numba.config.DISABLE_JIT:
+        return lambda *args: _run(*args[:-1], *args[-1])
+    claims = claims_for(0, 1)
+    fixed = (claims, STEP, np.zeros(0, dtype=np.int64), _NO_ACTIONS, _NO_ACTIONS, np.zeros(0), np.zeros((0, 1)), 0)
+    signature = (*(_run.typeof_pyval(a) for a in fixed), types.StarArgTuple(tuple(_run.typeof_pyval(a) for a in flat)))
+    if signature not in _run.overloads:
+        _run.compile(signature)
+    return _run.overloads[signature].entry_point
+
+
 def compile_kernels() -> None:
     """Compile (or load from numba's disk cache) the core's compiled functions, e.g. before a timed loop.
 
-    The step and reset kernels, and the look-ups and inverses that controllers call on scalars and
-    arrays (path evaluation and projection, eq. (1), the SE(2) logarithm, angle wrapping).
+    The kernel of every reset and step, the start draws, and the look-ups and inverses that
+    controllers call on scalars and arrays (path evaluation and projection, eq. (1), the SE(2)
+    logarithm, angle wrapping).
     """
     from formation_env.core.kinematics import offset_point, twist_between
     from formation_env.core.paths import Circle
@@ -443,7 +505,6 @@ def compile_kernels() -> None:
     path = Circle(1.0)
     sim = FormationSim(FormationConfig(n_robots=1, path=path, offsets=(0.0,), edges=()))
     sim.reset([sim.initial_state(np.random.default_rng(0))])
-    sim.start(np.zeros(1, dtype=np.int64), [np.random.default_rng(0)], sim.new_output())  # the env's reset
     sim.step(np.zeros((1, 1, 4)))
     path.evaluate(np.zeros(1))
     path.project(np.zeros((1, 2)))
@@ -454,3 +515,6 @@ def compile_kernels() -> None:
     wrap_angle(0.0)
     wrap_angle(np.zeros(2))
     wrap_angle(np.zeros((2, 3, 2))[..., 0])
+
+
+__all__ = ["EPISODE", "OBSERVE", "START", "STEP", "FormationSim", "StepOutput", "compile_kernels"]

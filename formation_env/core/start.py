@@ -3,7 +3,7 @@
 A copy draws ``4 N`` uniforms in ``[0, 1)`` (``Generator.random``): the first ``N`` spread the virtual
 vehicles about the formation's place on the path, the other ``3 N`` spread the poses ``(x, y,
 theta)`` about the reference poses of eq. (1). :func:`start_copy` turns a row of draws into a
-state; :func:`formation_env.core.sim.FormationSim.initial_arrays` and the reset kernels both call it,
+state; :meth:`formation_env.core.sim.FormationSim.initial_arrays` and the kernel's starts both call it,
 so an initial state returned to Python and one written straight into the batch are the same numbers.
 """
 
@@ -13,7 +13,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from formation_env.core._jit import inline, kernel
+from formation_env.core._jit import helper
 from formation_env.core.kinematics import offset_point, wrap_angle1
 from formation_env.core.path_tables import PathTables, lookup, wrap_s
 from formation_env.core.physics import State, at_rest
@@ -31,7 +31,7 @@ class Start(NamedTuple):
     q: np.ndarray  # (N,): lateral offsets of the reference poses [m]
 
 
-@inline
+@helper
 def start_copy(start: Start, path: PathTables, u: np.ndarray, k: int, s: np.ndarray, pose: np.ndarray, b: int) -> None:
     """Row ``k`` of the draws ``u`` ``(K, 4 N)`` to ``s[b]`` ``(N,)`` and ``pose[b]`` ``(N, 3)``.
 
@@ -51,20 +51,11 @@ def start_copy(start: Start, path: PathTables, u: np.ndarray, k: int, s: np.ndar
         pose[b, i, 2] = wrap_angle1(thp + (-1.0 + 2.0 * u[k, base + 2]) * start.half_width[2])
 
 
-@inline
+@helper
 def restart_copy(start: Start, path: PathTables, u: np.ndarray, k: int, state: State, b: int) -> None:
     """Copy ``b`` of the batch started at rest from row ``k`` of the draws ``u``."""
     start_copy(start, path, u, k, state.s, state.pose, b)
     at_rest(state, b)
-
-
-@kernel
-def initial_states(u, s, pose, lead, formation_s, s_noise, half_width, q, *tables):
-    """``s[k]`` and ``pose[k]`` from the draws ``u[k]`` for every row ``k`` (the Python-facing entry point)."""
-    start = Start(lead, formation_s, s_noise, half_width, q)
-    path = PathTables(*tables)
-    for k in range(u.shape[0]):
-        start_copy(start, path, u, k, s, pose, k)
 
 
 def draws(rngs: list[np.random.Generator], n_robots: int) -> np.ndarray:

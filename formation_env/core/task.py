@@ -11,7 +11,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from formation_env.core._jit import inline, kernel
+from formation_env.core._jit import helper, inline, kernel
 from formation_env.core.kinematics import offset_point, wrap_angle1
 from formation_env.core.layout import (
     CROSS_TRACK_ERROR,
@@ -69,7 +69,7 @@ class Outputs(NamedTuple):
     terminated: np.ndarray  # (B,) bool: a robot strayed beyond max_error
 
 
-@inline
+@helper
 def error_state(x, y, th, u, v, xp, yp, thp, qi):
     """Eq. (7)-(9): error of a robot at ``(x, y, th)`` moving with body velocity ``(u, v)``.
 
@@ -86,7 +86,7 @@ def error_state(x, y, th, u, v, xp, yp, thp, qi):
     return c * dx + sn * dy, -sn * dx + c * dy, wrap_angle1(phi - thp), wrap_angle1(th - thp), u_f, phi, dx, dy
 
 
-@inline
+@helper
 def realised_inputs(u_f, phi_e, phi, phi_prev, omega, eta, eta_prev, kp, scale, s_dot, dt):
     """Eq. (8): the inputs ``u_1..u_4`` a step realised, by finite differences over ``dt``.
 
@@ -102,14 +102,14 @@ def realised_inputs(u_f, phi_e, phi, phi_prev, omega, eta, eta_prev, kp, scale, 
     return u1, u2, u3, u4
 
 
-@inline
+@helper
 def quadratic(w, a0, a1, a2, a3, a4):
     """``sum_k w_k a_k^2`` over up to five terms (pad ``w`` and ``a`` with zeros)."""
     total = w[0] * a0 * a0 + w[1] * a1 * a1 + w[2] * a2 * a2 + w[3] * a3 * a3
     return total + (w[4] * a4 * a4 if w.shape[0] > 4 else 0.0)
 
 
-@inline
+@helper
 def neighbour_slots(state: State, path: PathTables, task: Task, b: int, i: int, obs: np.ndarray, base: int):
     """Write robot ``i``'s neighbour slots into ``obs[b, i]`` from ``base`` on; return ``(sum_j e_ij^2, max_j |e_ij| geometric)``.
 
@@ -139,7 +139,7 @@ def neighbour_slots(state: State, path: PathTables, task: Task, b: int, i: int, 
     return cost, metric
 
 
-@inline
+@helper
 def geometric_metrics(state: State, path: PathTables, task: Task, b: int, i: int, u_f: float, m: np.ndarray):
     """Cross-track, heading and speed errors of robot ``i`` from its projection onto the path, into ``m[b, i]``.
 

@@ -8,17 +8,17 @@ bit, whichever thread steps which copy. The calling thread starts at once and a 
 the operating system wakes it (tens of microseconds); a worker that starts late, or a core that is
 busy with another process for a while, only means fewer chunks for that thread. Batches below
 ``2 * MIN_COPIES_PER_THREAD`` copies, the single env among them, run in the calling thread alone.
-The episode step of a large batch has workers of its own that stay in compiled code between steps
-(:mod:`formation_env.core.resident`); these pool workers serve every other threaded call.
 
 How many threads: ``numba.config.NUMBA_NUM_THREADS`` (the environment variable
 ``NUMBA_NUM_THREADS``, by default the number of cores), or what :func:`set_threads` sets. With
 ``NUMBA_DISABLE_JIT=1`` the kernels are Python, which holds the GIL: one thread.
 
-(Why not ``numba.prange``: a parallel loop cannot take the kernels' named tuples of arrays; numba
-lowers it, but writes through them go to the wrong arrays, numba issue 5872. Its thread pools also
-split a loop by default into one range per thread, so that a step waits for the thread that starts
-last.)
+Why this and not numba's ``prange``: measured side by side on 2 cores (vector steps of 1,000 and
+10,000 copies), a ``prange`` loop over the same per-copy step gave 0.72-0.95x of this pool's
+throughput on each threading layer (workqueue, omp, tbb), and 0.6-0.9x at 100 copies, where this
+module stays on one thread; it also cannot take the kernels' named tuples (numba's parfor lowering
+fails on tuple variables in the loop body), so it needed a generated wrapper with every array as an
+argument. Worker threads that stay in compiled code between steps were within 5% of this pool.
 """
 
 from __future__ import annotations
