@@ -23,8 +23,7 @@ from numba.core import event
 # functions called from Python that may allocate (numba's runtime counts the references of their arrays)
 jit = njit(cache=True, nogil=True)
 # the kernels and their helpers: functions that read and write the arrays they are given and
-# allocate none; a kernel returns no array to Python (the ``_unpack`` helpers return the caller's
-# arrays to other kernels). Compiled without numba's runtime (``_nrt=False``), so without its
+# allocate none; a kernel returns no array to Python. Compiled without numba's runtime (``_nrt=False``), so without its
 # reference counts: numba keeps one on every array of a named tuple passed to a function with a
 # loop (about 5 ns per array and call, a third of a step's cost), and these arrays are all owned
 # by the caller.

@@ -23,7 +23,6 @@ import numpy as np
 
 from formation_env.core._jit import helper
 from formation_env.core.layout import N_METRIC, N_TERM
-from formation_env.core.start import Start
 
 # rows of the info block an episode step writes, ``(N_INFO, B, N)``: the reward terms, the termination
 # penalty, the metrics, then the wheel speeds and the pose (3 rows each)
@@ -54,11 +53,6 @@ class Episodes(NamedTuple):
     max_steps: np.ndarray  # (P,) int64
     termination_penalty: np.ndarray  # (P,)
     path_end: np.ndarray  # (P,): an open path's end for the virtual vehicles (inf on closed paths)
-
-
-# where the kernel's flat argument list ends its Episodes and its Start constants
-EPISODES_END = len(Episodes._fields)
-START_END = EPISODES_END + len(Start._fields)
 
 
 def idle_episodes(scenario: np.ndarray, path_end: np.ndarray) -> Episodes:

@@ -20,7 +20,6 @@ from typing import Any
 
 import numba
 import numpy as np
-from numba.core import types
 from numpy.typing import NDArray
 
 from formation_env.core import threads
@@ -28,9 +27,7 @@ from formation_env.core._jit import inline, kernel
 from formation_env.core.claims import END, NEXT, claims_for, next_range
 from formation_env.core.config import FormationConfig
 from formation_env.core.episodes import (
-    EPISODES_END,
     NEXT_DOUBLE,
-    START_END,
     Episodes,
     draw_start,
     finish_copy,
@@ -40,7 +37,6 @@ from formation_env.core.kinematics import WheelGeometry, reference_pose, wrap_an
 from formation_env.core.layout import N_METRIC, N_STATE, N_TERM, ObservationLayout
 from formation_env.core.physics import Actuation, State, advance_copy
 from formation_env.core.pool import (
-    PathStack,
     actuation_of,
     check_pool,
     path_of,
@@ -59,27 +55,6 @@ StepOutput = Outputs  # what :meth:`FormationSim.step` and :meth:`FormationSim.r
 # start it from a row of draws; or an episode step (restart it from its generator if its episode
 # ended, else step it, then book-keep: :mod:`formation_env.core.episodes`)
 STEP, OBSERVE, START, EPISODE = range(4)
-
-
-# The kernel takes the named tuples unpacked: numba types a tuple argument field by field on every
-# call from Python (microseconds), plain arrays and scalars in tens of nanoseconds. These bounds cut
-# the flat argument list back into the named tuples inside compiled code.
-_STATE_END = len(State._fields)
-_ACTUATION_END = _STATE_END + len(Actuation._fields)
-_PATH_END = _ACTUATION_END + len(PathStack._fields)
-_TASK_END = _PATH_END + len(Task._fields)
-_OUTPUTS_END = _TASK_END + len(Outputs._fields)
-
-
-@kernel
-def _unpack(args):
-    return (
-        State(*args[:_STATE_END]),
-        Actuation(*args[_STATE_END:_ACTUATION_END]),
-        PathStack(*args[_ACTUATION_END:_PATH_END]),
-        Task(*args[_PATH_END:_TASK_END]),
-        Outputs(*args[_TASK_END:_OUTPUTS_END]),
-    )
 
 
 @inline
@@ -108,11 +83,13 @@ def run_copy(mode, k, b, ep, next_double, start, state, act, path, task, out, ac
 
 
 @kernel
-def _run(claims, mode, copies, actions, first, fractions, u, next_double, *args):
-    """:func:`run_copy` of the copies ``copies[k]``, ``k`` claimed from ``claims`` (:mod:`formation_env.core.claims`)."""
-    ep = Episodes(*args[:EPISODES_END])
-    starts = Start(*args[EPISODES_END:START_END])
-    state, acts, paths, tasks, out = _unpack(args[START_END:])
+def _run(claims, mode, copies, actions, first, fractions, u, next_double, ep, starts, state, acts, paths, tasks, out):
+    """:func:`run_copy` of the copies ``copies[k]``, ``k`` claimed from ``claims`` (:mod:`formation_env.core.claims`).
+
+    ``ep``, ``starts``, ``state``, ``acts``, ``paths``, ``tasks`` and ``out`` are the named tuples
+    :class:`Episodes`, and the pool's :class:`Start`, :class:`State`, :class:`Actuation`,
+    :class:`PathStack`, :class:`Task` and :class:`Outputs`.
+    """
     lo, hi = next_range(claims, 0, 0)
     while lo < hi:
         for k in range(lo, hi):
@@ -139,10 +116,8 @@ def _run(claims, mode, copies, actions, first, fractions, u, next_double, *args)
 
 
 @kernel
-def _initial_states(u, s, pose, scenario, lead, formation_s, s_noise, half_width, q, *paths):
+def _initial_states(u, s, pose, scenario, starts, stack):
     """``s[k]`` and ``pose[k]`` from the draws ``u[k]`` on scenario ``scenario[k]``, for every row ``k``."""
-    starts = Start(lead, formation_s, s_noise, half_width, q)
-    stack = PathStack(*paths)
     for k in range(u.shape[0]):
         c = scenario[k]
         start_copy(start_of(starts, c), path_of(stack, c), u, k, s, pose, k)
@@ -301,7 +276,7 @@ class FormationSim:
         u = draws(rngs, self.n)
         s = np.empty((k, self.n))
         poses = np.empty((k, self.n, 3))
-        _initial_states(u, s, poses, rows, *self._starts, *self._paths)
+        _initial_states(u, s, poses, rows, self._starts, self._paths)
         return poses, s
 
     def reset(self, states: list[dict[str, Any]], out: StepOutput | None = None, copies: Any = None) -> StepOutput:
@@ -417,37 +392,37 @@ class FormationSim:
             first = actions
         elif first.shape != self._action_shape:
             raise ValueError(f"first: expected shape {self._action_shape}, got {first.shape}")
-        run, flat = self._kernel_args(out, episodes)
+        run, tuples = self._kernel_args(out, episodes)
         fractions = self._no_latency if fractions is None else fractions
         u = self._no_draws if u is None else u
         if len(copies) < 2 * threads.MIN_COPIES_PER_THREAD:  # the single env's path: no thread planning
             self._one[NEXT] = 0  # one claim of every copy
             self._one[END] = len(copies)
-            run(self._one, mode, copies, actions, first, fractions, u, NEXT_DOUBLE, flat)
+            run(self._one, mode, copies, actions, first, fractions, u, NEXT_DOUBLE, *tuples)
         else:
-            threads.run_on_ranges(run, len(copies), mode, copies, actions, first, fractions, u, NEXT_DOUBLE, flat)
+            threads.run_on_ranges(run, len(copies), mode, copies, actions, first, fractions, u, NEXT_DOUBLE, *tuples)
 
     def _kernel_args(self, out: Outputs, episodes: Episodes | None) -> tuple[Any, tuple]:
-        """The kernel's entry point and its flat arguments after the call's own (see ``_unpack``).
+        """The kernel's entry point and its named tuples: episodes, the pool's constants, state and outputs.
 
-        The episodes, the state, the pool's constants and the outputs, kept while ``out`` and
-        ``episodes`` stay the same (a single env's step passes the same ones every time). The entry
-        point is the compiled function of the argument types these arrays give: calling it skips
-        numba's dispatch, which types each argument anew on every call (~60 ns each, ~5 us for the
-        kernel's ~80, as long as a quarter of a single env's step). The per-call arguments are this
-        class's own arrays or checked by :meth:`_call`, and episodes are :class:`FormationBatch`'s
-        (whose ``obs_out`` and ``info_out``, the only arrays that change between its calls, it
-        checks), so their types are those the entry point was found for.
+        Kept while ``out`` and ``episodes`` stay the same (a single env's step passes the same ones
+        every time). The entry point is the compiled function of the argument types these give:
+        calling it skips numba's dispatch, which types every argument anew on every call (about
+        10 us for these tuples of ~80 arrays, half a single env's step). The per-call arguments are
+        this class's own arrays or checked by :meth:`_call`, and episodes are
+        :class:`formation_env.batch.FormationBatch`'s (whose ``obs_out`` and ``info_out``, the only
+        arrays that change between its calls, it checks), so their types are those the entry point
+        was found for.
         """
         if self._args[0] is not out or self._args[1] is not episodes:
             ep = self._idle if episodes is None else episodes
-            flat = (*ep, *self._starts, *self.state_arrays, *self._actuations, *self._paths, *self._tasks, *out)
+            tuples = (ep, self._starts, self.state_arrays, self._actuations, self._paths, self._tasks, out)
             if self._args[0] is not out:
                 self._entries = {}
             key = episodes is None
             if key not in self._entries:
-                self._entries[key] = _entry_point(flat)
-            self._args = (out, episodes, self._entries[key], flat)
+                self._entries[key] = _entry_point(tuples)
+            self._args = (out, episodes, self._entries[key], tuples)
         return self._args[2], self._args[3]
 
     def __getstate__(self) -> dict[str, Any]:  # a copy finds its entry points anew (compiled functions do not pickle)
@@ -476,17 +451,17 @@ class FormationSim:
 _NO_ACTIONS = np.zeros((0, 0, 4))  # the actions of calls that step no copy (typed as a step's)
 
 
-def _entry_point(flat: tuple) -> Any:
-    """``_run``'s compiled function for the flat arguments ``flat`` and the per-call arguments' types.
+def _entry_point(tuples: tuple) -> Any:
+    """``_run``'s compiled function for the named tuples ``tuples`` and the per-call arguments' types.
 
-    Compiled (or loaded from the disk cache) on first use; a callable taking ``_run``'s fixed
-    arguments, then ``flat`` as one tuple. Plain Python with ``NUMBA_DISABLE_JIT=1``.
+    Compiled (or loaded from the disk cache) on first use; a callable taking ``_run``'s arguments.
+    Plain Python with ``NUMBA_DISABLE_JIT=1``.
     """
     if numba.config.DISABLE_JIT:
-        return lambda *args: _run(*args[:-1], *args[-1])
+        return _run
     claims = claims_for(0, 1)
     fixed = (claims, STEP, np.zeros(0, dtype=np.int64), _NO_ACTIONS, _NO_ACTIONS, np.zeros(0), np.zeros((0, 1)), 0)
-    signature = (*(_run.typeof_pyval(a) for a in fixed), types.StarArgTuple(tuple(_run.typeof_pyval(a) for a in flat)))
+    signature = tuple(_run.typeof_pyval(a) for a in (*fixed, *tuples))
     if signature not in _run.overloads:
         _run.compile(signature)
     return _run.overloads[signature].entry_point
