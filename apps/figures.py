@@ -10,7 +10,7 @@ import numpy as np
 
 from formation_env.core.config import FormationConfig
 from formation_env.core.layout import THETA_E, U_R, X_E, Y_E
-from formation_env.render import COLORS, draw_scene
+from formation_env.render import COLORS, RobotArtists, draw_paths, draw_scene, set_view
 from formation_env.rollout import Episode
 
 
@@ -147,18 +147,47 @@ def lemma1_figure(config: FormationConfig, ep: Episode, j_sigma: np.ndarray, bou
 
 
 def animation(config: FormationConfig, ep: Episode, path: Path, every: int = 2, fps: int = 12) -> Path:
-    """A GIF of the run (every ``every``-th step), drawn off-screen."""
-    from matplotlib.animation import FuncAnimation, PillowWriter
+    """A GIF of the run (every ``every``-th step), drawn off-screen.
+
+    The artists are made once and the axes, ticks and labels drawn once, with limits holding every
+    frame; each frame restores that background and draws only the scene's artists on it (blitting),
+    several times cheaper than redrawing the whole figure, and with the same pixels.
+
+    Args:
+        config: the env config.
+        ep: the episode.
+        path: the GIF to write.
+        every: draw every ``every``-th step.
+        fps: frames per second.
+
+    Returns:
+        ``path``.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from PIL import Image
 
     fig = _figure(figsize=(5, 4.2), dpi=72)
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-    FigureCanvasAgg(fig)
+    canvas = FigureCanvasAgg(fig)
     ax = fig.subplots()
-
-    def frame(k: int) -> None:
-        ax.clear()
-        draw_scene(ax, config, ep.pose[k], ep.s[k], title=f"t = {ep.time[k]:.1f} s")
-
-    FuncAnimation(fig, frame, frames=range(0, len(ep.pose), every)).save(path, writer=PillowWriter(fps=fps))
+    frames = range(0, len(ep.pose), every)
+    static, pts = draw_paths(ax, config)
+    robots = RobotArtists(ax, config, ep.pose[0], ep.s[0])
+    set_view(ax, pts, ep.pose[frames], title=f"t = {ep.time[0]:.1f} s")  # not empty: the draw places it
+    # the paths too, in a whole-figure draw's order: the robots (zorder 1) sit under them (zorder 2)
+    scene = sorted([*static, *robots.artists, ax.title], key=lambda a: a.get_zorder())
+    for artist in scene:
+        artist.set_animated(True)  # left out of the background
+    canvas.draw()
+    background = canvas.copy_from_bbox(fig.bbox)
+    images = []
+    for k in frames:
+        canvas.restore_region(background)
+        robots.update(ep.pose[k], ep.s[k])
+        ax.title.set_text(f"t = {ep.time[k]:.1f} s")
+        for artist in scene:
+            ax.draw_artist(artist)
+        rgba = Image.frombuffer("RGBA", canvas.get_width_height(), canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
+        images.append(rgba.convert("RGB"))  # opaque, and as PillowWriter hands GIF frames to Pillow
+    # as matplotlib's PillowWriter writes it
+    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
     return path

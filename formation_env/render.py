@@ -9,9 +9,10 @@ import numpy as np
 from formation_env.core.config import FormationConfig
 from formation_env.core.kinematics import reference_pose
 
-__all__ = ["Renderer", "draw_scene"]
+__all__ = ["RobotArtists", "Renderer", "draw_paths", "draw_scene", "set_view"]
 
 COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
+MARGIN = 0.6  # [m] around the path and the robots in the view
 
 
 def draw_scene(
@@ -32,32 +33,50 @@ def draw_scene(
         title: axis title.
         robots: draw the robots and edges (else only the paths; ``pose`` still sets the view).
     """
+    _, pts = draw_paths(ax, config)
+    RobotArtists(ax, config, pose, s, robots=robots)
+    set_view(ax, pts, pose, title)
+
+
+def draw_paths(ax: Any, config: FormationConfig) -> tuple[list[Any], np.ndarray]:
+    """Draw the static part of a scene: the reference path, its offset copies and the start marker.
+
+    Args:
+        ax: the axis.
+        config: the env config (path and offsets).
+
+    Returns:
+        The line artists, and the ``(M, 2)`` points of the reference path (for :func:`set_view`).
+    """
     path = config.resolved_path
     pts = path.sample(600)
     if path.closed:
         pts = np.vstack([pts, pts[:1]])
-    ax.plot(pts[:, 0], pts[:, 1], "k-", lw=1.2, label="reference path")
+    lines = ax.plot(pts[:, 0], pts[:, 1], "k-", lw=1.2, label="reference path")
     s_line = np.linspace(0.0, path.length, 600)
     rows = path.evaluate(s_line)
     for q in sorted(set(config.offsets)):
         if q != 0.0:
             off = reference_pose(rows, q)
-            ax.plot(off[:, 0], off[:, 1], ":", color="0.6", lw=0.8)
+            lines += ax.plot(off[:, 0], off[:, 1], ":", color="0.6", lw=0.8)
     start = path.position(0.0)
-    ax.plot(start[0], start[1], "kx", ms=8)
-    for i, j, _ in config.edges if robots else ():
-        ax.plot(pose[[i, j], 0], pose[[i, j], 1], "-", color="0.35", lw=1.0)
-    r = config.wheel_base
-    for i, (x, y, th) in enumerate(pose if robots else ()):
-        color = COLORS[i % len(COLORS)]
-        ax.add_patch(_circle((x, y), r, color))
-        ax.plot([x, x + 1.6 * r * np.cos(th)], [y, y + 1.6 * r * np.sin(th)], "-", color="k", lw=1.2)
-        ax.annotate(f"R{i + 1}", (x, y), ha="center", va="center", fontsize=7, color="w")
-    if s is not None:
-        ref = reference_pose(path.evaluate(s), np.asarray(config.offsets))
-        ax.plot(ref[:, 0], ref[:, 1], "x", color="0.2", ms=5)
+    lines += ax.plot(start[0], start[1], "kx", ms=8)
+    return lines, pts
+
+
+def set_view(ax: Any, pts: np.ndarray, poses: np.ndarray, title: str | None = None) -> None:
+    """Equal aspect, axis labels, and limits holding ``pts`` and ``poses`` with a ``MARGIN``.
+
+    Args:
+        ax: the axis.
+        pts: ``(M, 2)`` path points.
+        poses: ``(..., 3)`` robot poses (one frame's or many frames').
+        title: axis title.
+    """
+    xy = np.asarray(poses)[..., :2].reshape(-1, 2)
     ax.set_aspect("equal")
-    lo, hi = np.minimum(pts.min(0), pose[:, :2].min(0)) - 0.6, np.maximum(pts.max(0), pose[:, :2].max(0)) + 0.6
+    lo = np.minimum(pts.min(0), xy.min(0)) - MARGIN
+    hi = np.maximum(pts.max(0), xy.max(0)) + MARGIN
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_xlabel("x [m]")
@@ -66,10 +85,70 @@ def draw_scene(
         ax.set_title(title)
 
 
-def _circle(center: tuple[float, float], radius: float, color: str) -> Any:
-    from matplotlib.patches import Circle
+class RobotArtists:
+    """The moving part of a scene: formation edges, robots with heading and label, reference-pose marks.
 
-    return Circle(center, radius, facecolor=color, edgecolor="k", alpha=0.85)
+    Made once, then moved with :meth:`update`, so an animation need not rebuild them every frame.
+
+    Args:
+        ax: the axis.
+        config: the env config (graph, robot size, path and offsets).
+        pose: ``(N, 3)`` robot poses.
+        s: ``(N,)`` virtual-vehicle arc lengths; their reference poses are marked with ``x``
+            (with ``None`` there are no marks, and :meth:`update` must get ``s=None`` too).
+        robots: make the robots and edges (else only the marks).
+    """
+
+    def __init__(
+        self, ax: Any, config: FormationConfig, pose: np.ndarray, s: np.ndarray | None = None, robots: bool = True
+    ):
+        from matplotlib.patches import Circle
+
+        self.config = config
+        self.edges: list[Any] = []
+        self.circles: list[Any] = []
+        self.headings: list[Any] = []
+        self.labels: list[Any] = []
+        self.marks: Any = None
+        # created in draw_scene's historical order: artists of equal zorder are drawn in this order
+        self.artists: list[Any] = []
+        r = config.wheel_base
+        for i, j, _ in config.edges if robots else ():
+            (line,) = ax.plot(pose[[i, j], 0], pose[[i, j], 1], "-", color="0.35", lw=1.0)
+            self.edges.append(line)
+            self.artists.append(line)
+        for i, (x, y, _) in enumerate(pose if robots else ()):
+            circle = ax.add_patch(Circle((x, y), r, facecolor=COLORS[i % len(COLORS)], edgecolor="k", alpha=0.85))
+            (heading,) = ax.plot([x, x], [y, y], "-", color="k", lw=1.2)
+            label = ax.annotate(f"R{i + 1}", (x, y), ha="center", va="center", fontsize=7, color="w")
+            self.circles.append(circle)
+            self.headings.append(heading)
+            self.labels.append(label)
+            self.artists += [circle, heading, label]
+        if s is not None:
+            (self.marks,) = ax.plot([], [], "x", color="0.2", ms=5)
+            self.artists.append(self.marks)
+        self.update(pose, s)
+
+    def update(self, pose: np.ndarray, s: np.ndarray | None = None) -> None:
+        """Move the artists to ``pose`` and the marks to the reference poses of ``s``.
+
+        Args:
+            pose: ``(N, 3)`` robot poses.
+            s: ``(N,)`` virtual-vehicle arc lengths (``None`` when made without).
+        """
+        for line, (i, j, _) in zip(self.edges, self.config.edges):
+            line.set_data(pose[[i, j], 0], pose[[i, j], 1])
+        reach = 1.6 * self.config.wheel_base
+        for circle, heading, label, (x, y, th) in zip(self.circles, self.headings, self.labels, pose):
+            circle.center = (x, y)
+            heading.set_data([x, x + reach * np.cos(th)], [y, y + reach * np.sin(th)])
+            label.xy = (x, y)  # the point it is clipped by
+            label.set_position((x, y))  # the text
+        if self.marks is not None and s is not None:
+            path = self.config.resolved_path
+            ref = reference_pose(path.evaluate(s), np.asarray(self.config.offsets))
+            self.marks.set_data(ref[:, 0], ref[:, 1])
 
 
 class Renderer:

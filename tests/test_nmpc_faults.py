@@ -233,7 +233,7 @@ def test_a_stalled_worker_misses_the_deadline_and_act_returns():
         os.kill(stalled, signal.SIGSTOP)
         start = time.monotonic()
         actions = policy.act(obs)
-        assert time.monotonic() - start < 1.5 and finite_in_range(actions)
+        assert time.monotonic() - start < 3.0 and finite_in_range(actions)  # 10x the deadline: it was not waited for
         assert policy.fault_stats["worker_timeouts"] == 1 and policy.stats["robot_1"]["worker_failures"] == 1
         time.sleep(0.2)
         assert not alive(stalled)

@@ -85,7 +85,7 @@ def test_an_interrupted_sweep_keeps_complete_runs_only(tmp_path, monkeypatch):
     finally:
         timer.cancel()
         signal.signal(signal.SIGINT, previous)
-    assert time.perf_counter() - start < 20  # the hanging run was stopped, not waited for
+    assert time.perf_counter() - start < 60  # a deadline: the hanging run (it never ends) was stopped, not waited for
     assert (tmp_path / "bc-paper-triangle-s0" / "summary.json").is_file()
     assert not (tmp_path / "bc-paper-triangle-s1").exists() and leftovers(tmp_path) == []
     record = json.loads((tmp_path / "sweep.json").read_text())

@@ -1,0 +1,79 @@
+"""The first compilation says so once, and its result is cached, even where the package folder is read-only."""
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import formation_env
+
+NOTICE = "formation_env: compiling the simulator"
+# one small compiled function of the core: compiling it is enough to see where numba caches it
+SCRIPT = """
+import formation_env
+from formation_env.core.arith import modulo
+assert formation_env.__file__.startswith({root!r}), formation_env.__file__
+print(modulo(5.0, 3.0))
+"""
+
+
+def _run(env: dict[str, str], root: str, read_only: str | None = None) -> subprocess.CompletedProcess:
+    """The script in a fresh interpreter; ``read_only``: a folder mounted read-only for it (root writes anywhere else)."""
+    argv = [sys.executable, "-c", SCRIPT.format(root=root)]
+    if read_only is not None:
+        mount = 'mount --bind "$0" "$0" && mount -o remount,bind,ro "$0" && exec "$@"'
+        argv = ["unshare", "-m", "sh", "-c", mount, read_only, *argv]
+    # run from the copy's folder: the source tree on the working directory would be imported instead
+    cwd = str(Path(root).parent)
+    return subprocess.run(argv, env=env, cwd=cwd, capture_output=True, text=True, stdin=subprocess.DEVNULL, timeout=300)
+
+
+def test_the_first_compilation_prints_one_line_and_the_next_process_loads_the_cache(tmp_path):
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    env.pop("NUMBA_DISABLE_JIT", None)
+    root = str(Path(formation_env.__file__).parent)
+    first = _run(env, root)
+    assert first.returncode == 0, first.stderr
+    assert first.stdout.strip() == "2.0"
+    assert first.stderr.count(NOTICE) == 1, first.stderr
+    assert any((tmp_path / "numba").rglob("*.nbi")), "nothing was cached"
+    second = _run(env, root)
+    assert second.returncode == 0, second.stderr
+    assert NOTICE not in second.stderr  # loaded from the cache: nothing compiled, nothing said
+
+
+def test_a_read_only_install_caches_in_the_user_wide_folder(tmp_path):
+    """A non-editable install into a site-packages the user cannot write: numba's user-wide cache serves."""
+    site = tmp_path / "site"
+    shutil.copytree(
+        Path(formation_env.__file__).parent, site / "formation_env", ignore=shutil.ignore_patterns("__pycache__")
+    )
+    cache_home = tmp_path / "cache"
+    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "NUMBA_DISABLE_JIT")}
+    env.update(PYTHONPATH=str(site), XDG_CACHE_HOME=str(cache_home))
+    read_only = None
+    if os.geteuid() == 0:  # root writes through permissions: the copy is mounted read-only instead
+        if shutil.which("unshare") is None or _run(env, str(site), str(site)).returncode != 0:
+            pytest.skip("no read-only mount here (unshare -m)")
+        shutil.rmtree(cache_home, ignore_errors=True)
+        read_only = str(site)
+    else:
+        for folder in [site, *site.rglob("*")]:
+            if folder.is_dir():
+                folder.chmod(0o555)
+    try:
+        first = _run(env, str(site), read_only)
+        assert first.returncode == 0, first.stderr
+        assert first.stderr.count(NOTICE) == 1, first.stderr
+        assert not list(site.rglob("*.nbi")), "numba wrote into the read-only package"
+        assert list((cache_home / "numba").rglob("*.nbi")), "numba cached nothing in the user-wide folder"
+        second = _run(env, str(site), read_only)
+        assert second.returncode == 0, second.stderr
+        assert NOTICE not in second.stderr
+    finally:
+        for folder in [site, *site.rglob("*")]:
+            if folder.is_dir():
+                folder.chmod(0o755)
