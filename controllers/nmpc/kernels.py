@@ -183,10 +183,15 @@ def write_inputs(
                 w0[k * stride + NX + i] = guess_u[i, k]
     for i in range(NX):
         w0[i] = z0[i]
-    p[:] = params
+    # element by element: an array-to-array slice copy compiles numba's shape-mismatch error, its
+    # formatting included (~1 s of the first run's compilation); the shapes are checked above
+    for i in range(p.shape[0]):
+        p[i] = params[i]
     if lam_x.shape[0] > 0:
-        lam_x0[:] = lam_x
-        lam_g0[:] = lam_g
+        for i in range(lam_x0.shape[0]):
+            lam_x0[i] = lam_x[i]
+        for i in range(lam_g0.shape[0]):
+            lam_g0[i] = lam_g[i]
     else:
         lam_x0[:] = 0.0
         lam_g0[:] = 0.0
