@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -48,6 +50,23 @@ def run_experiment(
     return record
 
 
+def _warm_controller(scenario: str, horizon: int, solver: str) -> subprocess.Popen | None:
+    """A process that builds the experiment's controller once (and exits), or None where that cannot start."""
+    code = (
+        "from controllers.nmpc import DistributedNMPC; from formation_env.parallel import FormationParallelEnv; "
+        f"DistributedNMPC(FormationParallelEnv(scenario={scenario!r}), horizon={horizon!r}, solver={solver!r})"
+    )
+    try:
+        return subprocess.Popen(
+            [sys.executable, "-c", code],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+    except OSError:
+        return None
+
+
 def _run(
     scenario: str,
     horizon: int,
@@ -60,7 +79,21 @@ def _run(
     progress: bool,
 ) -> tuple[dict[str, Any], list[Path]]:
     """The experiment, writing into ``out`` (the staging folder); returns the record and the files."""
-    compile_kernels()  # before the clock starts
+    # before the clock starts: the simulator's kernels here, the controller's in a second process at the
+    # same time (compilation holds the GIL, so a thread would not overlap it), which fills the disk caches
+    # that the controller below then loads (on a fresh machine ~10 s less to wait on 2 cores)
+    warm = _warm_controller(scenario, horizon, solver)
+    try:
+        compile_kernels()
+    finally:
+        if warm is not None:
+            try:
+                warm.wait(timeout=300)
+            except subprocess.TimeoutExpired:
+                pass  # the controller below builds what is missing
+            finally:
+                warm.kill()  # a no-op once it has exited; Ctrl-C here leaves no process behind
+                warm.wait()
     env = FormationParallelEnv(scenario=scenario)
     steps = max(int(round(duration / env.config.dt)), 1)
     env = FormationParallelEnv(scenario=scenario, max_steps=steps)
