@@ -141,6 +141,7 @@ class SharedPolicyVecEnv(VecEnv):
 
     def close(self) -> None:
         self.env.close()
+        self.batch.close()  # later steps and resets raise
         if self._renderer is not None:
             self._renderer.close()
 

@@ -260,6 +260,10 @@ class FormationBatch:
         assert tuple(infos) == INFO_KEYS
         return infos
 
+    def close(self) -> None:
+        """Later resets and steps raise ``RuntimeError`` (after a step under way in another thread has returned)."""
+        self.sim.close()
+
     # the kernel draws through raw addresses of the generators' states: a copy (pickle, deepcopy) has
     # generators of its own, whose addresses are taken anew
     def __setstate__(self, state: dict[str, Any]) -> None:

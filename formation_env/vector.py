@@ -133,4 +133,4 @@ class FormationVectorEnv(VectorEnv):
         return infos
 
     def close_extras(self, **kwargs: Any) -> None:
-        pass
+        self.batch.close()  # later steps and resets raise

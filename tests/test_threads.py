@@ -1,6 +1,8 @@
 """Large batches on threads, and the bit-for-bit shortcuts of the kernels (wraps, reset draws)."""
 
 import multiprocessing
+import subprocess
+import sys
 import threading
 import time
 
@@ -221,3 +223,50 @@ def test_a_call_interrupted_while_waiting_returns_only_once_no_thread_writes_int
     count = len(done)
     time.sleep(0.5)
     assert len(done) == count  # nothing claimed after the call returned
+
+
+CONCURRENT = """
+import threading
+import numpy as np
+import gymnasium
+import formation_env
+
+envs = gymnasium.make_vec(formation_env.ENV_ID, num_envs=4096, vectorization_mode="vector_entry_point")
+envs.reset(seed=0)
+actions = np.zeros(envs.action_space.shape, dtype=np.float32)
+refused, errors, start = [], [], threading.Barrier(2)
+
+def hammer():
+    try:
+        steps()
+    except BaseException as e:  # a thread's failure fails the script, below
+        errors.append(e)
+
+def steps():
+    start.wait()
+    for _ in range(200):
+        try:
+            obs = envs.step(actions)[0]
+        except RuntimeError as e:
+            assert "two threads at once" in str(e), e
+            refused.append(1)
+        else:
+            assert np.isfinite(obs).all()
+
+workers = [threading.Thread(target=hammer) for _ in range(2)]
+for w in workers:
+    w.start()
+for w in workers:
+    w.join()
+assert not errors, errors
+state = envs.unwrapped.batch.sim.state()
+assert np.isfinite(state).all()
+print("refused", len(refused))
+"""
+
+
+def test_two_python_threads_stepping_one_batch_get_an_error_not_a_crash():
+    """Misuse, made safe: before the guard this crashed the interpreter (SIGSEGV, heap corruption) or left NaN."""
+    proc = subprocess.run([sys.executable, "-c", CONCURRENT], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert int(proc.stdout.split()[-1]) > 0  # the threads did collide, and the second was refused

@@ -168,3 +168,13 @@ def test_torchrl_gym_wrapper_over_make_vec():
         dones += int(batch["next", "done"].sum())
     collector.shutdown()
     assert frames == 320 and dones > 0  # episodes of 30 steps end inside 40 steps per copy
+
+
+def test_a_closed_vector_env_refuses_later_calls():
+    envs = gym.make_vec(formation_env.ENV_ID, num_envs=3, vectorization_mode="vector_entry_point")
+    envs.reset(seed=0)
+    envs.close()
+    with pytest.raises(RuntimeError, match="after close"):
+        envs.step(np.zeros(envs.action_space.shape, dtype=np.float32))
+    with pytest.raises(RuntimeError, match="after close"):
+        envs.reset(seed=1)

@@ -15,6 +15,8 @@ call, a vector env's included, reuses it.
 
 from __future__ import annotations
 
+import os
+import threading
 from collections.abc import Sequence
 from typing import Any
 
@@ -223,6 +225,8 @@ class FormationSim:
         self._args: tuple = (None, None, None, ())
         self._entries: dict[bool, Any] = {}  # the kernel's entry points for out: without episodes, with
         self._one = claims_for(batch, batch)  # the claims of a call on the calling thread alone
+        self._busy, self._busy_pid = threading.Lock(), os.getpid()  # held by the call inside the kernel
+        self._closed = False  # closed: the lock is held for good
         self._action_shape = (batch, n, 4)
         self.assign(self._all, self._all % len(self.configs) if scenario is None else scenario)
 
@@ -383,7 +387,27 @@ class FormationSim:
         u: FloatArray | None = None,
         episodes: Episodes | None = None,
     ) -> None:
-        """The kernel over ``copies``, on the threads :func:`formation_env.core.threads.threads_for` gives."""
+        """The kernel over ``copies``, on the threads :func:`formation_env.core.threads.threads_for` gives.
+
+        One call at a time: a second thread calling while one is inside gets a ``RuntimeError`` (two
+        kernels writing one batch's arrays at once corrupt its state and can crash the interpreter).
+        """
+        if not self._busy.acquire(blocking=False):
+            if self._closed:
+                raise RuntimeError("FormationSim: called after close()")
+            if self._busy_pid == os.getpid():
+                raise RuntimeError(
+                    "FormationSim: called from two threads at once (one batch steps one call at a time: give "
+                    "each thread an env or a batch of its own, or hold a lock around the calls)"
+                )
+            self._busy, self._busy_pid = threading.Lock(), os.getpid()  # forked while another thread was inside
+            self._busy.acquire()
+        try:
+            self._call_kernel(mode, copies, out, actions, first, fractions, u, episodes)
+        finally:
+            self._busy.release()
+
+    def _call_kernel(self, mode, copies, out, actions, first, fractions, u, episodes) -> None:
         if actions is None:
             actions = _NO_ACTIONS
         elif actions.shape != self._action_shape:
@@ -428,7 +452,20 @@ class FormationSim:
     def __getstate__(self) -> dict[str, Any]:  # a copy finds its entry points anew (compiled functions do not pickle)
         state = self.__dict__.copy()
         state["_args"], state["_entries"] = (None, None, None, ()), {}
+        del state["_busy"]
         return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._busy, self._busy_pid = threading.Lock(), os.getpid()
+        if self._closed:
+            self._busy.acquire()
+
+    def close(self) -> None:
+        """Refuse every later reset and step (``RuntimeError``), once a call under way has returned."""
+        if not self._closed:
+            self._busy.acquire()  # waits for a call inside the kernel (the threads' pool is shared, not the sim's)
+            self._closed = True
 
     def new_output(self) -> StepOutput:
         """Fresh arrays for one step's outputs."""
