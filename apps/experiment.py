@@ -14,6 +14,7 @@ import numpy as np
 from apps.figures import animation, lemma1_figure, overview_figure, paper_figures
 from apps.records import output_folder, write_json, write_steps_csv
 from controllers.nmpc import DistributedNMPC, check_stability_conditions
+from formation_env.core._jit import compiled
 from formation_env.core.sim import compile_kernels
 from formation_env.parallel import FormationParallelEnv
 from formation_env.rollout import SETTLE_TIME, run_episode
@@ -88,7 +89,8 @@ def _run(
     finally:
         if warm is not None:
             try:
-                warm.wait(timeout=300)
+                if compiled():  # a cold machine: the controller's caches are being filled; else nothing to wait for
+                    warm.wait(timeout=300)
             except subprocess.TimeoutExpired:
                 pass  # the controller below builds what is missing
             finally:

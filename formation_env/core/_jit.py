@@ -33,7 +33,7 @@ helper = kernel
 # one kernel that calls them, which then passes no named tuples of arrays across calls per copy
 inline = njit(cache=True, nogil=True, _nrt=False, inline="always")
 
-__all__ = ["helper", "inline", "jit", "kernel"]
+__all__ = ["compiled", "helper", "inline", "jit", "kernel"]
 
 
 # The first compilation of a group of kernels in a process says so on stderr, once: on a fresh
@@ -65,3 +65,8 @@ class _FirstCompile(event.Listener):
 
 
 event.register("numba:compile", _FirstCompile())
+
+
+def compiled(prefix: str = "formation_env.") -> bool:
+    """Whether this process has compiled a function of the modules under ``prefix`` (not only loaded them)."""
+    return prefix in _announced
