@@ -158,7 +158,7 @@ class FormationBatch:
 
         Copies whose episode ended are stepped too: reset them first (the vector envs do).
         """
-        actions = np.asarray(actions, dtype=np.float64)
+        actions = checks.action_array("actions", actions)
         if self._faults is None:
             out = self.sim.step(actions, out=self.out)
         else:
@@ -204,7 +204,7 @@ class FormationBatch:
         """
         if not self._ready:
             raise RuntimeError("step_episodes() before every copy was reset")
-        actions = np.asarray(actions, dtype=np.float64)
+        actions = checks.action_array("actions", actions)
         if actions.shape != (self.batch, self.n, 4):
             raise ValueError(f"actions: expected shape {(self.batch, self.n, 4)}, got {actions.shape}")
         for name, given, dtype in (("obs", obs, np.float32), ("info", info, np.float64)):

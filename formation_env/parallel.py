@@ -378,15 +378,19 @@ class FormationParallelEnv(ParallelEnv):
             )
             raise ValueError("actions: " + "; ".join(parts))
         try:
-            stacked = np.array(self._build.actions(actions), dtype=np.float64)
+            raw = np.array(self._build.actions(actions))
         except (ValueError, TypeError):
-            stacked = None
-        if stacked is None or stacked.shape != self._action_shape:
+            raw = None
+        # booleans, integers and real floats only: a float64 conversion would take complex numbers,
+        # strings, dates and records without a word
+        if raw is None or raw.shape != self._action_shape or raw.dtype.kind not in "biuf":
             for a in self.possible_agents:
                 shape = np.shape(actions[a])
                 if shape != (ACTION_DIM,):
                     raise ValueError(f"actions[{a!r}]: expected shape ({ACTION_DIM},), got {shape}")
+                checks.action_array(f"actions[{a!r}]", actions[a])
             raise ValueError("actions: expected numeric arrays of shape (4,)")
+        stacked = raw.astype(np.float64)
         # x * 0 is 0 for a finite x and NaN for inf or NaN: one dot product checks them all (and cannot overflow)
         if not math.isfinite(np.vdot(stacked, self._no_actions)):
             bad = [a for a, row in zip(self.possible_agents, stacked) if not np.isfinite(row).all()]

@@ -19,6 +19,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from formation_env.batch import FormationBatch
+from formation_env.core import checks
 from formation_env.core.episodes import N_INFO
 from formation_env.gym_env import FormationGymEnv
 from formation_env.parallel import ACTION_DIM
@@ -103,7 +104,7 @@ class FormationVectorEnv(VectorEnv):
         """Step every copy; copies that ended on the previous step are reset instead (``NEXT_STEP``)."""
         if not self._started:
             raise RuntimeError("step() called before reset()")
-        a = np.asarray(actions, dtype=np.float64)
+        a = checks.action_array("actions", actions)
         if a.shape != self.action_space.shape:
             raise ValueError(f"actions: expected shape {self.action_space.shape}, got {a.shape}")
         if not np.isfinite(a).all():

@@ -608,3 +608,38 @@ def test_random_invalid_reset_options_raise_and_leave_the_env_alone(options):
         env.reset(options=options)
     np.testing.assert_array_equal(env.state(), before)
     np.testing.assert_array_equal(_first_obs(env), expected)
+
+
+ODD_DTYPES = {
+    "complex": np.array([0.5 + 1j, 0, 0, 0]),
+    "string": np.array(["0.5", "0", "0", "0"]),
+    "datetime64": np.array([1, 2, 3, 4], dtype="datetime64[s]"),
+    "timedelta64": np.array([1, 2, 3, 4], dtype="timedelta64[s]"),
+    "structured": np.zeros(4, dtype=[("a", "f8")]),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(ODD_DTYPES))
+def test_actions_of_non_real_dtypes_are_refused_everywhere(kind):
+    """np.asarray(x, float) takes all of these silently (complex loses its imaginary part, strings are parsed)."""
+    import gymnasium
+
+    from formation_env.batch import FormationBatch
+
+    odd = ODD_DTYPES[kind]
+    env = parallel_env()
+    env.reset(seed=0)
+    before = env.state().copy()
+    actions = {a: np.zeros(4, dtype=np.float32) for a in env.agents}
+    actions["robot_1"] = odd
+    with pytest.raises(ValueError, match=r"actions\['robot_1'\]: expected real numbers, got an array of dtype"):
+        env.step(actions)
+    np.testing.assert_array_equal(env.state(), before)  # nothing stepped
+    envs = gymnasium.make_vec("formation_env/OmniFormation-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    envs.reset(seed=0)
+    with pytest.raises(ValueError, match="actions: expected real numbers"):
+        envs.step(np.stack([np.tile(odd, 3)] * 2))
+    batch = FormationBatch(env.config, 2)
+    batch.reset(seeds=[0, 1])
+    with pytest.raises(ValueError, match="actions: expected real numbers"):
+        batch.step(np.stack([np.stack([odd] * 3)] * 2))

@@ -162,6 +162,18 @@ def point(name: str, value: Any) -> np.ndarray:
     return np.array(real_sequence(name, value, 2, -MAX_COORDINATE, MAX_COORDINATE, unit="m"))
 
 
+def action_array(name: str, value: Any) -> np.ndarray:
+    """``value`` as a float64 array, refused unless its dtype is boolean, integer or real floating.
+
+    ``np.asarray(x, dtype=float)`` would take complex numbers (dropping the imaginary part), strings
+    (parsing them), dates, durations and structured records without a word.
+    """
+    arr = np.asarray(value)
+    if arr.dtype.kind not in "biuf":
+        raise ValueError(f"{name}: expected real numbers, got an array of dtype {arr.dtype}")
+    return arr.astype(np.float64, copy=False)
+
+
 def real_array(name: str, value: Any, shape: tuple[int, ...], bound: float = math.inf) -> np.ndarray:
     """A float64 copy of a numeric array of exactly ``shape`` with finite entries ``|x| <= bound``.
 
