@@ -29,6 +29,7 @@ __all__ = ["ASSIGNMENTS", "FormationBatch"]
 
 
 ASSIGNMENTS = ("cycle", "sample")
+MAX_COPIES = 10**8  # copies of one batch: far beyond any machine's memory (each takes ~1 kB per robot)
 
 
 class FormationBatch:
@@ -57,7 +58,7 @@ class FormationBatch:
         if assignment not in ASSIGNMENTS:
             raise ValueError(f"assignment: expected one of {ASSIGNMENTS}, got {assignment!r}")
         self.assignment = assignment
-        self.batch = batch
+        self.batch = batch = checks.integer("batch", batch, 1, MAX_COPIES)
         self.sim = FormationSim(config, batch=batch, name="config")
         self.pool = self.sim.configs
         self.scenario = self.sim.scenario  # the simulator's array, shared

@@ -213,6 +213,11 @@ class FormationParallelEnv(ParallelEnv):
             config = make_config(scenario, **kwargs)
         elif kwargs or scenario is not None:
             raise ValueError("config: pass either config= or scenario/keyword arguments, not both")
+        elif not isinstance(config, FormationConfig):
+            raise TypeError(
+                f"config: expected a FormationConfig (formation_env.make_config(...)), got {type(config).__name__}"
+                + (f"; a scenario's name goes in scenario={config!r}" if isinstance(config, str) else "")
+            )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode: expected one of {self.metadata['render_modes']} or None, got {render_mode!r}"

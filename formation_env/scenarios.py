@@ -61,7 +61,7 @@ def make_config(scenario: str | None = None, **kwargs: Any) -> FormationConfig:
         ConfigKeywordError: (a ``TypeError`` and a ``ValueError``) for an unknown keyword, naming it.
     """
     name = "paper-triangle" if scenario is None else scenario
-    if name not in SCENARIOS:
+    if not isinstance(name, str) or name not in SCENARIOS:
         raise ValueError(f"scenario: expected one of {sorted(SCENARIOS)}, got {scenario!r}")
     known = {f.name for f in dataclasses.fields(FormationConfig)} - {"scenario"}
     unknown = sorted(set(kwargs) - known)

@@ -77,10 +77,12 @@ class FormationVectorEnv(VectorEnv):
             seeds: list[int | None] = [None] * self.num_envs
         elif isinstance(seed, int | np.integer) and not isinstance(seed, bool):
             seeds = [int(seed) + i for i in range(self.num_envs)]
-        else:
+        elif isinstance(seed, (list, tuple, np.ndarray)):
             seeds = list(seed)
             if len(seeds) != self.num_envs:
                 raise ValueError(f"seed: expected an int or {self.num_envs} seeds, got {len(seeds)}")
+        else:
+            raise ValueError(f"seed: expected None, an int or a list of {self.num_envs} seeds, got {seed!r}")
         options = dict(options or {})
         mask = options.pop("reset_mask", None)
         if mask is None:

@@ -643,3 +643,23 @@ def test_actions_of_non_real_dtypes_are_refused_everywhere(kind):
     batch.reset(seeds=[0, 1])
     with pytest.raises(ValueError, match="actions: expected real numbers"):
         batch.step(np.stack([np.stack([odd] * 3)] * 2))
+
+
+def test_unclear_errors_name_the_argument():
+    import gymnasium
+
+    from formation_env.batch import FormationBatch
+
+    with pytest.raises(ValueError, match=r"max_steps: expected an integer in \[1, 4611686018427387904\]"):
+        parallel_env(max_steps=2**63)
+    with pytest.raises(ValueError, match="scenario: expected one of"):
+        parallel_env(scenario=["paper-triangle"])
+    with pytest.raises(TypeError, match="config: expected a FormationConfig .*scenario='paper-triangle'"):
+        parallel_env(config="paper-triangle")
+    envs = gymnasium.make_vec("formation_env/OmniFormation-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    with pytest.raises(ValueError, match="seed: expected None, an int or a list of 2 seeds, got 1.5"):
+        envs.reset(seed=1.5)
+    cfg = make_config()
+    for size in (0, -1, True, 2.0, 10**9):
+        with pytest.raises(ValueError, match="batch: expected an integer in"):
+            FormationBatch(cfg, size)

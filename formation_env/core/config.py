@@ -34,7 +34,7 @@ class FormationConfig:
     edges: tuple[tuple[int, int, float], ...] = ((0, 1, -0.4), (1, 2, -0.4))  # (i, j, p_ij [m]), |p_ij| <= 1000
     speed: float = 0.4  # [m/s] u_o, desired forward speed along the reference path, in (0, 10]
     dt: float = 0.12  # [s] control period delta, in [1e-6, 10]
-    max_steps: int = 250  # steps before truncation (30 s at the default dt), >= 1
+    max_steps: int = 250  # steps before truncation (30 s at the default dt), in [1, 2**62]
     s_dot_max: float | None = None  # [m/s] top virtual-vehicle speed, in [speed, 20]; None means 2 * speed
     wheel_alpha: float = math.pi / 6  # [rad] alpha of eq. (6), in [-1.4, 1.4] (singular at +-pi/2)
     wheel_base: float = 0.2  # [m] L_w of eq. (6), in [0.01, 10]

@@ -38,6 +38,7 @@ MAX_WHEEL_ALPHA = 1.4
 MAX_WHEEL_CONDITION = 1e3  # body twists at most ~1e3 times the wheel speeds
 MAX_DEGREE = 16  # neighbour slots of a padded observation: 9 + P + 5 * 16 entries at most
 MAX_PREVIEW = 32  # curvature preview points
+MAX_STEPS = 2**62  # steps of an episode: step counters are int64 (2**63 overflows them)
 STEPS_PER_PATH = 10  # a virtual vehicle at s_dot_max covers at most 1/10 of the path per step
 
 
@@ -48,7 +49,7 @@ def check_config(cfg: Any) -> None:
         object.__setattr__(cfg, name, value)
 
     put("n_robots", integer("n_robots", cfg.n_robots, 1, MAX_ROBOTS))
-    put("max_steps", integer("max_steps", cfg.max_steps, 1))
+    put("max_steps", integer("max_steps", cfg.max_steps, 1, MAX_STEPS))
     put("speed", real("speed", cfg.speed, 0.0, MAX_SPEED, open="lo", unit="m/s"))
     put("dt", real("dt", cfg.dt, 1e-6, 10.0, unit="s"))  # 1e-6: finite-difference tests of the model
     if cfg.s_dot_max is not None:  # the formation must be able to advance at the reference speed
