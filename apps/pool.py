@@ -7,14 +7,20 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
+WATCH_S = 0.5  # [s] how often a worker checks that its parent is alive
+
 
 def init_worker() -> None:
-    """A worker process: one thread, and Ctrl-C left to the parent."""
+    """A worker process: one thread, Ctrl-C left to the parent, and an exit when the parent dies."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent stops the workers
+    # a parent killed (SIGKILL, SIGTERM) cannot stop its workers: they watch it and exit, as the NMPC's do
+    threading.Thread(target=_exit_with, args=(os.getppid(),), name="parent-watch", daemon=True).start()
     os.environ["OMP_NUM_THREADS"] = "1"
     from formation_env.core import threads
 
@@ -27,8 +33,22 @@ def init_worker() -> None:
         pass
 
 
+def _exit_with(parent: int) -> None:
+    while True:
+        time.sleep(WATCH_S)
+        if os.getppid() != parent:  # orphaned: re-parented to init or a subreaper
+            os._exit(1)
+
+
+def pool_size(workers: int, tasks: int) -> int:
+    """Worker processes for ``tasks`` tasks: at most ``workers``, the tasks and the usable CPUs."""
+    from formation_env.core.threads import usable_cpus
+
+    return max(1, min(workers, tasks, usable_cpus()))
+
+
 def run_pool(tasks: list[tuple], workers: int, done: Callable[[Any], None], task: Callable[..., Any]) -> None:
-    """``task(*t)`` for every ``t`` in ``workers`` processes (one thread each), ``done(result)`` as each ends.
+    """``task(*t)`` for every ``t`` in :func:`pool_size` processes (one thread each), ``done(result)`` as each ends.
 
     On any exception (Ctrl-C included) the episodes finished meanwhile are passed on, the pending
     ones cancelled and the workers terminated at once, then the exception is raised again.
@@ -36,7 +56,7 @@ def run_pool(tasks: list[tuple], workers: int, done: Callable[[Any], None], task
     import multiprocessing as mp
 
     ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init_worker)
+    pool = ProcessPoolExecutor(max_workers=pool_size(workers, len(tasks)), mp_context=ctx, initializer=init_worker)
     futures = [pool.submit(task, *t) for t in tasks]
     seen = set()
     try:

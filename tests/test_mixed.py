@@ -147,8 +147,12 @@ def test_torchrl_env_over_a_pool(pool):
         FormationTorchRLEnv(num_envs=2, pool=pool, max_steps=5)
 
 
-def test_a_large_pool_batch_on_threads_equals_one_thread(pool):
+def test_a_large_pool_batch_on_threads_equals_one_thread(pool, monkeypatch):
+    import os
+
     from formation_env.core import threads
+
+    monkeypatch.setattr(threads, "_usable", (os.getpid(), 64))  # three threads, whatever the machine's CPUs
 
     copies = 3 * threads.MIN_COPIES_PER_THREAD + 5
     results = []

@@ -23,8 +23,15 @@ from formation_env.core.sim import FormationSim
 
 
 @pytest.fixture
-def thread_count():
-    """Set the thread limit for one test, then give it back to NUMBA_NUM_THREADS."""
+def thread_count(monkeypatch):
+    """Set the thread limit for one test, then give it back to NUMBA_NUM_THREADS.
+
+    The limit is not capped by the machine's CPUs here: three threads on two cores still test the
+    claims of a third thread.
+    """
+    import os
+
+    monkeypatch.setattr(threads, "_usable", (os.getpid(), 64))
     yield threads.set_threads
     threads.set_threads(None)
 
@@ -270,3 +277,17 @@ def test_two_python_threads_stepping_one_batch_get_an_error_not_a_crash():
     proc = subprocess.run([sys.executable, "-c", CONCURRENT], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert int(proc.stdout.split()[-1]) > 0  # the threads did collide, and the second was refused
+
+
+def test_threads_never_exceed_the_usable_cpus(thread_count, monkeypatch):  # the fixture's cap replaced below
+    """NUMBA_NUM_THREADS=32 on 2 cores made a 4,096-copy step 3x slower: the usable CPUs cap the threads."""
+    import os
+
+    monkeypatch.setattr(threads, "_usable", (os.getpid(), 2))
+    thread_count(32)
+    assert threads.threads_for(4096) == 2
+    monkeypatch.setattr(threads, "_usable", (os.getpid(), 1))
+    assert threads.threads_for(4096) == 1
+    assert threads._quota_v2("150000 100000\n", "") == 1.5  # a container's quota of 1.5 CPUs: 2 threads
+    assert threads._quota_v2("max 100000\n", "") is None
+    assert 1 <= threads.usable_cpus() <= (os.cpu_count() or 1)

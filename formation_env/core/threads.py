@@ -10,7 +10,8 @@ busy with another process for a while, only means fewer chunks for that thread. 
 ``2 * MIN_COPIES_PER_THREAD`` copies, the single env among them, run in the calling thread alone.
 
 How many threads: ``numba.config.NUMBA_NUM_THREADS`` (the environment variable
-``NUMBA_NUM_THREADS``, by default the number of cores), or what :func:`set_threads` sets. With
+``NUMBA_NUM_THREADS``, by default the number of cores), or what :func:`set_threads` sets, and never
+more than the CPUs the process may use (:func:`usable_cpus`: affinity and CPU quota). With
 ``NUMBA_DISABLE_JIT=1`` the kernels are Python, which holds the GIL: one thread.
 
 Why this and not numba's ``prange``: measured side by side on 2 cores (vector steps of 1,000 and
@@ -24,6 +25,7 @@ argument. Worker threads that stay in compiled code between steps were within 5%
 from __future__ import annotations
 
 import itertools
+import math
 import os
 import queue
 import threading
@@ -36,7 +38,7 @@ import numba
 from formation_env.core import checks
 from formation_env.core.claims import claims_for, close, finished
 
-__all__ = ["CHUNK", "MIN_COPIES_PER_THREAD", "run_on_ranges", "set_threads", "threads_for"]
+__all__ = ["CHUNK", "MIN_COPIES_PER_THREAD", "run_on_ranges", "set_threads", "threads_for", "usable_cpus"]
 
 CHUNK = 32  # copies per claim (~30 us of work): a thread waits at most this long for another's last chunk
 MIN_COPIES_PER_THREAD = 64  # a thread's share must outweigh handing it over (~20-40 us; a copy steps in ~1 us)
@@ -55,12 +57,58 @@ def set_threads(n: int | None) -> None:
     _threads = n
 
 
+def usable_cpus() -> int:
+    """The CPUs this process may run on: its affinity, and a container's CPU quota (cgroup v2 or v1).
+
+    numba's default thread count and ``os.cpu_count()`` see neither a quota nor, before Python 3.13,
+    the affinity; threads beyond the usable CPUs only wait for each other (a 4,096-copy step took 3x
+    as long on 32 threads as on 2 with 2 cores).
+    """
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        n = os.cpu_count() or 1
+    for path, parse in (("/sys/fs/cgroup/cpu.max", _quota_v2), ("/sys/fs/cgroup/cpu/cpu.cfs_quota_us", _quota_v1)):
+        try:
+            with open(path) as f:
+                quota = parse(f.read(), path)
+        except (OSError, ValueError):
+            continue
+        if quota is not None:
+            n = min(n, max(1, math.ceil(quota)))
+        break
+    return max(1, n)
+
+
+def _quota_v2(text: str, path: str) -> float | None:
+    limit, period = text.split()[:2]
+    return None if limit == "max" else int(limit) / int(period)
+
+
+def _quota_v1(text: str, path: str) -> float | None:
+    limit = int(text)
+    if limit <= 0:
+        return None
+    with open(path.replace("cfs_quota_us", "cfs_period_us")) as f:
+        return limit / int(f.read())
+
+
 def threads_for(copies: int) -> int:
-    """Threads a batch of ``copies`` copies runs on."""
+    """Threads a batch of ``copies`` copies runs on: at most the limit, the usable CPUs and one per 64 copies."""
     if numba.config.DISABLE_JIT:
         return 1
     limit = numba.config.NUMBA_NUM_THREADS if _threads is None else _threads
-    return max(1, min(limit, copies // MIN_COPIES_PER_THREAD))
+    return max(1, min(limit, _cpus(), copies // MIN_COPIES_PER_THREAD))
+
+
+_usable: tuple[int, int] | None = None  # (process id, usable_cpus()), read once per process
+
+
+def _cpus() -> int:
+    global _usable
+    if _usable is None or _usable[0] != os.getpid():
+        _usable = (os.getpid(), usable_cpus())
+    return _usable[1]
 
 
 _pool_lock = threading.Lock()

@@ -1,0 +1,54 @@
+"""Worker pools of the commands: sized by the tasks and the CPUs, and gone when their parent dies."""
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+ORPHAN = """
+import time
+from apps.pool import run_pool
+
+def nap(k):
+    time.sleep(60)
+    return k
+
+run_pool([(k,) for k in range(8)], 2, print, task=nap)
+"""
+
+
+def test_pool_workers_exit_when_their_parent_is_killed():
+    """SIGKILL of a command left its workers running (PPID 1 ten minutes later)."""
+    import apps.pool
+
+    assert apps.pool.pool_size(8, 3) <= 3 and apps.pool.pool_size(1, 100) == 1
+    proc = subprocess.Popen([sys.executable, "-c", ORPHAN], cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    children: list[int] = []
+    deadline = time.monotonic() + 60
+    while len(children) < 2 and time.monotonic() < deadline:
+        time.sleep(0.1)
+        children = [
+            int(p)
+            for p in subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True).stdout.split()
+        ]
+    assert len(children) >= 1, "no worker started"
+    proc.kill()
+    proc.wait()
+    deadline = time.monotonic() + 20  # a deadline (40x the workers' check period), not a speed
+    alive = children
+    while alive and time.monotonic() < deadline:
+        time.sleep(0.2)
+        alive = [p for p in alive if os.path.exists(f"/proc/{p}") and "Z" not in _state(p)]
+    assert not alive, f"workers {alive} outlived their parent"
+
+
+def _state(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return "Z"
