@@ -18,7 +18,7 @@ import apps.experiment
 import apps.pool
 import apps.train
 from apps.cli import main
-from apps.records import check_output_folder, output_folder
+from apps.records import MARKER, check_output_folder, output_folder
 from formation_env import FormationParallelEnv
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -141,15 +141,17 @@ def test_check_leaves_nothing_behind(tmp_path):
 
 
 def old_set(folder: Path) -> dict[str, str]:
-    folder.mkdir(parents=True, exist_ok=True)
+    """An output folder as an earlier run wrote it (through ``output_folder``: it carries the marker)."""
     files = {"metrics.json": '{"old": true}', "animation.gif": "GIF89a old", "steps.csv": "old"}
-    for name, text in files.items():
-        (folder / name).write_text(text)
+    with output_folder(folder) as staging:
+        for name, text in files.items():
+            (staging / name).write_text(text)
     return files
 
 
 def contents(folder: Path) -> dict[str, str]:
-    return {p.name: p.read_text() for p in folder.iterdir()}
+    """The files of an output folder but its marker (checked on its own)."""
+    return {p.name: p.read_text() for p in folder.iterdir() if p.name != MARKER}
 
 
 def test_output_folder_replaces_the_whole_set_or_nothing(tmp_path):
@@ -164,6 +166,7 @@ def test_output_folder_replaces_the_whole_set_or_nothing(tmp_path):
         (staging / "metrics.json").write_text("new")
         assert contents(out) == before  # nothing replaced until the set is complete
     assert contents(out) == {"metrics.json": "new"}  # the stale GIF and CSV are gone with the old set
+    assert json.loads((out / MARKER).read_text())["package"] == "formation_env"  # the new set is marked too
     assert siblings(out) == []
     mask = os.umask(0)
     os.umask(mask)
@@ -254,7 +257,8 @@ def test_interrupted_bench_writes_the_finished_episodes_marked_partial(tmp_path,
 
 
 def contents_names(folder: Path) -> list[str]:
-    return sorted(p.name for p in folder.iterdir())
+    """The file names of an output folder but its marker."""
+    return sorted(p.name for p in folder.iterdir() if p.name != MARKER)
 
 
 def test_bench_interrupted_before_any_episode_writes_an_empty_partial_set(tmp_path, monkeypatch):
