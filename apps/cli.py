@@ -371,8 +371,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the exit code (2: bad input, 130: interrupted)."""
-    parser = build_parser()
     try:
+        parser = build_parser()
         args = parser.parse_args(argv)
         try:
             _check(args)
@@ -380,6 +380,9 @@ def main(argv: list[str] | None = None) -> int:
             args.parser.error(str(exc))  # the subcommand's usage and one error line
     except SystemExit as exc:  # argparse: usage and one error line
         return int(exc.code or 0)
+    except KeyboardInterrupt:
+        print("formation-env: interrupted", file=sys.stderr)
+        return 130
     try:
         return args.func(args)
     except ValueError as exc:  # configuration errors: one readable line, no traceback

@@ -66,3 +66,27 @@ def test_experiment_rejects_bad_options(tmp_path, capsys):
 def test_stability_subcommand(capsys):
     assert main(["stability"]) == 0
     assert "Assumption 4" in capsys.readouterr().out
+
+
+INTERRUPTED_IMPORT = """
+import builtins, sys
+real = builtins.__import__
+
+def interrupted(name, *args, **kwargs):  # Ctrl-C while the command line's modules load
+    if name == "apps.cli":
+        raise KeyboardInterrupt
+    return real(name, *args, **kwargs)
+
+builtins.__import__ = interrupted
+from apps.entry import main
+sys.exit(main(["experiment"]))
+"""
+
+
+def test_ctrl_c_while_the_command_starts_exits_130_without_a_traceback():
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", INTERRUPTED_IMPORT], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 130, proc.stderr
+    assert "Traceback" not in proc.stderr and "interrupted" in proc.stderr
