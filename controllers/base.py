@@ -20,7 +20,11 @@ class Policy(Protocol):
 
 
 def env_config(env: Any) -> Any:
-    """The :class:`formation_env.FormationConfig` behind a parallel env, a Gymnasium view or a wrapper."""
+    """The :class:`formation_env.FormationConfig` behind a parallel env, a Gymnasium view or a wrapper (or itself)."""
+    from formation_env.core.config import FormationConfig
+
+    if isinstance(env, FormationConfig):
+        return env
     for candidate in (env, getattr(env, "unwrapped", None), getattr(getattr(env, "unwrapped", None), "parallel", None)):
         config = getattr(candidate, "config", None)
         if config is not None:

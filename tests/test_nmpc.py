@@ -316,3 +316,24 @@ def test_sqp_options_are_checked():
     with pytest.raises(ValueError, match="sqp"):
         DistributedNMPC(parallel_env(), sqp="x")
     assert SqpOptions(max_iter=40).max_iter == 40
+
+
+def test_a_pickled_or_copied_controller_acts_as_the_original():
+    """DistributedNMPC holds CasADi solvers, which do not pickle: a copy is rebuilt (e.g. for a Ray task)."""
+    import copy
+    import pickle
+
+    env = parallel_env(max_steps=6)
+    policy = DistributedNMPC(env, horizon=3)
+    for twin in (pickle.loads(pickle.dumps(policy)), copy.deepcopy(policy)):
+        runs = []
+        for controller in (policy, twin):
+            obs, _ = env.reset(seed=3)
+            controller.reset(seed=3)
+            actions = []
+            while env.agents:
+                act = controller.act(obs)
+                actions.append(np.stack([act[a] for a in sorted(act)]))
+                obs, *_ = env.step(act)
+            runs.append(np.array(actions))
+        np.testing.assert_array_equal(runs[0], runs[1])

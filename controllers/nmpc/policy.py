@@ -115,6 +115,20 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
         deadline: float = 1.0,
     ):
         cfg = env_config(env)
+        # what a copy is rebuilt from (__reduce__): the solvers hold CasADi objects, which do not pickle
+        self._init_args = dict(
+            env=cfg,
+            horizon=horizon,
+            solver=solver,
+            weights=weights,
+            network=network,
+            max_iter=max_iter,
+            rk4_steps=rk4_steps,
+            workers=workers,
+            sqp=sqp,
+            schedule=schedule,
+            deadline=deadline,
+        )
         horizon, max_iter, rk4_steps, workers = check_policy_options(
             cfg, horizon, solver, weights, network, max_iter, rk4_steps, workers
         )
@@ -385,6 +399,11 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
             self._pool.close()
             self._pool = None
 
+    def __reduce__(self) -> tuple:
+        """A copy (pickle, deepcopy, a Ray task's argument) is the controller as constructed, its solvers and
+        worker processes built anew where it is loaded; ``reset()`` it, as any controller, before an episode."""
+        return (_rebuild, (self._init_args,))
+
     def __del__(self) -> None:
         try:
             self.close()
@@ -427,3 +446,7 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
         out = np.empty((3, len(s)))
         kappa_lin(s, out, *self._tables)
         return out
+
+
+def _rebuild(init_args: dict[str, Any]) -> DistributedNMPC:
+    return DistributedNMPC(**init_args)
