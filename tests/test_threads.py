@@ -291,3 +291,32 @@ def test_threads_never_exceed_the_usable_cpus(thread_count, monkeypatch):  # the
     assert threads._quota_v2("150000 100000\n", "") == 1.5  # a container's quota of 1.5 CPUs: 2 threads
     assert threads._quota_v2("max 100000\n", "") is None
     assert 1 <= threads.usable_cpus() <= (os.cpu_count() or 1)
+
+
+def test_a_call_interrupted_while_handing_out_work_returns_only_once_no_thread_writes_into_it(
+    thread_count, monkeypatch
+):
+    """Ctrl-C right after the jobs are queued, before the caller's own share: the workers' chunks finish first."""
+    thread_count(2)
+    done: list[float] = []
+    real_submit = threads._submit
+
+    def submit_then_interrupt(n, work, queued):
+        real_submit(n, work, queued)
+        raise KeyboardInterrupt
+
+    def kernel(claims):
+        lo, hi = next_range(claims, 0, 0)
+        while lo < hi:
+            time.sleep(0.2)
+            done.append(time.perf_counter())
+            lo, hi = next_range(claims, lo, hi)
+
+    monkeypatch.setattr(threads, "_submit", submit_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        threads.run_on_ranges(kernel, 4 * threads.MIN_COPIES_PER_THREAD + 1)
+    raised_at = time.perf_counter()
+    assert done and all(t <= raised_at for t in done)  # the worker's chunk ended before the call raised
+    count = len(done)
+    time.sleep(0.5)
+    assert len(done) == count  # and it claimed nothing after

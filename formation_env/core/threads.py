@@ -24,7 +24,6 @@ argument. Worker threads that stay in compiled code between steps were within 5%
 
 from __future__ import annotations
 
-import itertools
 import math
 import os
 import queue
@@ -127,8 +126,11 @@ def _worker(jobs: queue.SimpleQueue) -> None:
         jobs.get()()
 
 
-def _submit(n: int, work: Callable[[], None]) -> None:
+def _submit(n: int, work: Callable[[], None], queued: list[int]) -> None:
     """``work`` on ``n`` worker threads, made anew in a forked child (whose copy has no threads).
+
+    ``queued[0]`` counts the jobs put so far, so that a caller interrupted in here knows how many
+    threads to wait for.
 
     The workers are daemon threads waiting on one queue (a ``ThreadPoolExecutor``'s futures cost
     ~10 us per hand-over). They only grow in number: more are started when a call needs more.
@@ -145,6 +147,7 @@ def _submit(n: int, work: Callable[[], None]) -> None:
         _pool = (pid, max(have, n), jobs)
         for _ in range(n):
             jobs.put(work)
+            queued[0] += 1
 
 
 def _spin(claims) -> bool:
@@ -172,31 +175,39 @@ def run_on_ranges(kernel: Callable[..., None], batch: int, *args: Any) -> None:
         return
     claims = claims_for(batch, CHUNK)  # a fresh one per call: a worker that starts late finds it used up
     errors: list[BaseException] = []
-    stopped = itertools.count(1)  # next() under the GIL
     ended = threading.Event()  # every copy finished, or a thread raised
-    all_stopped = threading.Event()
+    stopped = threading.Semaphore(0)  # released by each worker's job as it ends
+    queued = [0]  # worker jobs put on the queue
 
-    def work() -> None:
+    def claim() -> None:
         try:
             kernel(claims, *args)
         except BaseException as e:  # raised in the calling thread below
             errors.append(e)
         if errors or finished(claims, 0):
             ended.set()
-        if next(stopped) == n_threads:
-            all_stopped.set()
 
-    _submit(n_threads - 1, work)
-    work()
-    # the other threads' last chunks: a short spin outside the GIL (waking from an event takes tens of
-    # microseconds), then, for a thread held up, blocking
+    def job() -> None:
+        try:
+            claim()
+        finally:
+            stopped.release()
+
+    def wait_for_workers() -> None:
+        for _ in range(queued[0]):
+            stopped.acquire()
+
     try:
+        _submit(n_threads - 1, job, queued)
+        claim()
+        # the other threads' last chunks: a short spin outside the GIL (waking from an event takes tens of
+        # microseconds), then, for a thread held up, blocking
         if not errors and not _spin(claims):
             ended.wait()
-    except BaseException:  # Ctrl-C while waiting: no thread writes into the call once it is raised
+    except BaseException:  # Ctrl-C anywhere in the call: no thread writes into it once it is raised
         close(claims)
-        all_stopped.wait()
+        wait_for_workers()
         raise
     if errors:
-        all_stopped.wait()  # no thread writes after the call returns
+        wait_for_workers()  # no thread writes after the call returns
         raise errors[0]
