@@ -1,6 +1,6 @@
-"""The compiled NMPC's disk cache (controllers/nmpc/codegen.py) under damage, foreign files and bad compilers:
-a damaged or unloadable library is rebuilt, a cache others can write is refused, a hanging compiler
-times out with a warning, and every problem size gets its own library."""
+"""The compiled NMPC's disk cache (controllers/nmpc/codecache.py, codegen.py) under damage, foreign files and
+bad compilers: a damaged or unloadable library is rebuilt, a cache others can write is refused, a hanging
+compiler times out with a warning, and every problem size gets its own library."""
 
 import hashlib
 import json
@@ -18,12 +18,12 @@ import numpy as np
 import pytest
 
 from controllers import DistributedNMPC
-from controllers.nmpc import codegen
+from controllers.nmpc import codecache, codegen
 from controllers.nmpc.buffers import Buffered
 from formation_env import parallel_env
 from formation_env.rollout import run_episode
 
-needs_cc = pytest.mark.skipif(codegen.compiler() is None, reason="no C compiler")
+needs_cc = pytest.mark.skipif(codecache.compiler() is None, reason="no C compiler")
 ROOT = Path(__file__).resolve().parents[1]
 
 # a fresh interpreter builds (or loads) the controller's libraries, runs a short episode and reports
@@ -69,7 +69,7 @@ def run_controller(cache: Path) -> dict:
 @pytest.fixture(scope="module")
 def built_cache(tmp_path_factory) -> Path:
     """A cache the controller's libraries were built into by another process (never mapped by this one)."""
-    if codegen.compiler() is None:
+    if codecache.compiler() is None:
         pytest.skip("no C compiler")
     cache = tmp_path_factory.mktemp("built") / "cache"
     report = run_controller(cache)
@@ -165,7 +165,7 @@ def test_a_library_that_does_not_load_is_rebuilt_once(monkeypatch, tmp_path):
     assert record.stat().st_mtime_ns == built  # loaded now, not rebuilt again
 
     builds = []
-    real_build = codegen.build_library
+    real_build = codecache.build_library
 
     def counted(*args, **kwargs):
         builds.append(args)
@@ -174,7 +174,7 @@ def test_a_library_that_does_not_load_is_rebuilt_once(monkeypatch, tmp_path):
     def no_dlopen(path):
         raise OSError(f"{path}: cannot open shared object file")
 
-    monkeypatch.setattr(codegen, "build_library", counted)
+    monkeypatch.setattr(codegen, "build_library", counted)  # the global codegen.load_library reads
     monkeypatch.setattr(codegen, "_dlopen", no_dlopen)
     g, ins, outs = small(4, name="never_loads")
     with pytest.warns(UserWarning, match="not compiled .*cannot open shared object file"):
@@ -227,15 +227,15 @@ def test_two_horizons_get_their_own_libraries(monkeypatch, tmp_path):
 def test_the_cache_key_covers_size_source_casadi_compiler_and_flags(monkeypatch):
     f2, f3 = small(2, name="same")[0], small(3, name="same")[0]
     source = codegen.generate(f2)
-    key = codegen.cache_key(f2, source, "cc")[0]
-    assert codegen.cache_key(f3, source, "cc")[0] != key  # the size alone
-    assert codegen.cache_key(f2, source + " ", "cc")[0] != key
-    assert codegen.cache_key(f2, source, "gcc")[0] != key
-    monkeypatch.setattr(codegen, "CFLAGS", (*codegen.CFLAGS, "-g"))
-    assert codegen.cache_key(f2, source, "cc")[0] != key
+    key = codecache.cache_key(f2, source, "cc")[0]
+    assert codecache.cache_key(f3, source, "cc")[0] != key  # the size alone
+    assert codecache.cache_key(f2, source + " ", "cc")[0] != key
+    assert codecache.cache_key(f2, source, "gcc")[0] != key
+    monkeypatch.setattr(codecache, "CFLAGS", (*codecache.CFLAGS, "-g"))
+    assert codecache.cache_key(f2, source, "cc")[0] != key
     monkeypatch.undo()
-    monkeypatch.setattr(codegen.ca, "__version__", "0.0.0")
-    assert codegen.cache_key(f2, source, "cc")[0] != key
+    monkeypatch.setattr(codecache.ca, "__version__", "0.0.0")
+    assert codecache.cache_key(f2, source, "cc")[0] != key
 
 
 @needs_cc
@@ -317,7 +317,7 @@ def test_a_hanging_compiler_times_out_with_a_warning(monkeypatch, tmp_path, vari
         monkeypatch.setenv("FORMATION_ENV_CC_TIMEOUT", "0.5")
     else:
         monkeypatch.delenv("FORMATION_ENV_CC_TIMEOUT", raising=False)
-        monkeypatch.setattr(codegen, "COMPILE_TIMEOUT_S", 0.5)
+        monkeypatch.setattr(codecache, "COMPILE_TIMEOUT_S", 0.5)
     env = parallel_env(max_steps=3)
     start = time.perf_counter()
     with pytest.warns(UserWarning, match=r"the C compiler .*hanging-cc timed out after 0.5 s") as caught:
@@ -334,6 +334,6 @@ def test_a_hanging_compiler_times_out_with_a_warning(monkeypatch, tmp_path, vari
 def test_a_bad_timeout_variable_falls_back_to_the_default_with_a_warning(monkeypatch, value):
     monkeypatch.setenv("FORMATION_ENV_CC_TIMEOUT", value)
     with pytest.warns(UserWarning, match=f"FORMATION_ENV_CC_TIMEOUT={value!r}"):
-        assert codegen.compile_timeout() == codegen.COMPILE_TIMEOUT_S
+        assert codecache.compile_timeout() == codecache.COMPILE_TIMEOUT_S
     monkeypatch.setenv("FORMATION_ENV_CC_TIMEOUT", "7.5")
-    assert codegen.compile_timeout() == 7.5
+    assert codecache.compile_timeout() == 7.5

@@ -1,4 +1,4 @@
-"""The NMPC's SQP compiled to C (controllers/nmpc/codegen.py): the same solves as CasADi's own
+"""The NMPC's SQP compiled to C (controllers/nmpc/codegen.py, codecache.py): the same solves as CasADi's own
 evaluation, bit for bit, its convergence report, the disk cache and the fallback without a compiler."""
 
 import casadi as ca
@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 
 from controllers import DistributedNMPC
-from controllers.nmpc import codegen
+from controllers.nmpc import codecache, codegen
 from controllers.nmpc.buffers import Buffered
 from controllers.nmpc.options import SqpOptions
 from formation_env import parallel_env
 from formation_env.rollout import run_episode
 
-needs_cc = pytest.mark.skipif(codegen.compiler() is None, reason="no C compiler")
+needs_cc = pytest.mark.skipif(codecache.compiler() is None, reason="no C compiler")
 
 
 def closed_loop(codegen_on: bool, steps: int, **sqp):
@@ -100,7 +100,7 @@ def test_the_compiled_sqp_fails_on_a_non_finite_evaluation_as_casadi_does(entry,
 
 
 def test_without_a_compiler_the_problem_keeps_casadi_s_evaluation(monkeypatch):
-    monkeypatch.setattr(codegen, "compiler", lambda: None)
+    monkeypatch.setattr(codegen, "compiler", lambda: None)  # the global compile_function reads
     policy = DistributedNMPC(parallel_env(max_steps=3))
     assert all(isinstance(r.problem.fast, Buffered) and isinstance(r.problem.post, Buffered) for r in policy.robots)
 
