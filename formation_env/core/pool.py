@@ -17,12 +17,23 @@ import numpy as np
 
 from formation_env.core._jit import helper, inline
 from formation_env.core.config import FormationConfig
+from formation_env.core.kinematics import WheelGeometry
 from formation_env.core.path_tables import PathTables
 from formation_env.core.physics import Actuation
 from formation_env.core.start import Start
 from formation_env.core.task import Task
 
-__all__ = ["PathStack", "actuation_of", "check_pool", "path_of", "stack_paths", "stack_tuples", "start_of", "task_of"]
+__all__ = [
+    "PathStack",
+    "ScenarioConstants",
+    "actuation_of",
+    "check_pool",
+    "path_of",
+    "stack_paths",
+    "stack_tuples",
+    "start_of",
+    "task_of",
+]
 
 
 class PathStack(NamedTuple):
@@ -128,6 +139,47 @@ def actuation_of(a: Actuation, c: int) -> Actuation:
 @helper
 def start_of(s: Start, c: int) -> Start:
     return Start(s.lead[c], s.formation_s[c], s.s_noise[c], s.half_width[c], s.q[c])
+
+
+class ScenarioConstants:
+    """One config's constants, as the kernel reads them (stacked over a pool by :class:`formation_env.core.sim.FormationSim`)."""
+
+    def __init__(self, config: FormationConfig, geometry: WheelGeometry):
+        self.path = config.resolved_path
+        self.formation_positions = config.graph.formation_positions()  # s^c, leader at 0
+        nbr_idx, nbr_mask, nbr_p = config.graph.neighbour_table(config.observation_degree)  # (N, D)
+        q = np.asarray(config.offsets, dtype=np.float64)
+        self.task = Task(
+            q,
+            np.asarray(config.state_weights),
+            np.asarray(config.input_weights),
+            float(config.formation_weight),
+            float(config.speed),
+            float(config.dt),
+            np.asarray(config.preview, dtype=np.float64),
+            nbr_idx,
+            nbr_mask,
+            nbr_p,
+            float(config.max_tracking_error),
+        )
+        self.actuation = Actuation(
+            geometry.inverse * config.wheel_speed_limit,
+            float(config.wheel_speed_limit),
+            0.5 * config.virtual_speed_limit,
+            float(config.dt),
+        )
+        sc = self.formation_positions
+        closed = self.path.closed
+        self.start = Start(
+            float(config.start_s if closed else config.start_s - sc.min() + config.init_s_noise),
+            np.asarray(sc, dtype=np.float64),
+            float(config.init_s_noise),
+            np.array([config.init_position_noise, config.init_position_noise, config.init_heading_noise]),
+            q,
+        )
+        # open paths: an episode ends once a virtual vehicle is within one step at s_dot_max of the end
+        # (one more step would clamp it there); closed paths never end this way
+        self.path_end = np.inf if closed else self.path.length - config.virtual_speed_limit * config.dt
 
 
 def check_pool(configs: Sequence[FormationConfig], name: str = "pool") -> list[FormationConfig]:

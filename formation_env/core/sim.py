@@ -39,6 +39,7 @@ from formation_env.core.kinematics import WheelGeometry, reference_pose, wrap_an
 from formation_env.core.layout import N_METRIC, N_STATE, N_TERM, ObservationLayout
 from formation_env.core.physics import Actuation, State, advance_copy
 from formation_env.core.pool import (
+    ScenarioConstants,
     actuation_of,
     check_pool,
     path_of,
@@ -125,47 +126,6 @@ def _initial_states(u, s, pose, scenario, starts, stack):
         start_copy(start_of(starts, c), path_of(stack, c), u, k, s, pose, k)
 
 
-class _Scenario:
-    """One config's constants, as the kernel reads them (stacked over a pool by :class:`FormationSim`)."""
-
-    def __init__(self, config: FormationConfig, geometry: WheelGeometry):
-        self.path = config.resolved_path
-        self.formation_positions = config.graph.formation_positions()  # s^c, leader at 0
-        nbr_idx, nbr_mask, nbr_p = config.graph.neighbour_table(config.observation_degree)  # (N, D)
-        q = np.asarray(config.offsets, dtype=np.float64)
-        self.task = Task(
-            q,
-            np.asarray(config.state_weights),
-            np.asarray(config.input_weights),
-            float(config.formation_weight),
-            float(config.speed),
-            float(config.dt),
-            np.asarray(config.preview, dtype=np.float64),
-            nbr_idx,
-            nbr_mask,
-            nbr_p,
-            float(config.max_tracking_error),
-        )
-        self.actuation = Actuation(
-            geometry.inverse * config.wheel_speed_limit,
-            float(config.wheel_speed_limit),
-            0.5 * config.virtual_speed_limit,
-            float(config.dt),
-        )
-        sc = self.formation_positions
-        closed = self.path.closed
-        self.start = Start(
-            float(config.start_s if closed else config.start_s - sc.min() + config.init_s_noise),
-            np.asarray(sc, dtype=np.float64),
-            float(config.init_s_noise),
-            np.array([config.init_position_noise, config.init_position_noise, config.init_heading_noise]),
-            q,
-        )
-        # open paths: an episode ends once a virtual vehicle is within one step at s_dot_max of the end
-        # (one more step would clamp it there); closed paths never end this way
-        self.path_end = np.inf if closed else self.path.length - config.virtual_speed_limit * config.dt
-
-
 class FormationSim:
     """The formation task over a batch of independent copies, of one config or of a pool of them.
 
@@ -191,7 +151,7 @@ class FormationSim:
         config = self.config = self.configs[0]
         self.batch = batch
         self.geometry = WheelGeometry(config.wheel_alpha, config.wheel_base, config.wheel_speed_limit)
-        members = [_Scenario(cfg, self.geometry) for cfg in self.configs]
+        members = [ScenarioConstants(cfg, self.geometry) for cfg in self.configs]
         self.path = members[0].path
         self.graph = config.graph
         self.n = n = config.n_robots
