@@ -296,18 +296,23 @@ def test_threads_never_exceed_the_usable_cpus(thread_count, monkeypatch):  # the
 def test_a_call_interrupted_while_handing_out_work_returns_only_once_no_thread_writes_into_it(
     thread_count, monkeypatch
 ):
-    """Ctrl-C right after the jobs are queued, before the caller's own share: the workers' chunks finish first."""
+    """Ctrl-C right after the jobs are queued, before the caller's own share: the worker's chunk finishes first."""
     thread_count(2)
     done: list[float] = []
+    main = threading.get_ident()
+    claimed = threading.Event()  # a worker is inside a chunk
     real_submit = threads._submit
 
     def submit_then_interrupt(n, work, queued):
         real_submit(n, work, queued)
+        assert claimed.wait(30)  # the interrupt lands while the worker holds a chunk
         raise KeyboardInterrupt
 
     def kernel(claims):
         lo, hi = next_range(claims, 0, 0)
         while lo < hi:
+            if threading.get_ident() != main:
+                claimed.set()
             time.sleep(0.2)
             done.append(time.perf_counter())
             lo, hi = next_range(claims, lo, hi)
