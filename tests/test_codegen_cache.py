@@ -323,7 +323,8 @@ def test_a_hanging_compiler_times_out_with_a_warning(monkeypatch, tmp_path, vari
     with pytest.warns(UserWarning, match=r"the C compiler .*hanging-cc timed out after 0.5 s") as caught:
         policy = DistributedNMPC(env)
     elapsed = time.perf_counter() - start
-    assert elapsed < 15, elapsed  # one timeout for the process, not 0.5 s (or 120 s) per function
+    # a deadline, 10x what it takes (the compiler sleeps 60 s): one timeout for the process, not one per function
+    assert elapsed < 15, elapsed
     assert len([w for w in caught if "NMPC" in str(w.message)]) == 1
     assert all(isinstance(r.problem.fast, Buffered) and isinstance(r.problem.post, Buffered) for r in policy.robots)
     assert np.isfinite(run_episode(env, policy, seed=0).reward).all()
