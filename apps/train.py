@@ -29,6 +29,24 @@ _RL = {
     "n_eval_episodes": int,
     "checkpoint_freq": int,
 }
+MAX_ENVS = 100_000  # copies of a training VecEnv: far beyond what trains on one machine
+# SB3's numeric hyperparameters and their ranges, checked before any work (SB3 asserts some, deep inside)
+_HYPER_RANGES: dict[str, tuple[Any, str]] = {
+    "n_steps": (lambda v: float(v).is_integer() and v >= 1, "a positive integer"),
+    "batch_size": (lambda v: float(v).is_integer() and v >= 2, "an integer >= 2"),
+    "n_epochs": (lambda v: float(v).is_integer() and v >= 1, "a positive integer"),
+    "buffer_size": (lambda v: float(v).is_integer() and v >= 1, "a positive integer"),
+    "learning_starts": (lambda v: float(v).is_integer() and v >= 0, "a non-negative integer"),
+    "gradient_steps": (lambda v: float(v).is_integer() and v >= -1 and v != 0, "a positive integer or -1"),
+    "learning_rate": (lambda v: math.isfinite(v) and v > 0, "a positive number"),
+    "gamma": (lambda v: 0 < v <= 1, "a number in (0, 1]"),
+    "gae_lambda": (lambda v: 0 <= v <= 1, "a number in [0, 1]"),
+    "tau": (lambda v: 0 < v <= 1, "a number in (0, 1]"),
+    "clip_range": (lambda v: math.isfinite(v) and v > 0, "a positive number"),
+    "ent_coef": (lambda v: math.isfinite(v) and v >= 0, "a non-negative number"),
+    "vf_coef": (lambda v: math.isfinite(v) and v >= 0, "a non-negative number"),
+    "max_grad_norm": (lambda v: math.isfinite(v) and v > 0, "a positive number"),
+}
 _IMITATION = {
     "algo": str,
     "env": str,
@@ -128,6 +146,19 @@ def load_config(args: TrainArgs) -> dict[str, Any]:
         if kind is int and cfg[key] < 1:
             where = f"--set {key}" if key in args.overrides else f"config: {path}: {key}"
             raise ValueError(f"{where}: expected a positive integer, got {cfg[key]!r}")
+    if cfg.get("n_envs", 1) > MAX_ENVS:
+        where = "--set n_envs" if "n_envs" in args.overrides else f"config: {path}: n_envs"
+        raise ValueError(f"{where}: expected at most {MAX_ENVS} copies, got {cfg['n_envs']!r}")
+    for leaf, value in (cfg.get("hyperparams") or {}).items():
+        check = _HYPER_RANGES.get(leaf)
+        key = f"hyperparams.{leaf}"
+        if leaf == "ent_coef" and isinstance(value, str) and value.startswith("auto"):  # SAC's learned coefficient
+            continue
+        if check is not None and not (
+            isinstance(value, (int, float)) and not isinstance(value, bool) and check[0](value)
+        ):
+            where = f"--set {key}" if key in args.overrides else f"config: {path}: {key}"
+            raise ValueError(f"{where}: expected {check[1]}, got {value!r}")
     if cfg["env"] not in ("shared", "central"):
         raise ValueError(f"env: expected 'shared' or 'central' in the config, got {cfg['env']!r}")
     if args.suite:

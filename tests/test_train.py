@@ -128,3 +128,24 @@ def test_suite_errors():
     with pytest.raises(ValueError, match="--set pool_size: expected at most 500000"):
         load_config(TrainArgs(algo="ppo", suite="train", overrides={"pool_size": 500_001}))
     assert load_config(TrainArgs(algo="bc", suite="train"))["pool_size"] >= 1
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("hyperparams.n_steps=0", r"--set hyperparams.n_steps: expected a positive integer, got 0"),
+        ("hyperparams.batch_size=1", r"--set hyperparams.batch_size: expected an integer >= 2"),
+        ("hyperparams.gamma=1.5", r"--set hyperparams.gamma: expected a number in \(0, 1\]"),
+        ("hyperparams.learning_rate=-1e-3", r"--set hyperparams.learning_rate: expected a positive number"),
+        ("n_envs=100000000", r"--set n_envs: expected at most 100000 copies"),
+    ],
+)
+def test_out_of_range_training_settings_are_refused_before_any_work(override, message):
+    """These ended in an SB3 AssertionError deep in training, or were accepted (10**8 copies)."""
+    with pytest.raises(ValueError, match=message):
+        load_config(TrainArgs(algo="ppo", overrides=parse_overrides([override])))
+
+
+def test_sac_keeps_its_learned_entropy_coefficient():
+    cfg = load_config(TrainArgs(algo="sac", overrides=parse_overrides(["hyperparams.ent_coef=auto_0.1"])))
+    assert cfg["hyperparams"]["ent_coef"] == "auto_0.1"
