@@ -10,7 +10,6 @@ import shutil
 import stat
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import casadi as ca
@@ -304,7 +303,7 @@ def test_a_library_others_own_or_can_write_is_refused(monkeypatch, tmp_path, cha
 def fake_compiler(tmp_path: Path) -> Path:
     """A "compiler" that hangs, in a child of its own (as gcc runs cc1): the whole group must be killed."""
     script = tmp_path / "hanging-cc"
-    script.write_text("#!/bin/sh\nsleep 60 &\nwait\n")
+    script.write_text(f"#!/bin/sh\necho called >> {tmp_path / 'calls'}\nsleep 60 &\nwait\n")
     script.chmod(0o755)
     return script
 
@@ -319,12 +318,10 @@ def test_a_hanging_compiler_times_out_with_a_warning(monkeypatch, tmp_path, vari
         monkeypatch.delenv("FORMATION_ENV_CC_TIMEOUT", raising=False)
         monkeypatch.setattr(codecache, "COMPILE_TIMEOUT_S", 0.5)
     env = parallel_env(max_steps=3)
-    start = time.perf_counter()
     with pytest.warns(UserWarning, match=r"the C compiler .*hanging-cc timed out after 0.5 s") as caught:
         policy = DistributedNMPC(env)
-    elapsed = time.perf_counter() - start
-    # a deadline, 10x what it takes (the compiler sleeps 60 s): one timeout for the process, not one per function
-    assert elapsed < 15, elapsed
+    # one timeout for the process, not one per function: the hanging compiler was started once
+    assert (tmp_path / "calls").read_text().count("called") == 1
     assert len([w for w in caught if "NMPC" in str(w.message)]) == 1
     assert all(isinstance(r.problem.fast, Buffered) and isinstance(r.problem.post, Buffered) for r in policy.robots)
     assert np.isfinite(run_episode(env, policy, seed=0).reward).all()

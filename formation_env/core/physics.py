@@ -9,7 +9,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from formation_env.core._jit import helper, inline, kernel
+from formation_env.core._jit import helper, inline
 from formation_env.core.kinematics import advance_pose, wrap_angle1
 from formation_env.core.path_tables import PathTables, closest, frame, track, wrap_s
 
@@ -40,16 +40,10 @@ class Actuation(NamedTuple):
     dt: float  # [s] control period
 
 
-@kernel
-def advance(state: State, act: Actuation, path: PathTables, actions: np.ndarray) -> None:
-    """Apply ``actions`` (B, N, 4) for ``dt``: clip, wheels (eq. (6)), exact pose update (eq. (5)), s."""
-    for b in range(state.pose.shape[0]):
-        advance_copy(state, act, path, actions, b, act.dt)
-
-
 @helper
 def advance_copy(state: State, act: Actuation, path: PathTables, actions: np.ndarray, b: int, dt: float) -> None:
-    """:func:`advance` of copy ``b`` alone, for ``dt`` (a part of a period under computation latency)."""
+    """Apply copy ``b``'s ``actions`` (B, N, 4) for ``dt`` (a period, or a part of it under computation latency):
+    clip, wheels (eq. (6)), exact pose update (eq. (5)), virtual vehicles."""
     pose, twist, wheels = state.pose, state.twist, state.wheels
     for i in range(pose.shape[1]):
         a0 = min(max(actions[b, i, 0], -1.0), 1.0)

@@ -1,6 +1,6 @@
 """Compiled task of the batch: error states (eq. (7)-(9)), stage cost (eq. (10)), observation, metrics.
 
-One small function per equation; :func:`observe` writes every output of a step in place, in the
+One small function per equation; :func:`observe_copy` writes every output of a copy's step in place, in the
 layout of :mod:`formation_env.core.layout`. Physics (motion, projection) is in
 :mod:`formation_env.core.physics`.
 """
@@ -11,7 +11,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from formation_env.core._jit import helper, inline, kernel
+from formation_env.core._jit import helper, inline
 from formation_env.core.kinematics import offset_point, wrap_angle1
 from formation_env.core.layout import (
     CROSS_TRACK_ERROR,
@@ -157,7 +157,10 @@ def geometric_metrics(state: State, path: PathTables, task: Task, b: int, i: int
 
 @inline
 def observe_copy(state: State, path: PathTables, task: Task, out: Outputs, first: bool, b: int) -> None:
-    """:func:`observe` for copy ``b``.
+    """Observation, stage-cost terms (eq. (10)) and reward, metrics and termination of copy ``b``, in place.
+
+    ``first``: a reset (no previous step: no realised inputs, and the projection searched from the
+    virtual vehicle). Each robot's previous ``phi`` and ``eta`` are read before they are overwritten.
 
     Outputs are written element by element, ``out.obs[b, i, X_E]``, never through a view such as
     ``out.obs[b, i]``: a view takes a reference to its array (an atomic count), which threads stepping
@@ -203,14 +206,3 @@ def observe_copy(state: State, path: PathTables, task: Task, out: Outputs, first
         state.eta[b, i] = eta
         if dx * dx + dy * dy > task.max_error * task.max_error:
             out.terminated[b] = True
-
-
-@kernel
-def observe(state: State, path: PathTables, task: Task, out: Outputs, first: bool) -> None:
-    """Observation, stage-cost terms (eq. (10)) and reward, metrics and termination of every copy, in place.
-
-    ``first``: a reset (no previous step: no realised inputs, and a global projection). Each robot's
-    previous ``phi`` and ``eta`` are read before they are overwritten.
-    """
-    for b in range(state.pose.shape[0]):
-        observe_copy(state, path, task, out, first, b)
