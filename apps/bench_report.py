@@ -139,7 +139,7 @@ def table_markdown(entries: list[dict[str, Any]], what: str) -> str:
     skipped = [e for e in entries if e["skipped"]]
     if skipped:
         lines.append("")
-        lines += [f"{e['policy']}: skipped on {e['skipped']} episodes (observation size)." for e in skipped]
+        lines += [f"{e['policy']}: skipped on {e['skipped']} episodes (observation layout)." for e in skipped]
     return "\n".join(lines) + "\n"
 
 

@@ -123,8 +123,7 @@ def fitting_models(scenario: str) -> list[str]:
     from formation_env import parallel_env
 
     env = parallel_env(scenario=scenario)
-    size = env.observation_space(env.possible_agents[0]).shape[0]
-    return [name for name in shipped_models() if LearnedPolicy.load(MODELS / name, env.possible_agents).fits(size)]
+    return [name for name in shipped_models() if LearnedPolicy.load(MODELS / name, env.possible_agents).fits(env)]
 
 
 class RandomPolicy:
@@ -158,13 +157,14 @@ def make_policy(name: str, env: Any) -> Any | None:
     if folder is None:
         raise ValueError(f"policies: {name!r} is neither one of {BUILTIN} nor a model folder (with model.zip)")
     policy = LearnedPolicy.load(folder, env.possible_agents)
-    return policy if policy.fits(env.observation_space(env.possible_agents[0]).shape[0]) else None
+    return policy.for_env(env) if policy.fits(env) else None
 
 
 def check_policies(args: BenchArgs) -> None:
     """Before any episode: every name is a policy, every model folder loads whole and fits a scenario.
 
-    A model that fits some of the scenarios (observation size) is skipped on the others; a shipped
+    A model that fits some of the scenarios (``LearnedPolicy.for_env``: a shared model reads
+    observations with up to its own number of neighbour slots) is skipped on the others; a shipped
     model of the default list that fits none (one trained for other scenarios) is skipped on all.
 
     Raises:
@@ -185,15 +185,14 @@ def check_policies(args: BenchArgs) -> None:
             continue
         envs = envs or {sc: parallel_env(scenario=sc) for sc in args.scenarios}
         policy = LearnedPolicy.load(folder, envs[args.scenarios[0]].possible_agents)
-        sizes = {sc: env.observation_space(env.possible_agents[0]).shape[0] for sc, env in envs.items()}
-        if args.named and not any(
-            LearnedPolicy(policy.model, env.possible_agents, policy.central).fits(sizes[sc]) for sc, env in envs.items()
-        ):
-            raise ValueError(
-                f"policies: {folder / 'model.zip'} takes observations of size {policy.observation_size}, "
-                f"which fits none of the scenarios {', '.join(args.scenarios)} "
-                f"(per-robot sizes {', '.join(str(n) for n in sizes.values())})"
-            )
+        if args.named and not any(policy.fits(env) for env in envs.values()):
+            first = args.scenarios[0]
+            try:
+                policy.for_env(envs[first])
+            except ValueError as exc:
+                raise ValueError(
+                    f"policies: the model fits none of the scenarios {', '.join(args.scenarios)} ({first}: {exc})"
+                ) from None
 
 
 def run_task(

@@ -258,14 +258,12 @@ def evaluate(args: TrainArgs, run: Path, per_size: int = VALIDATION_PER_SIZE) ->
 
     if not args.suite:
         env = parallel_env(scenario=args.scenario)
-        return run_episode(env, LearnedPolicy.load(run, env.possible_agents), seed=args.seed + 20_000).summary()
+        return run_episode(env, LearnedPolicy.load(run, env.possible_agents).for_env(env), seed=args.seed + 20_000).summary()
     rows = []
     policy = None
     for k, scenario in enumerate(family_scenarios(per_size, VALIDATION_SEED)):
         env = scenario.make_env()
-        policy = (
-            LearnedPolicy.load(run, env.possible_agents) if policy is None else policy.for_agents(env.possible_agents)
-        )
+        policy = (LearnedPolicy.load(run, env.possible_agents) if policy is None else policy).for_env(env)
         rows.append(run_episode(env, policy, seed=args.seed + k).summary())
     rms = [r["formation_error_rms"] for r in rows]
     ok = [succeeded(r) for r in rows]

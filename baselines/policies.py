@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from baselines.numpy_actor import numpy_actor
+from formation_env.core.layout import ObservationLayout
 from formation_env.parallel import ACTION_DIM
 
 NORMALIZATION = "normalization.npz"
@@ -144,6 +145,10 @@ def check_model_folder(run: str | Path) -> tuple[dict[str, Any], Any, ObsNormali
 class LearnedPolicy:
     """An SB3 model acting for every robot.
 
+    A shared (per-robot) model reads any team of its observation layout. Made for an env with
+    :meth:`for_env`, it also reads an env with fewer neighbour slots (a suite model, trained with
+    ``max_degree=4``, on a paper scenario), whose observations it pads with empty slots.
+
     Args:
         model: a trained SB3 model (``predict`` is used, deterministic).
         agents: the env's agent names, in order.
@@ -158,49 +163,88 @@ class LearnedPolicy:
         self.model, self.agents, self.central = model, list(agents), central
         self.normalizer = normalizer
         self._actor = numpy_actor(model)  # None: act through model.predict
+        self._widen: Any = None  # (K, env's size) -> (K, the model's size), set by for_env
+        self.source: Path | None = None  # the model.zip it was loaded from, named in errors
 
     @classmethod
-    def load(cls, run: str | Path, agents: list[str], observation_size: int | None = None) -> LearnedPolicy:
+    def load(cls, run: str | Path, agents: list[str]) -> LearnedPolicy:
         """The model of a ``formation-env train`` folder, checked whole first (see ``check_model_folder``).
 
         Args:
             run: the model folder (trusted input: loading ``model.zip`` can run code).
-            agents: the env's agent names, in order.
-            observation_size: one robot's observation size in the env, if it is to be checked.
+            agents: the env's agent names, in order (:meth:`for_env` sets them from an env).
 
         Raises:
-            ValueError: naming the file and what is wrong, or the size mismatch.
+            ValueError: naming the file and what is wrong.
         """
         cfg, model, norm = check_model_folder(run)
         policy = cls(model, agents, central=cfg["env"] == "central", normalizer=norm)
-        if observation_size is not None and not policy.fits(observation_size):
-            raise ValueError(
-                f"{Path(run) / 'model.zip'}: takes observations of size {policy.observation_size}, "
-                f"the env gives {policy.expected_size(observation_size)}"
-            )
+        policy.source = Path(run) / "model.zip"
         return policy
 
     def for_agents(self, agents: list[str]) -> LearnedPolicy:
-        """The same model acting for another team (a shared policy fits any team size of its layout)."""
+        """The same model acting for another team of the same observation layout."""
         other = copy.copy(self)  # shares the model and its numpy form
         other.agents = list(agents)
         return other
+
+    def for_env(self, env: Any) -> LearnedPolicy:
+        """The same model acting for ``env``'s robots (a parallel env), reading its observations.
+
+        A shared model with more neighbour slots than the env's observation reads it padded with
+        empty slots, exactly the observation of the env made with the model's ``max_degree``.
+
+        Raises:
+            ValueError: the model does not take the env's observations; names both sizes, and
+                ``max_degree`` when the env has more neighbour slots than the model reads.
+        """
+        layout = env.layout
+        other = self.for_agents(env.possible_agents)
+        other._widen = None
+        size, model = layout.dim, self.observation_size
+        if self.central:
+            if model != size * len(env.possible_agents) or self.action_size != ACTION_DIM * len(env.possible_agents):
+                raise ValueError(
+                    f"{self.source or 'model'}: a central model of joint observations of size {model}, the env's "
+                    f"{len(env.possible_agents)} robots give {size * len(env.possible_agents)}"
+                )
+            return other
+        theirs = ObservationLayout.of_size(model, layout.n_preview)
+        if self.action_size != ACTION_DIM or theirs is None:
+            raise ValueError(
+                f"{self.source or 'model'}: takes observations of size {model} and gives actions of size "
+                f"{self.action_size}; the env's robots observe {size} entries and act with {ACTION_DIM}"
+            )
+        if theirs.n_slots < layout.n_slots:
+            raise ValueError(
+                f"{self.source or 'model'}: reads {theirs.n_slots} neighbour slots (observations of size {model}), "
+                f"the env gives {layout.n_slots} (size {size}); make the env with max_degree={theirs.n_slots} "
+                f"if its graph allows, or train the model with max_degree={layout.n_slots}"
+            )
+        if theirs.n_slots > layout.n_slots:
+            other._widen = lambda obs: layout.widen(obs, theirs.n_slots)
+        return other
+
+    def fits(self, env: Any) -> bool:
+        """Whether :meth:`for_env` takes ``env``."""
+        try:
+            self.for_env(env)
+        except ValueError:
+            return False
+        return True
 
     @property
     def observation_size(self) -> int:
         return int(self.model.observation_space.shape[0])
 
-    def expected_size(self, observation_size: int) -> int:
-        """The model's input size for one robot's ``observation_size`` (joint for a central model)."""
-        return observation_size * (len(self.agents) if self.central else 1)
-
-    def fits(self, observation_size: int) -> bool:
-        """Whether the model takes this env's observations and gives an action (3 wheels, s_dot) per robot."""
-        actions = ACTION_DIM * (len(self.agents) if self.central else 1)
+    @property
+    def action_size(self) -> int | None:
         shape = getattr(self.model.action_space, "shape", None)
-        return self.observation_size == self.expected_size(observation_size) and shape == (actions,)
+        return int(shape[0]) if shape is not None and len(shape) == 1 else None
 
     def _predict(self, obs: np.ndarray) -> np.ndarray:
+        if self._widen is not None:
+            obs = self._widen(obs)
         if self.normalizer is not None:
             obs = self.normalizer(obs)
         if self._actor is not None:

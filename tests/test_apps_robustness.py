@@ -496,10 +496,16 @@ def test_a_legacy_pickle_is_not_read(model):
         check_model_folder(model)
 
 
-def test_observation_size_of_the_scenario_is_checked(model):
-    with pytest.raises(ValueError, match="takes observations of size 22, the env gives 30"):
-        LearnedPolicy.load(model, ["robot_0", "robot_1", "robot_2"], observation_size=30)
-    assert LearnedPolicy.load(model, ["robot_0", "robot_1", "robot_2"], observation_size=22).normalizer is not None
+def test_a_model_with_fewer_neighbour_slots_than_the_env_is_refused_naming_max_degree(model):
+    from formation_env import parallel_env
+
+    policy = LearnedPolicy.load(model, ["robot_0", "robot_1", "robot_2"])  # trained on paper-triangle: 2 slots
+    assert policy.normalizer is not None and policy.fits(parallel_env())
+    with pytest.raises(ValueError, match=r"reads 2 neighbour slots \(observations of size 22\), the env gives 4 "
+                       r"\(size 32\); make the env with max_degree=2"):
+        policy.for_env(parallel_env(max_degree=4))
+    with pytest.raises(ValueError, match="takes observations of size 22 .* the env's robots observe 20 entries"):
+        policy.for_env(parallel_env(preview=(0.5,)))  # one preview point fewer: no layout of size 22
 
 
 def test_bench_checks_model_folders_before_any_episode(model, tmp_path, monkeypatch, capsys):

@@ -80,15 +80,17 @@ def test_quick_suite_bench_runs_every_family_and_writes_a_family_summary(tmp_pat
     assert kept["feedback"] >= 0.8 and kept["nmpc"] >= 0.8
 
 
-def test_default_policies_skip_shipped_models_for_other_scenarios():
-    """The suite's models (32-entry observations) fit no paper scenario: named, an error; by default, skipped."""
-    from apps.compare import BenchArgs, check_policies, run_task, shipped_models
+def test_suite_models_run_on_the_paper_scenarios_and_paper_models_are_skipped_on_the_suite():
+    """A suite model (four neighbour slots) reads a paper scenario's two padded; a paper model cannot read four."""
+    from apps.compare import BenchArgs, check_policies, run_task
+    from formation_env.splits import load_suite
 
-    if "dagger-suite" not in shipped_models():
-        pytest.skip("models/dagger-suite is not shipped")
+    if not {"dagger-suite", "ppo-paper-triangle"} <= set(shipped_models()):
+        pytest.skip("models/dagger-suite or models/ppo-paper-triangle is not shipped")
     args = BenchArgs(scenarios=["paper-triangle"]).resolved()
     assert "dagger-suite" in args.policies and not args.named
     check_policies(args)
-    assert run_task("dagger-suite", "paper-triangle", 0, 1.0, 0.5)["skipped"] is True
-    with pytest.raises(ValueError, match="fits none of the scenarios paper-triangle"):
-        check_policies(BenchArgs(policies=["dagger-suite"], scenarios=["paper-triangle"]).resolved())
+    check_policies(BenchArgs(policies=["dagger-suite"], scenarios=["paper-triangle"]).resolved())
+    row = run_task("dagger-suite", "paper-triangle", 0, 1.0, 0.5)
+    assert row["skipped"] is False and row["steps"] > 0
+    assert run_task("ppo-paper-triangle", load_suite("test")[0].to_dict(), 0, 1.0, 0.5)["skipped"] is True

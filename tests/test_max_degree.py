@@ -74,3 +74,23 @@ def test_controllers_act_on_padded_observations(make):
         assert not any(term.values())
         errors.append(max(i["formation_error"] for i in info.values()))
     assert errors[-1] < errors[0] + 0.05
+
+
+def test_a_shared_model_with_more_slots_reads_the_env_padded_exactly_as_with_its_max_degree():
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3 import PPO
+
+    from baselines import LearnedPolicy, SharedPolicyVecEnv
+
+    wide = parallel_env(max_degree=4)  # the suite's layout; the paper triangle's own graph has degree 2
+    model = PPO("MlpPolicy", SharedPolicyVecEnv(lambda: wide), seed=0, device="cpu")
+    plain = parallel_env()
+    assert plain.layout.n_slots == 2 and wide.layout.n_slots == 4
+    policy, reference = LearnedPolicy(model, []).for_env(plain), LearnedPolicy(model, []).for_env(wide)
+    for a, b in zip(_rollout(plain, steps=5), _rollout(wide, steps=5)):
+        assert a.keys() == b.keys()
+        got, want = policy.act(a), reference.act(b)
+        for agent in want:
+            np.testing.assert_array_equal(got[agent], want[agent])
+    with pytest.raises(ValueError, match="reads 2 neighbour slots .*make the env with max_degree=2"):
+        LearnedPolicy(PPO("MlpPolicy", SharedPolicyVecEnv(lambda: plain), device="cpu"), []).for_env(wide)

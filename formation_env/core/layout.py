@@ -78,6 +78,23 @@ class ObservationLayout:
         base = N_OWN + self.n_preview + N_SLOT * np.arange(self.n_slots)
         return base + SLOT_FIELDS.index(name)
 
+    @classmethod
+    def of_size(cls, size: int, n_preview: int) -> ObservationLayout | None:
+        """The layout of ``n_preview`` preview points whose observation has ``size`` entries, or None."""
+        slots, rest = divmod(size - N_OWN - n_preview, N_SLOT)
+        return cls(n_preview, slots) if rest == 0 and slots >= 1 else None
+
+    def widen(self, obs: np.ndarray, n_slots: int) -> np.ndarray:
+        """``obs`` (``(..., dim)``) with ``n_slots >= self.n_slots`` neighbour slots, the extra ones empty.
+
+        The slots come last, so the extra slots are zeros appended (mask 0): bit for bit the
+        observation the env gives when made with ``max_degree=n_slots``.
+        """
+        if n_slots < self.n_slots:
+            raise ValueError(f"n_slots: expected at least this layout's {self.n_slots}, got {n_slots}")
+        extra = np.zeros((*obs.shape[:-1], N_SLOT * (n_slots - self.n_slots)), dtype=obs.dtype)
+        return np.concatenate([obs, extra], axis=-1)
+
     def labels(self, preview: tuple[float, ...] | None = None) -> list[str]:
         """Name of every entry, in order (``preview`` distances name the look-ahead entries)."""
         ahead = [f"kappa_ahead_{d:g}m" for d in preview] if preview is not None else None
