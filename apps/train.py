@@ -162,13 +162,18 @@ def load_config(args: TrainArgs) -> dict[str, Any]:
     if cfg["env"] not in ("shared", "central"):
         raise ValueError(f"env: expected 'shared' or 'central' in the config, got {cfg['env']!r}")
     if args.suite:
-        from baselines.family import VALIDATION_SEED
+        from baselines.family import TEAM_RANGE, VALIDATION_SEED
 
-        if cfg["pool_size"] > VALIDATION_SEED:  # the validation pools start there
+        if cfg["pool_size"] > VALIDATION_SEED:  # the validation suite's seeds start there
             where = "--set pool_size" if "pool_size" in args.overrides else f"config: {path}: pool_size"
             raise ValueError(
                 f"{where}: expected at most {VALIDATION_SEED} (the validation scenarios' seeds start there)"
             )
+        per_size = len(validation_scenarios(10**6)) // len(TEAM_RANGE)
+        if cfg["validation_per_size"] > per_size:
+            key = "validation_per_size"
+            where = f"--set {key}" if key in args.overrides else f"config: {path}: {key}"
+            raise ValueError(f"{where}: expected at most {per_size} (the validation suite's scenarios per team size)")
     return cfg
 
 
@@ -240,31 +245,46 @@ def make_vec(cfg: dict[str, Any], args: TrainArgs, n_envs: int, seed: int, first
     return VecMonitor(venv)
 
 
-VALIDATION_PER_SIZE = 2  # default validation scenarios per team size in a family model's final evaluation
+VALIDATION_PER_SIZE = 10  # default validation scenarios per team size in a family model's final evaluation: all 60
+
+
+def validation_scenarios(per_size: int) -> list[Any]:
+    """The first ``per_size`` scenarios of every team size in the validation suite (``formation_env.splits``)."""
+    from formation_env.splits import load_suite
+
+    suite = load_suite("validation")
+    seen: dict[int, int] = {}
+    out = []
+    for scenario in suite:
+        seen[scenario.n_robots] = seen.get(scenario.n_robots, 0) + 1
+        if seen[scenario.n_robots] <= per_size:
+            out.append(scenario)
+    return out
 
 
 def evaluate(args: TrainArgs, run: Path, per_size: int = VALIDATION_PER_SIZE) -> dict[str, Any]:
     """The trained model on one episode of its scenario, or on ``per_size`` validation scenarios of every team size.
 
-    Validation scenarios come from the training split (seeds from ``VALIDATION_SEED`` on, which
-    no training pool reaches), never from the test suite.
+    Validation scenarios come from the validation suite (training-split seeds no training pool
+    reaches), never from the test suite, each seeded as ``formation-env bench --suite validation``
+    seeds it, so the figures are that benchmark's for this model.
     """
     import numpy as np
 
-    from baselines.family import VALIDATION_SEED, family_scenarios
     from baselines.policies import LearnedPolicy
     from formation_env import parallel_env
     from formation_env.rollout import run_episode, succeeded
 
     if not args.suite:
         env = parallel_env(scenario=args.scenario)
-        return run_episode(env, LearnedPolicy.load(run, env.possible_agents).for_env(env), seed=args.seed + 20_000).summary()
+        policy = LearnedPolicy.load(run, env.possible_agents).for_env(env)
+        return run_episode(env, policy, seed=args.seed + 20_000).summary()
     rows = []
     policy = None
-    for k, scenario in enumerate(family_scenarios(per_size, VALIDATION_SEED)):
+    for scenario in validation_scenarios(per_size):
         env = scenario.make_env()
         policy = (LearnedPolicy.load(run, env.possible_agents) if policy is None else policy).for_env(env)
-        rows.append(run_episode(env, policy, seed=args.seed + k).summary())
+        rows.append(run_episode(env, policy, seed=scenario.seed).summary())
     rms = [r["formation_error_rms"] for r in rows]
     ok = [succeeded(r) for r in rows]
     return {

@@ -23,12 +23,12 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 
 from baselines.vec_env import SharedPolicyVecEnv
 from formation_env.families import TEAM_SIZES
-from formation_env.splits import train_pool
+from formation_env.splits import VALIDATION_SEED_BASE, train_pool
 
 __all__ = ["ConcatVecEnv", "family_vec_env", "family_scenarios", "TEAM_RANGE", "VALIDATION_SEED"]
 
 TEAM_RANGE = tuple(range(TEAM_SIZES[0], TEAM_SIZES[1] + 1))
-VALIDATION_SEED = 500_000  # first generator seed of the validation pools (training pools start at 0)
+VALIDATION_SEED = VALIDATION_SEED_BASE  # validation scenarios' first generator seed (training pools start at 0)
 
 
 class ConcatVecEnv(VecEnv):

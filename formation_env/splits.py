@@ -1,10 +1,17 @@
-"""Named splits of the scenario families: ``train`` (any seed below ``TEST_SEED_BASE``) and the fixed ``test`` suite.
+"""Named splits of the scenario families: ``train`` (any seed below ``TEST_SEED_BASE``), and two fixed suites.
 
-The test suite is 60 scenarios, 10 per family of :data:`formation_env.families.FAMILIES`, team
-sizes 3 to 8 ten times each, drawn from the generator seeds ``TEST_SEED_BASE + k``, which
-:func:`train_scenario` refuses, so no training run sees them. It ships as
-``formation_env/suites/test.json``; :func:`build_suite` regenerates it (a test checks that the
-file and the generator agree, so the suite cannot drift) and :func:`write_suite` rewrites it::
+A suite is 60 scenarios, 10 per family of :data:`formation_env.families.FAMILIES`, team sizes 3
+to 8 ten times each:
+
+- ``test``, the held-out suite: generator seeds ``TEST_SEED_BASE + k``, which
+  :func:`train_scenario` refuses, so no training run sees them;
+- ``validation``, for model selection: generator seeds ``VALIDATION_SEED_BASE + k``, in the
+  training split but above every training pool (:func:`train_pool` pools start at seed 0, and
+  ``formation-env train`` keeps them below this base).
+
+Each ships as ``formation_env/suites/<name>.json``; :func:`build_suite` regenerates it (a test
+checks that the file and the generator agree, so a suite cannot drift) and :func:`write_suite`
+rewrites it::
 
     python -c "from formation_env.splits import write_suite; write_suite('test')"
 """
@@ -17,10 +24,12 @@ from pathlib import Path
 
 from formation_env.families import FAMILIES, TEAM_SIZES, Scenario, generate
 
-__all__ = ["SUITES", "TEST_SEED_BASE", "train_scenario", "train_pool", "build_suite", "load_suite", "write_suite"]
+__all__ = ["SUITES", "TEST_SEED_BASE", "VALIDATION_SEED_BASE", "train_scenario", "train_pool", "build_suite", "load_suite", "write_suite"]
 
-SUITES = ("test",)
+SUITES = ("test", "validation")
 TEST_SEED_BASE = 1_000_000_000  # generator seeds from here on are the test suite's
+VALIDATION_SEED_BASE = 500_000  # the validation suite's generator seeds start here; training pools stay below
+_SEED_BASES = {"test": TEST_SEED_BASE, "validation": VALIDATION_SEED_BASE}
 PER_FAMILY = 10
 
 
@@ -48,12 +57,14 @@ def train_pool(n_robots: int, size: int, first_seed: int = 0) -> list[Scenario]:
 
 def build_suite(name: str = "test") -> list[Scenario]:
     """The scenarios of a named suite, generated afresh: family ``f`` (index ``a``), scenario ``k``
-    has ``3 + (a + k) % 6`` robots and generator seed ``TEST_SEED_BASE + PER_FAMILY * a + k``."""
+    has ``3 + (a + k) % 6`` robots and generator seed ``base + PER_FAMILY * a + k`` (``TEST_SEED_BASE``
+    or ``VALIDATION_SEED_BASE``)."""
     _check(name)
+    base = _SEED_BASES[name]
     lo, hi = TEAM_SIZES
     sizes = hi - lo + 1
     return [
-        generate(family, TEST_SEED_BASE + PER_FAMILY * a + k, lo + (a + k) % sizes)
+        generate(family, base + PER_FAMILY * a + k, lo + (a + k) % sizes)
         for a, family in enumerate(FAMILIES)
         for k in range(PER_FAMILY)
     ]

@@ -8,7 +8,7 @@ import pytest
 from controllers import FeedbackPolicy
 from formation_env import Scenario, generate
 from formation_env.families import DEGREE, FAMILIES, GRAPHS, OFFSET_MARGIN, SPEEDS
-from formation_env.splits import TEST_SEED_BASE, build_suite, load_suite, suite_file, suite_text, train_scenario
+from formation_env.splits import TEST_SEED_BASE, VALIDATION_SEED_BASE, build_suite, load_suite, suite_file, suite_text, train_scenario
 
 
 @pytest.fixture(scope="module")
@@ -52,14 +52,29 @@ def test_geometry_is_consistent(seed):
         assert path.length >= s.max_steps * cfg.virtual_speed_limit * cfg.dt + np.ptp(sc)
 
 
-def test_the_shipped_test_suite_is_the_generators(suite):
-    assert suite_file("test").read_text() == suite_text("test")  # regenerate: python -c "...write_suite('test')"
-    assert suite == build_suite("test")
+@pytest.mark.parametrize("name", ["test", "validation"])
+def test_the_shipped_suites_are_the_generators(name):
+    suite = load_suite(name)
+    assert suite_file(name).read_text() == suite_text(name)  # regenerate: python -c "...write_suite(name)"
+    assert suite == build_suite(name)
     assert len(suite) == 60
     for family in FAMILIES:
         members = [s for s in suite if s.family == family]
         assert len(members) == 10
     assert sorted(s.n_robots for s in suite) == sorted(list(range(3, 9)) * 10)
+
+
+def test_the_validation_suite_lies_above_every_training_pool_and_below_the_test_suite(suite):
+    from apps.train import TrainArgs, load_config
+
+    seeds = sorted(s.seed for s in load_suite("validation"))
+    assert VALIDATION_SEED_BASE <= seeds[0] and seeds[-1] < TEST_SEED_BASE
+    assert not {json.dumps({**s.to_dict(), "seed": 0}) for s in load_suite("validation")} & {
+        json.dumps({**s.to_dict(), "seed": 0}) for s in suite
+    }
+    over = {"pool_size": VALIDATION_SEED_BASE + 1}
+    with pytest.raises(ValueError, match="pool_size: expected at most 500000"):
+        load_config(TrainArgs(algo="ppo", suite="train", overrides=over))
 
 
 def test_train_seeds_never_meet_the_test_suite(suite):

@@ -2,7 +2,7 @@
 algo: bc
 env: shared
 pool_size: 12          # training scenarios per team size (formation_env.splits.train_pool): 72 episodes visit each once
-validation_per_size: 2  # validation scenarios per team size in the final evaluation (never the test suite)
+validation_per_size: 10  # validation-suite scenarios per team size in the final evaluation (never the test suite)
 expert_episodes: 72    # NMPC episodes, round the team sizes and pools
 epochs: 100
 batch_size: 1024

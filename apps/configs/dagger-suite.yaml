@@ -3,7 +3,7 @@
 algo: dagger
 env: shared
 pool_size: 48          # training scenarios per team size (formation_env.splits.train_pool)
-validation_per_size: 2  # validation scenarios per team size in the final evaluation (never the test suite)
+validation_per_size: 10  # validation-suite scenarios per team size in the final evaluation (never the test suite)
 expert_episodes: 72    # initial BC data from the NMPC's own episodes
 rounds: 8              # round r lets the expert act with probability beta = 0.5^r
 episodes_per_round: 36

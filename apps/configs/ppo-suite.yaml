@@ -4,7 +4,7 @@ algo: ppo
 env: shared
 n_envs: 4              # copies per team size (4 x (3+4+...+8) = 132 robot slots)
 pool_size: 64          # training scenarios per team size (formation_env.splits.train_pool)
-validation_per_size: 2  # validation scenarios per team size in the final evaluation (never the test suite)
+validation_per_size: 10  # validation-suite scenarios per team size in the final evaluation (never the test suite)
 normalize: true
 total_timesteps: 12000000
 eval_freq: 400000      # [slot steps] between evaluations (validation scenarios, never the test suite)
