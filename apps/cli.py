@@ -1,5 +1,5 @@
-"""Command line: ``formation-env experiment`` (the paper's), ``demo``, ``train``, ``sweep``, ``bench``, ``faults``,
-``stability``.
+"""Command line: ``formation-env experiment`` (the paper's), ``demo``, ``train``, ``sweep``, ``bench``, ``curves``,
+``faults``, ``stability``.
 
 Every option is checked before any work (argparse errors naming the option, exit code 2); an
 output folder is written whole or not at all; Ctrl-C exits with code 130 (``bench`` first writes
@@ -119,6 +119,16 @@ def _bench(args: argparse.Namespace) -> int:
     from apps.compare import bench
 
     bench(_bench_args(args))
+    return 0
+
+
+def _curves(args: argparse.Namespace) -> int:
+    from apps.curves import CurveArgs, curves
+
+    try:
+        curves(CurveArgs(runs=args.runs, out=args.out, workers=args.workers))
+    except ValueError as exc:
+        raise ValueError(f"--{exc}") from None  # the messages start with the field: runs: ...
     return 0
 
 
@@ -341,6 +351,25 @@ def build_parser() -> argparse.ArgumentParser:
         help="defaults of 2 seeds, 8 s episodes (settle 4 s), paper scenario: about a minute",
     )
     be.set_defaults(func=_bench, parser=be)
+
+    cu = sub.add_parser(
+        "curves", help="learning curves of training runs: mean success and IQM cost / NMPC, bootstrap intervals"
+    )
+    cu.add_argument(
+        "runs",
+        nargs="+",
+        type=Path,
+        help="run folders of formation-env train --suite train with curve_freq set (each has curve.csv); "
+        "labelled by the folder name without -s<seed>",
+    )
+    cu.add_argument(
+        "--workers",
+        type=opt.nonneg_int,
+        default=0,
+        help="processes for the NMPC's reference episodes (0: one per core)",
+    )
+    cu.add_argument("--out", type=opt.output_folder, default="runs/curves", help="output folder (replaced whole)")
+    cu.set_defaults(func=_curves, parser=cu)
 
     fa = sub.add_parser("faults", help="NMPC and learned policies under loss, delay, asynchrony and sensing faults")
     fa.add_argument(

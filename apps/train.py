@@ -57,6 +57,7 @@ _IMITATION = {
     "n_eval_episodes": int,
 }
 _SUITE = {"pool_size": int, "validation_per_size": int}  # per team size: training and validation scenarios
+CURVE_KEYS = {"curve_freq": int}  # optional: slot steps between the learning curve's points (suite runs)
 REQUIRED = {
     "ppo": _RL,
     "sac": _RL,
@@ -137,12 +138,15 @@ def load_config(args: TrainArgs) -> dict[str, Any]:
                 raise ValueError(f"--set {key}: {'.'.join(parents[: i + 1])} is not a mapping in the config")
         if leaf in target and target[leaf] is not None:
             value = _typed(f"--set {key}", value, type(target[leaf]))
-        elif not parents:
+        elif not parents and leaf not in CURVE_KEYS:
             raise ValueError(f"--set {key}: not an entry of the config (entries: {', '.join(cfg)})")
         elif parents == ["hyperparams"]:
             _check_hyperparam(key, leaf, cfg)
         target[leaf] = value
-    for key, kind in required.items():
+    for key, kind in CURVE_KEYS.items():
+        if cfg.get(key) is not None:
+            cfg[key] = _typed(f"--set {key}" if key in args.overrides else f"config: {path}: {key}", cfg[key], kind)
+    for key, kind in {**required, **{k: v for k, v in CURVE_KEYS.items() if cfg.get(k) is not None}}.items():
         if kind is int and cfg[key] < 1:
             where = f"--set {key}" if key in args.overrides else f"config: {path}: {key}"
             raise ValueError(f"{where}: expected a positive integer, got {cfg[key]!r}")
@@ -368,24 +372,29 @@ def _train(args: TrainArgs, cfg: dict[str, Any], run: Path) -> dict[str, Any]:
         algo = PPO if cfg["algo"] == "ppo" else SAC
         model = algo("MlpPolicy", venv, seed=args.seed, device="cpu", tensorboard_log=str(run / "tb"), **hyper)
         per_call = venv.num_envs  # callbacks count calls of env.step; each call is num_envs slot steps
-        callbacks = CallbackList(
-            [
-                EvalCallback(
-                    eval_env,
-                    n_eval_episodes=int(cfg["n_eval_episodes"]),
-                    eval_freq=max(int(cfg["eval_freq"]) // per_call, 1),
-                    log_path=str(run / "eval"),
-                    best_model_save_path=str(run / "best"),
-                    verbose=0,
-                ),
-                CheckpointCallback(
-                    save_freq=max(int(cfg["checkpoint_freq"]) // per_call, 1),
-                    save_path=str(run / "checkpoints"),
-                    name_prefix="model",
-                ),
-            ]
+        callbacks = [
+            EvalCallback(
+                eval_env,
+                n_eval_episodes=int(cfg["n_eval_episodes"]),
+                eval_freq=max(int(cfg["eval_freq"]) // per_call, 1),
+                log_path=str(run / "eval"),
+                best_model_save_path=str(run / "best"),
+                verbose=0,
+            ),
+            CheckpointCallback(
+                save_freq=max(int(cfg["checkpoint_freq"]) // per_call, 1),
+                save_path=str(run / "checkpoints"),
+                name_prefix="model",
+            ),
+        ]
+        if args.suite and cfg.get("curve_freq"):  # the learning curve on the validation suite (baselines.curves)
+            from baselines.curves import ValidationCurve
+
+            per_size = int(cfg.get("validation_per_size", VALIDATION_PER_SIZE))
+            callbacks.append(ValidationCurve(validation_scenarios(per_size), cfg["curve_freq"], run / "curve.csv"))
+        model.learn(
+            total_timesteps=int(cfg["total_timesteps"]), callback=CallbackList(callbacks), progress_bar=args.progress
         )
-        model.learn(total_timesteps=int(cfg["total_timesteps"]), callback=callbacks, progress_bar=args.progress)
     model.save(run / "model.zip")
     vec = model.get_env()
     if isinstance(vec, VecNormalize) and vec.norm_obs:  # plain arrays, not a pickle (baselines/policies.py)

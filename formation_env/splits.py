@@ -24,7 +24,16 @@ from pathlib import Path
 
 from formation_env.families import FAMILIES, TEAM_SIZES, Scenario, generate
 
-__all__ = ["SUITES", "TEST_SEED_BASE", "VALIDATION_SEED_BASE", "train_scenario", "train_pool", "build_suite", "load_suite", "write_suite"]
+__all__ = [
+    "SUITES",
+    "TEST_SEED_BASE",
+    "VALIDATION_SEED_BASE",
+    "train_scenario",
+    "train_pool",
+    "build_suite",
+    "load_suite",
+    "write_suite",
+]
 
 SUITES = ("test", "validation")
 TEST_SEED_BASE = 1_000_000_000  # generator seeds from here on are the test suite's

@@ -8,7 +8,15 @@ import pytest
 from controllers import FeedbackPolicy
 from formation_env import Scenario, generate
 from formation_env.families import DEGREE, FAMILIES, GRAPHS, OFFSET_MARGIN, SPEEDS
-from formation_env.splits import TEST_SEED_BASE, VALIDATION_SEED_BASE, build_suite, load_suite, suite_file, suite_text, train_scenario
+from formation_env.splits import (
+    TEST_SEED_BASE,
+    VALIDATION_SEED_BASE,
+    build_suite,
+    load_suite,
+    suite_file,
+    suite_text,
+    train_scenario,
+)
 
 
 @pytest.fixture(scope="module")

@@ -148,3 +148,25 @@ def test_out_of_range_training_settings_are_refused_before_any_work(override, me
 def test_sac_keeps_its_learned_entropy_coefficient():
     cfg = load_config(TrainArgs(algo="sac", overrides=parse_overrides(["hyperparams.ent_coef=auto_0.1"])))
     assert cfg["hyperparams"]["ent_coef"] == "auto_0.1"
+
+
+@pytest.mark.slow
+def test_a_suite_run_records_its_learning_curve_on_the_validation_suite(tmp_path):
+    """curve.csv: every validation scenario at the start, every curve_freq slot steps and at the end, clocks rising."""
+    import csv
+
+    from baselines.curves import CURVE_FIELDS
+
+    overrides = {**TINY_SUITE["ppo"], "curve_freq": 1400, "total_timesteps": 2800}
+    run = train(TrainArgs(algo="ppo", suite="train", out=tmp_path, overrides=overrides, progress=False))
+    with (run / "curve.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert tuple(rows[0]) == CURVE_FIELDS
+    points = sorted({int(r["steps"]) for r in rows})
+    assert points[0] == 0 and points[-1] >= 2800 and len(points) >= 3
+    assert all(sum(int(r["steps"]) == p for r in rows) == 6 for p in points)  # one validation scenario per size
+    wall = [float(r["wall_s"]) for r in rows]
+    assert wall == sorted(wall) and wall[0] < 0.5 and wall[-1] > wall[0]
+    assert {r["success"] for r in rows} <= {"0.0", "1.0"} and all(float(r["return"]) <= 0 for r in rows)
+    with pytest.raises(ValueError, match="--set curve_freq: expected a positive integer"):
+        load_config(TrainArgs(algo="ppo", suite="train", overrides={"curve_freq": 0}))
