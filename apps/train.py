@@ -362,6 +362,9 @@ def _train(args: TrainArgs, cfg: dict[str, Any], run: Path) -> dict[str, Any]:
             tasks = [(env, DistributedNMPC(env))]
         fit = imitation.behaviour_cloning if args.algo == "bc" else imitation.dagger
         result["training"] = fit(model, tasks, cfg, args.seed)
+        norm = result["training"].pop("normalizer")
+        if norm is not None:  # the statistics the student reads through, as VecNormalize's below
+            save_normalization(run / "normalization.npz", norm.mean, norm.var, norm.clip_obs, norm.epsilon)
     else:
         n_envs = int(cfg["n_envs"])
         venv = make_vec(cfg, args, n_envs, args.seed)

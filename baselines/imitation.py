@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from baselines.policies import LearnedPolicy
+from baselines.policies import LearnedPolicy, ObsNormalization
 from formation_env.parallel import FormationParallelEnv
 
 Task = tuple[FormationParallelEnv, Any]  # an env and the expert (reset/act) that labels it
@@ -55,6 +55,7 @@ def collect(
     rng: np.random.Generator | None = None,
     desc: str = "NMPC labelling",
     first: int = 0,
+    normalizer: ObsNormalization | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Observations and the expert's actions for them, one row per robot and step.
 
@@ -66,7 +67,7 @@ def collect(
 
     rng = rng or np.random.default_rng(seed)
     obs_rows, act_rows = [], []
-    shared = None if learner is None else LearnedPolicy(learner, [])
+    shared = None if learner is None else LearnedPolicy(learner, [], normalizer=normalizer)
     for ep in tqdm(range(episodes), desc=desc, unit="episode", leave=False):
         env, expert = tasks[(first + ep) % len(tasks)]
         student = None if shared is None else shared.for_agents(env.possible_agents).act
@@ -81,11 +82,31 @@ def collect(
     return np.asarray(obs_rows, dtype=np.float32), np.asarray(act_rows, dtype=np.float32)
 
 
+CLIP_OBS, EPSILON = 10.0, 1e-8  # as SB3's VecNormalize: the same statistics file serves both
+
+
+def normalization(obs: np.ndarray) -> ObsNormalization:
+    """The statistics of the labelled observations (``normalize: true``): each entry scaled to unit variance."""
+    return ObsNormalization(obs.mean(axis=0, dtype=np.float64), obs.var(axis=0, dtype=np.float64), CLIP_OBS, EPSILON)
+
+
 def fit(
-    policy: Any, obs: np.ndarray, actions: np.ndarray, epochs: int, batch_size: int, learning_rate: float, seed: int
+    policy: Any,
+    obs: np.ndarray,
+    actions: np.ndarray,
+    epochs: int,
+    batch_size: int,
+    learning_rate: float,
+    seed: int,
+    normalizer: ObsNormalization | None = None,
 ) -> list[float]:
-    """Regress the policy's mean action onto the expert's (MSE), with Adam; returns the epoch losses."""
+    """Regress the policy's mean action onto the expert's (MSE), with Adam; returns the epoch losses.
+
+    With a ``normalizer`` the policy reads normalised observations, as it will when it acts.
+    """
     gen = th.Generator().manual_seed(seed)
+    if normalizer is not None:
+        obs = normalizer(obs)
     x, y = th.as_tensor(obs, device=policy.device), th.as_tensor(actions, device=policy.device)
     opt = th.optim.Adam(policy.parameters(), lr=learning_rate)
     losses = []
@@ -109,11 +130,16 @@ def fit(
 def behaviour_cloning(
     model: Any, tasks: Sequence[Task], cfg: dict[str, Any], seed: int, log: Callable[[str], None] = print
 ) -> dict[str, Any]:
-    """Label ``expert_episodes`` NMPC episodes (spread over ``tasks``) and fit the model's policy to them."""
+    """Label ``expert_episodes`` NMPC episodes (spread over ``tasks``) and fit the model's policy to them.
+
+    Returns the training's figures and, with ``normalize: true``, the observation statistics the
+    policy reads through (``"normalizer"``).
+    """
     obs, act = collect(tasks, cfg["expert_episodes"], seed)
-    losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed)
+    norm = normalization(obs) if cfg.get("normalize") else None
+    losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed, norm)
     log(f"bc: {len(obs)} labelled robot-steps, loss {losses[0]:.4g} -> {losses[-1]:.4g}")
-    return {"samples": len(obs), "loss_first": losses[0], "loss_last": losses[-1]}
+    return {"samples": len(obs), "loss_first": losses[0], "loss_last": losses[-1], "normalizer": norm}
 
 
 def dagger(
@@ -122,19 +148,23 @@ def dagger(
     """DAgger: BC on expert episodes, then rounds in which the learner drives and the NMPC labels.
 
     The episodes go round ``tasks`` in order across the expert episodes and the rounds, so a
-    family's scenarios are each visited before any is visited twice.
+    family's scenarios are each visited before any is visited twice. With ``normalize: true`` the
+    observation statistics come from the expert episodes and stay fixed over the rounds.
     """
     rng = np.random.default_rng(seed)
     episodes = cfg["expert_episodes"]
     obs, act = collect(tasks, episodes, seed)
-    losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed)
+    norm = normalization(obs) if cfg.get("normalize") else None
+    losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed, norm)
     for r in range(1, cfg["rounds"] + 1):
         beta = 0.5**r
-        o, a = collect(tasks, cfg["episodes_per_round"], seed + 1000 * r, model, beta, rng, first=episodes)
+        o, a = collect(
+            tasks, cfg["episodes_per_round"], seed + 1000 * r, model, beta, rng, first=episodes, normalizer=norm
+        )
         episodes += cfg["episodes_per_round"]
         obs, act = np.concatenate([obs, o]), np.concatenate([act, a])
-        losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed + r)
+        losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed + r, norm)
         log(
             f"dagger round {r}/{cfg['rounds']}: beta {beta:.3f}, {len(obs)} labelled robot-steps, loss {losses[-1]:.4g}"
         )
-    return {"samples": len(obs), "loss_last": losses[-1], "rounds": cfg["rounds"]}
+    return {"samples": len(obs), "loss_last": losses[-1], "rounds": cfg["rounds"], "normalizer": norm}

@@ -58,11 +58,11 @@ def test_train_save_reload_act(algo, tmp_path):
     run = train(TrainArgs(algo=algo, out=tmp_path, overrides=TINY[algo], progress=False, export=tmp_path / "models"))
     exported = tmp_path / "models" / f"{algo}-paper-triangle"
     assert (exported / "model.zip").is_file() and (exported / "config.yaml").is_file()
-    if algo in ("ppo", "sac", "ppo-central"):
-        assert (exported / "normalization.npz").is_file()  # the configs normalise: plain arrays, no pickle
-        assert not list(exported.glob("*.pkl")) and not list(run.glob("*.pkl"))
-        with np.load(exported / "normalization.npz", allow_pickle=False) as data:
-            assert data["mean"].shape == tuple(data["shape"]) == model_obs_shape(run)
+    # every config normalises (bc and dagger by the expert episodes' statistics): plain arrays, no pickle
+    assert (exported / "normalization.npz").is_file()
+    assert not list(exported.glob("*.pkl")) and not list(run.glob("*.pkl"))
+    with np.load(exported / "normalization.npz", allow_pickle=False) as data:
+        assert data["mean"].shape == tuple(data["shape"]) == model_obs_shape(run)
     assert (run / "config.yaml").is_file() and (run / "model.zip").is_file()
     summary = json.loads((run / "summary.json").read_text())
     assert summary["evaluation"]["steps"] >= 1
