@@ -136,7 +136,8 @@ def load_config(args: TrainArgs) -> dict[str, Any]:
             target = target.setdefault(part, {})
             if not isinstance(target, dict):
                 raise ValueError(f"--set {key}: {'.'.join(parents[: i + 1])} is not a mapping in the config")
-        if leaf in target and target[leaf] is not None:
+        scheduled = leaf in SCHEDULED and isinstance(value, str) and value.startswith("lin_")  # checked below
+        if leaf in target and target[leaf] is not None and not scheduled:
             value = _typed(f"--set {key}", value, type(target[leaf]))
         elif not parents and leaf not in CURVE_KEYS:
             raise ValueError(f"--set {key}: not an entry of the config (entries: {', '.join(cfg)})")
@@ -157,6 +158,12 @@ def load_config(args: TrainArgs) -> dict[str, Any]:
         check = _HYPER_RANGES.get(leaf)
         key = f"hyperparams.{leaf}"
         if leaf == "ent_coef" and isinstance(value, str) and value.startswith("auto"):  # SAC's learned coefficient
+            continue
+        if leaf in SCHEDULED and isinstance(value, str) and value.startswith("lin_"):  # rl-baselines3-zoo's notation
+            start = _number(value.removeprefix("lin_"))
+            if start is None or not (math.isfinite(start) and start > 0):
+                where = f"--set {key}" if key in args.overrides else f"config: {path}: {key}"
+                raise ValueError(f"{where}: expected lin_<a positive number> (linear decay to 0), got {value!r}")
             continue
         if check is not None and not (
             isinstance(value, (int, float)) and not isinstance(value, bool) and check[0](value)
@@ -210,6 +217,28 @@ def _typed(name: str, value: Any, kind: type) -> Any:
         }.get(kind, kind.__name__)
         raise ValueError(f"{name}: expected {label} (as in the config), got {value!r}")
     return value
+
+
+SCHEDULED = ("learning_rate", "clip_range")  # may be "lin_<start>": from start at the first update to 0 at the last
+
+
+def _number(text: str) -> float | None:
+    try:
+        return float(text)
+    except ValueError:
+        return None
+
+
+def schedules(hyper: dict[str, Any]) -> dict[str, Any]:
+    """``hyper`` with every ``"lin_<start>"`` entry as SB3's linear schedule from ``start`` down to 0."""
+    from stable_baselines3.common.utils import LinearSchedule
+
+    out = dict(hyper)
+    for key in SCHEDULED:
+        value = out.get(key)
+        if isinstance(value, str) and value.startswith("lin_"):
+            out[key] = LinearSchedule(float(value.removeprefix("lin_")), 0.0, 1.0)
+    return out
 
 
 def _check_hyperparam(key: str, leaf: str, cfg: dict[str, Any]) -> None:
@@ -351,7 +380,7 @@ def _train(args: TrainArgs, cfg: dict[str, Any], run: Path) -> dict[str, Any]:
     (run / "config.yaml").write_text(yaml.safe_dump({**header, **cfg}, sort_keys=False))
     torch.manual_seed(args.seed)  # training scripts seed globally; SB3's seed= covers the rest
     torch.set_num_threads(1)  # one core per run (sweeps run several side by side); small MLPs gain little from more
-    hyper = dict(cfg.get("hyperparams", {}))
+    hyper = schedules(cfg.get("hyperparams", {}))
     result: dict[str, Any] = {}
     if args.algo in ("bc", "dagger"):
         model = PPO("MlpPolicy", make_vec(cfg, args, 1, args.seed), seed=args.seed, device="cpu", **hyper)

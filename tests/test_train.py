@@ -89,6 +89,17 @@ def test_config_errors_and_overrides(tmp_path):
         parse_overrides(["n_envs"])
 
 
+def test_a_linear_schedule_decays_from_its_start_to_zero():
+    from apps.train import schedules
+
+    cfg = load_config(TrainArgs(algo="ppo", overrides={"hyperparams.learning_rate": "lin_1e-3"}))
+    lr = schedules(cfg["hyperparams"])["learning_rate"]
+    assert lr(1.0) == pytest.approx(1e-3) and lr(0.5) == pytest.approx(5e-4) and lr(0.0) == 0.0  # progress remaining
+    for bad in ("lin_x", "lin_-1", "lin_inf"):
+        with pytest.raises(ValueError, match="hyperparams.learning_rate: expected lin_<a positive number>"):
+            load_config(TrainArgs(algo="ppo", overrides={"hyperparams.learning_rate": bad}))
+
+
 TINY_SUITE = {
     "ppo": {**TINY["ppo"], "pool_size": 1, "validation_per_size": 1, "hyperparams.batch_size": 704},
     "dagger": {**TINY["dagger"], "pool_size": 1, "validation_per_size": 1},
