@@ -57,7 +57,8 @@ _IMITATION = {
     "n_eval_episodes": int,
 }
 _SUITE = {"pool_size": int, "validation_per_size": int}  # per team size: training and validation scenarios
-CURVE_KEYS = {"curve_freq": int}  # optional: slot steps between the learning curve's points (suite runs)
+# optional, suite runs: slot steps between the learning curve's points (bc and dagger: a point after every fit)
+CURVE_KEYS = {"curve_freq": int}
 REQUIRED = {
     "ppo": _RL,
     "sac": _RL,
@@ -390,7 +391,13 @@ def _train(args: TrainArgs, cfg: dict[str, Any], run: Path) -> dict[str, Any]:
             env = parallel_env(scenario=args.scenario)
             tasks = [(env, DistributedNMPC(env))]
         fit = imitation.behaviour_cloning if args.algo == "bc" else imitation.dagger
-        result["training"] = fit(model, tasks, cfg, args.seed)
+        curve = None
+        if args.suite and cfg.get("curve_freq"):  # a point after every fit (baselines.curves)
+            from baselines.curves import CurveRecorder
+
+            per_size = int(cfg.get("validation_per_size", VALIDATION_PER_SIZE))
+            curve = CurveRecorder(validation_scenarios(per_size), run / "curve.csv")
+        result["training"] = fit(model, tasks, cfg, args.seed, curve=curve)
         norm = result["training"].pop("normalizer")
         if norm is not None:  # the statistics the student reads through, as VecNormalize's below
             save_normalization(run / "normalization.npz", norm.mean, norm.var, norm.clip_obs, norm.epsilon)

@@ -128,7 +128,12 @@ def fit(
 
 
 def behaviour_cloning(
-    model: Any, tasks: Sequence[Task], cfg: dict[str, Any], seed: int, log: Callable[[str], None] = print
+    model: Any,
+    tasks: Sequence[Task],
+    cfg: dict[str, Any],
+    seed: int,
+    log: Callable[[str], None] = print,
+    curve: Any = None,
 ) -> dict[str, Any]:
     """Label ``expert_episodes`` NMPC episodes (spread over ``tasks``) and fit the model's policy to them.
 
@@ -139,11 +144,18 @@ def behaviour_cloning(
     norm = normalization(obs) if cfg.get("normalize") else None
     losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed, norm)
     log(f"bc: {len(obs)} labelled robot-steps, loss {losses[0]:.4g} -> {losses[-1]:.4g}")
+    if curve is not None:
+        curve.record(len(obs), LearnedPolicy(model, [], normalizer=norm))
     return {"samples": len(obs), "loss_first": losses[0], "loss_last": losses[-1], "normalizer": norm}
 
 
 def dagger(
-    model: Any, tasks: Sequence[Task], cfg: dict[str, Any], seed: int, log: Callable[[str], None] = print
+    model: Any,
+    tasks: Sequence[Task],
+    cfg: dict[str, Any],
+    seed: int,
+    log: Callable[[str], None] = print,
+    curve: Any = None,
 ) -> dict[str, Any]:
     """DAgger: BC on expert episodes, then rounds in which the learner drives and the NMPC labels.
 
@@ -156,6 +168,8 @@ def dagger(
     obs, act = collect(tasks, episodes, seed)
     norm = normalization(obs) if cfg.get("normalize") else None
     losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed, norm)
+    if curve is not None:  # environment steps: the robot-steps labelled so far
+        curve.record(len(obs), LearnedPolicy(model, [], normalizer=norm))
     for r in range(1, cfg["rounds"] + 1):
         beta = 0.5**r
         o, a = collect(
@@ -167,4 +181,6 @@ def dagger(
         log(
             f"dagger round {r}/{cfg['rounds']}: beta {beta:.3f}, {len(obs)} labelled robot-steps, loss {losses[-1]:.4g}"
         )
+        if curve is not None:
+            curve.record(len(obs), LearnedPolicy(model, [], normalizer=norm))
     return {"samples": len(obs), "loss_last": losses[-1], "rounds": cfg["rounds"], "normalizer": norm}

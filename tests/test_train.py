@@ -181,3 +181,16 @@ def test_a_suite_run_records_its_learning_curve_on_the_validation_suite(tmp_path
     assert {r["success"] for r in rows} <= {"0.0", "1.0"} and all(float(r["return"]) <= 0 for r in rows)
     with pytest.raises(ValueError, match="--set curve_freq: expected a positive integer"):
         load_config(TrainArgs(algo="ppo", suite="train", overrides={"curve_freq": 0}))
+
+
+@pytest.mark.slow
+def test_dagger_records_a_curve_point_after_every_fit(tmp_path):
+    import csv
+
+    overrides = {**TINY_SUITE["dagger"], "curve_freq": 1}
+    run = train(TrainArgs(algo="dagger", suite="train", out=tmp_path, overrides=overrides, progress=False))
+    with (run / "curve.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    points = sorted({int(r["steps"]) for r in rows})
+    assert len(points) == 2 and 0 < points[0] < points[1]  # labelled robot-steps after BC, then after round 1
+    assert len(rows) == 12
