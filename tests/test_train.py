@@ -89,6 +89,15 @@ def test_config_errors_and_overrides(tmp_path):
         parse_overrides(["n_envs"])
 
 
+def test_shaping_is_checked_with_the_config():
+    cfg = load_config(TrainArgs(algo="ppo", overrides={"shaping.formation_error": 0.01}))
+    assert cfg["shaping"] == {"formation_error": 0.01}
+    with pytest.raises(ValueError, match="--set shaping: shaping: 'bogus' is not a metric"):
+        load_config(TrainArgs(algo="ppo", overrides={"shaping.bogus": 0.01}))
+    with pytest.raises(ValueError, match="shaping applies to the shared-policy RL algorithms"):
+        load_config(TrainArgs(algo="dagger", overrides={"shaping.formation_error": 0.01}))
+
+
 def test_a_linear_schedule_decays_from_its_start_to_zero():
     from apps.train import schedules
 
