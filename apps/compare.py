@@ -107,14 +107,24 @@ class BenchArgs:
         return a
 
 
+NOT_A_POLICY = "is neither one of {builtin} nor a model folder (with model.zip, or BenchMARL's actor_n<N>.npz)"
+
+
+def is_model_folder(folder: Path) -> bool:
+    """Whether ``folder`` holds a learned model: SB3's model.zip, or BenchMARL's actors (unchecked)."""
+    from baselines.benchmarl_policy import is_benchmarl_folder
+
+    return (folder / "model.zip").is_file() or is_benchmarl_folder(folder)
+
+
 def model_folder(name: str) -> Path | None:
-    """The folder of a learned model: ``models/<name>`` or the path ``name``, if it holds model.zip."""
+    """The folder of a learned model: ``models/<name>`` or the path ``name``, if it holds one (``is_model_folder``)."""
     folder = MODELS / name if (MODELS / name).is_dir() else Path(name)
-    return folder if (folder / "model.zip").is_file() else None
+    return folder if is_model_folder(folder) else None
 
 
 def shipped_models() -> list[str]:
-    return sorted(p.name for p in MODELS.iterdir() if (p / "model.zip").is_file()) if MODELS.is_dir() else []
+    return sorted(p.name for p in MODELS.iterdir() if is_model_folder(p)) if MODELS.is_dir() else []
 
 
 def fitting_models(scenario: str) -> list[str]:
@@ -155,7 +165,7 @@ def make_policy(name: str, env: Any) -> Any | None:
 
     folder = model_folder(name)
     if folder is None:
-        raise ValueError(f"policies: {name!r} is neither one of {BUILTIN} nor a model folder (with model.zip)")
+        raise ValueError(f"policies: {name!r} " + NOT_A_POLICY.format(builtin=BUILTIN))
     policy = LearnedPolicy.load(folder, env.possible_agents)
     return policy.for_env(env) if policy.fits(env) else None
 
@@ -179,7 +189,7 @@ def check_policies(args: BenchArgs) -> None:
             continue
         folder = model_folder(name)
         if folder is None:
-            raise ValueError(f"policies: {name!r} is neither one of {BUILTIN} nor a model folder (with model.zip)")
+            raise ValueError(f"policies: {name!r} " + NOT_A_POLICY.format(builtin=BUILTIN))
         if args.suite is not None:  # a model that fits none of the suite's scenarios is skipped on all of them
             LearnedPolicy.load(folder, parallel_env().possible_agents)
             continue

@@ -4,7 +4,9 @@ A model folder (what ``formation-env train`` writes) holds ``config.yaml`` (``al
 ``normalize``), ``model.zip`` (SB3) and, when the config normalises, ``normalization.npz``: the
 observation statistics as plain arrays (``mean``, ``var``, ``clip_obs``, ``epsilon``, ``shape``),
 read without pickle. A model folder is trusted input all the same: loading ``model.zip``, like
-any SB3 zip, can run code.
+any SB3 zip, can run code. A folder of BenchMARL's actors (``algo: mappo`` or ``ippo``, plain arrays,
+no ``model.zip``) is read by :mod:`baselines.benchmarl_policy`; ``check_model_folder`` and
+``LearnedPolicy.load`` hand it over there.
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from baselines.benchmarl_policy import ALGOS as BENCHMARL_ALGOS
+from baselines.benchmarl_policy import BenchmarlPolicy, check_benchmarl_folder
 from baselines.numpy_actor import numpy_actor
 from formation_env.core.layout import ObservationLayout
 from formation_env.parallel import ACTION_DIM
@@ -91,7 +95,8 @@ def check_model_folder(run: str | Path) -> tuple[dict[str, Any], Any, ObsNormali
     """Load and check a whole model folder: config, model and normalisation.
 
     Returns:
-        ``(config, model, normalization or None)``.
+        ``(config, model, normalization or None)``; for a BenchMARL folder (``algo`` one of
+        ``BENCHMARL_ALGOS``) the model is its actors by team size, without normalisation.
 
     Raises:
         ValueError: naming the file and what is wrong (one line), before any episode runs.
@@ -112,9 +117,13 @@ def check_model_folder(run: str | Path) -> tuple[dict[str, Any], Any, ObsNormali
         raise ValueError(f"{path}: not valid YAML ({getattr(exc, 'problem', None) or exc}{where})") from None
     if not isinstance(cfg, dict):
         raise ValueError(f"{path}: expected a mapping with algo and env, got {type(cfg).__name__}")
+    if cfg.get("algo") in BENCHMARL_ALGOS:
+        return cfg, check_benchmarl_folder(run, cfg), None
     algo = "ppo" if cfg.get("algo") in ("bc", "dagger") else cfg.get("algo")  # imitation students are PPO models
     if algo not in ALGOS:
-        raise ValueError(f"{path}: algo: expected one of {ALGOS + ('bc', 'dagger')}, got {cfg.get('algo')!r}")
+        raise ValueError(
+            f"{path}: algo: expected one of {ALGOS + ('bc', 'dagger') + BENCHMARL_ALGOS}, got {cfg.get('algo')!r}"
+        )
     if cfg.get("env") not in ENVS:
         raise ValueError(f"{path}: env: expected one of {ENVS}, got {cfg.get('env')!r}")
     from stable_baselines3 import PPO, SAC
@@ -167,8 +176,9 @@ class LearnedPolicy:
         self.source: Path | None = None  # the model.zip it was loaded from, named in errors
 
     @classmethod
-    def load(cls, run: str | Path, agents: list[str]) -> LearnedPolicy:
-        """The model of a ``formation-env train`` folder, checked whole first (see ``check_model_folder``).
+    def load(cls, run: str | Path, agents: list[str]) -> LearnedPolicy | BenchmarlPolicy:
+        """The model of a ``formation-env train`` folder, checked whole first (see ``check_model_folder``);
+        a BenchMARL folder's actors as a :class:`~baselines.benchmarl_policy.BenchmarlPolicy`.
 
         Args:
             run: the model folder (trusted input: loading ``model.zip`` can run code).
@@ -178,6 +188,8 @@ class LearnedPolicy:
             ValueError: naming the file and what is wrong.
         """
         cfg, model, norm = check_model_folder(run)
+        if cfg["algo"] in BENCHMARL_ALGOS:
+            return BenchmarlPolicy(model, agents, source=run)
         policy = cls(model, agents, central=cfg["env"] == "central", normalizer=norm)
         policy.source = Path(run) / "model.zip"
         return policy

@@ -1,12 +1,17 @@
 """The BenchMARL task class: specs, a MAPPO experiment of a few hundred frames, and QMIX, VDN and IQL on the
-discrete actions (``action_type="discrete"``) for a few hundred frames each.
+discrete actions (``action_type="discrete"``) for a few hundred frames each; the pool task of a family's
+team size, and ``apps.benchmarl_suite`` (a tiny MAPPO run on two team sizes) whose exported numpy
+actors must act as BenchMARL's own deterministic policy.
 
 BenchMARL pins ``torchrl<0.12``, so these run in the second environment of ``.ci/run``
 (``pip install -c constraints/cpu.txt -c constraints/stacks.txt -e ".[stacks]"``) and skip elsewhere.
 """
 
 import math
+import pickle
+import tempfile
 
+import numpy as np
 import pytest
 
 pytest.importorskip("benchmarl", reason="benchmarl is not installed (it pins torchrl<0.12: see the stacks extra)")
@@ -172,3 +177,186 @@ def test_benchmarl_value_based_experiment_on_discrete_actions(tmp_path, algorith
     assert rewards.numel() >= 3 * 2 * 3 and rewards.numel() % 3 == 0 and torch.isfinite(rewards).all()
     assert len(record.eval_returns) >= 2 and all(math.isfinite(r) for r in record.eval_returns)
     assert any(tmp_path.rglob("*.csv"))
+
+
+# --- the pool task of one team size, the suite entry point and its numpy actors ------------------------------
+
+
+def test_pool_task_specs_and_copies_drawing_different_scenarios():
+    from formation_env.splits import train_pool
+
+    task = FormationTask.from_pool(5, 12, first_seed=3, max_steps=40)
+    env = task.get_env_fun(num_envs=8, continuous_actions=True, seed=0, device="cpu")()
+    check_env_specs(env, seed=0)
+    assert task.group_map(env) == {GROUP: [f"robot_{i}" for i in range(5)]} and task.max_steps(env) == 40
+    # every family scenario has max_degree=4: the same observation layout whatever the team size
+    assert task.observation_spec(env)[GROUP, "observation"].shape == (5, 32)
+    assert task.action_spec(env)[GROUP, "action"].shape == (5, 4)
+    names = [s.name for s in train_pool(5, 12, 3)]
+    assert [c.scenario for c in task.pool_configs()] == names
+    env.reset()
+    first = env.batch.scenario.copy()
+    assert len(set(first.tolist())) > 1  # the copies run different scenarios
+    env.rollout(100, break_when_any_done=False)  # 40-step episodes: every copy reset twice, drawing again
+    assert not np.array_equal(env.batch.scenario, first)
+    assert "_pool_cache" not in pickle.loads(pickle.dumps(task)).__dict__  # BenchMARL pickles the task: no path tables
+    with pytest.raises(TypeError, match="bogus"):
+        FormationTask.from_pool(3, 2, bogus=1)
+    with pytest.raises(ValueError, match="first_seed"):
+        FormationTask.from_pool(3, 2, first_seed=-1)
+    discrete = FormationTask.from_pool(3, 2, action_type="discrete")
+    assert discrete.supports_discrete_actions() and not discrete.supports_continuous_actions()
+    denv = discrete.get_env_fun(num_envs=2, continuous_actions=False, seed=0, device="cpu")()
+    assert isinstance(discrete.action_spec(denv)[GROUP, "action"], Categorical)
+
+
+TINY = {  # a few hundred frames: two batches of 150 (3 copies x 50 steps), two passes of three minibatches
+    "on_policy_collected_frames_per_batch": 150,
+    "on_policy_n_envs_per_worker": 3,
+    "on_policy_minibatch_size": 50,
+    "on_policy_n_minibatch_iters": 2,
+    "model.num_cells": [32, 32],
+}
+
+
+def _observations(n_robots: int) -> np.ndarray:
+    """Observations ``(K, n, 32)`` of a pool env under random actions, and some far outside them."""
+    task = FormationTask.from_pool(n_robots, 4, first_seed=100)
+    env = task.get_env_fun(num_envs=2, continuous_actions=True, seed=7, device="cpu")()
+    obs = env.rollout(60, break_when_any_done=False)[GROUP, "observation"].reshape(-1, n_robots, 32).numpy()
+    wild = np.random.default_rng(n_robots).normal(scale=30.0, size=(20, n_robots, 32)).astype(np.float32)
+    return np.concatenate([obs, wild])
+
+
+def _benchmarl_actions(policy, obs: np.ndarray) -> np.ndarray:
+    """BenchMARL's policy, deterministic as its evaluation runs it (``ExplorationType.DETERMINISTIC``)."""
+    from tensordict import TensorDict
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    td = TensorDict({GROUP: TensorDict({"observation": torch.from_numpy(obs)}, batch_size=obs.shape[:2])}, [len(obs)])
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        return policy(td)[GROUP, "action"].numpy()
+
+
+def _untrained(algo: str, n_robots: int, sets: dict, seed: int = 0) -> Experiment:
+    """The experiment of a tiny run as BenchMARL builds it before training (its policy initialised from ``seed``)."""
+    from apps.benchmarl_suite import algorithm_config, experiment_config, model_config
+
+    with tempfile.TemporaryDirectory() as tmp:
+        experiment = Experiment(
+            task=FormationTask.from_pool(n_robots, 4),
+            algorithm_config=algorithm_config(algo, sets),
+            model_config=model_config(sets),
+            critic_model_config=model_config(sets),
+            seed=seed,
+            config=experiment_config(300, tmp, sets),
+        )
+        experiment.close()
+    return experiment
+
+
+def test_suite_run_writes_a_model_folder_whose_numpy_actors_act_as_benchmarl(tmp_path):
+    import yaml
+
+    from apps.benchmarl_suite import main, run_suite
+    from baselines.benchmarl_policy import BenchmarlPolicy, load_actor
+
+    out = tmp_path / "mappo"
+    run = run_suite("mappo", 300, 0, out, pool_size=4, sizes=[3, 4], sets=TINY, progress=False)
+    names = sorted(p.name for p in out.iterdir())
+    assert names == [".formation_env-output", "actor_n3.npz", "actor_n4.npz", "config.yaml", "logs"]
+    assert not list(tmp_path.glob(".mappo*"))  # no staging folder left beside it
+    cfg = yaml.safe_load((out / "config.yaml").read_text())
+    assert (cfg["algo"], cfg["env"], cfg["framework"], cfg["critic"]) == ("mappo", "shared", "benchmarl", "centralised")
+    assert cfg["team_sizes"] == [3, 4] and cfg["frames"] == 300 and cfg["seed"] == 0 and cfg["pool_size"] == 4
+    assert cfg["experiment"]["on_policy_minibatch_size"] == 50 and cfg["experiment"]["lr"] == 3e-4
+    assert cfg["versions"]["benchmarl"] and cfg["model"]["num_cells"] == [32, 32]
+    for n in (3, 4):
+        t = cfg["training"][n]
+        assert t["frames"] == 300 and t["robot_steps"] == 300 * n and t["wall_time_s"] > 0 and t["cpu_time_s"] > 0
+        assert (out / "logs" / f"n{n}" / "train_robot_loss_objective.csv").is_file()
+        actor = load_actor(out / f"actor_n{n}.npz", n)
+        assert [w.shape for w in actor.weights] == [(32, 32), (32, 32), (32, 8)] and actor.distribution == "tanh_normal"
+
+        # the key check: the numpy actor's deterministic action is BenchMARL's, on the env's observations
+        obs = _observations(n)
+        theirs = _benchmarl_actions(run.policies[n], obs)
+        ours = actor(obs.reshape(-1, 32)).reshape(theirs.shape)
+        np.testing.assert_allclose(ours, theirs, rtol=1e-5, atol=1e-5)
+        assert ours[: len(obs) - 20].std(axis=0).min() > 1e-4  # the actions depend on the observation
+        # the trained actor is not its initialisation (the optimiser ran)
+        initial = _untrained("mappo", n, TINY).group_policies[GROUP]
+        assert np.abs(theirs - _benchmarl_actions(initial, obs)).max() > 1e-4
+
+    # and through the policy over an env's dicts, as the benchmark runs it
+    from formation_env.splits import train_pool
+
+    env = train_pool(4, 1, 200)[0].make_env()
+    observations, _ = env.reset(seed=0)
+    policy = BenchmarlPolicy.load(out, env.possible_agents).for_env(env)
+    actions = policy.act(observations)
+    stacked = np.stack([observations[a] for a in env.possible_agents])[None]
+    np.testing.assert_allclose(
+        np.stack([actions[a] for a in env.possible_agents]), _benchmarl_actions(run.policies[4], stacked)[0], atol=1e-5
+    )
+    assert all(a.dtype == np.float32 and a.shape == (4,) for a in actions.values())
+
+    with pytest.raises(SystemExit):  # a bad option fails before any training, out untouched
+        main(["--algo", "mappo", "--frames", "300", "--out", str(out), "--set", "max_n_frames=5"])
+    assert (out / "actor_n3.npz").is_file()
+
+
+def test_saturated_actions_stay_inside_the_box_as_torchrls_safe_tanh_keeps_them(tmp_path):
+    """Large locations: TanhNormal's deterministic sample is tanh clamped to +-(1 - 1e-6), not +-1."""
+    from apps.benchmarl_suite import actor_arrays
+    from baselines.benchmarl_policy import TANH_LIMIT, load_actor, save_actor
+
+    experiment = _untrained("mappo", 3, TINY, seed=2)
+    policy = experiment.group_policies[GROUP]
+    net = [m for m in policy.modules() if type(m).__name__ == "MultiAgentMLP"][0]
+    with torch.no_grad():
+        last = [m for m in net.get_stateful_net(copy=False) if isinstance(m, torch.nn.Linear)][-1]
+        last.weight.mul_(1e3)  # the policy's own parameters, in place
+    actor = load_actor(save_actor(tmp_path / "actor_n3.npz", **actor_arrays(experiment)), 3)
+    obs = _observations(3)
+    theirs = _benchmarl_actions(policy, obs)
+    ours = actor(obs.reshape(-1, 32)).reshape(theirs.shape)
+    # locations ~1e3 from sums that cancel: float32 rounding (~1e-7 relative) shows in the few unsaturated actions
+    np.testing.assert_allclose(ours, theirs, rtol=1e-5, atol=1e-4)
+    saturated = np.abs(theirs) == TANH_LIMIT
+    assert saturated.mean() > 0.5 and np.array_equal(np.abs(ours) == TANH_LIMIT, saturated)
+
+
+def test_an_ippo_actor_with_a_normal_distribution_exports_its_location(tmp_path):
+    """``use_tanh_normal: false``: the deterministic action is the location itself (untrained weights suffice)."""
+    from apps.benchmarl_suite import actor_arrays
+    from baselines.benchmarl_policy import load_actor, save_actor
+
+    experiment = _untrained("ippo", 3, {**TINY, "algorithm.use_tanh_normal": False}, seed=1)
+    arrays = actor_arrays(experiment)
+    assert arrays["distribution"] == "normal" and arrays["n_robots"] == 3
+    actor = load_actor(save_actor(tmp_path / "actor_n3.npz", **arrays), 3)
+    obs = _observations(3)
+    theirs = _benchmarl_actions(experiment.group_policies[GROUP], obs)
+    np.testing.assert_allclose(actor(obs.reshape(-1, 32)).reshape(theirs.shape), theirs, rtol=1e-5, atol=1e-5)
+
+
+def test_suite_options_are_checked_before_any_training(tmp_path):
+    from apps.benchmarl_suite import run_suite
+
+    for kwargs, match in [
+        ({"algo": "qmix"}, "algo: expected one of"),
+        ({"frames": 0}, "frames: expected a positive integer"),
+        ({"sizes": [2]}, "sizes: expected distinct team sizes in 3..8"),
+        ({"sets": {"bogus": 1}}, "--set bogus: not a field of BenchMARL's ExperimentConfig"),
+        ({"sets": {"share_policy_params": False}}, "share_policy_params: set by this module"),
+        ({"sets": {"lr": "fast"}}, "lr: expected a float"),
+        ({"sets": {"algorithm.bogus": 1}}, "--set algorithm.bogus: not a field of BenchMARL's IppoConfig"),
+        ({"sets": {"model.layer_class": "x"}}, "only model.num_cells"),
+        ({"sets": {"critic.num_cells": [8]}}, "--set critic.num_cells: expected"),
+        ({"pool_size": 0}, "size: expected a positive integer"),
+    ]:
+        args = {"algo": "ippo", "frames": 300, "seed": 0, "out": tmp_path / "out", **kwargs}
+        with pytest.raises(ValueError, match=match):
+            run_suite(**args, progress=False)
+        assert not (tmp_path / "out").exists()
