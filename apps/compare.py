@@ -275,9 +275,12 @@ def run_all(args: BenchArgs, progress: bool = True) -> tuple[list[dict[str, Any]
     try:
         if args.ray_address:
             run_ray(tasks, args.ray_address, done, task=run_task)
-        elif args.workers == 1:
-            for t in tasks:
-                done(run_task(*t))
+        elif args.workers == 1:  # in this process, with one BLAS thread as a worker has (apps.pool.init_worker)
+            from threadpoolctl import threadpool_limits
+
+            with threadpool_limits(1):
+                for t in tasks:
+                    done(run_task(*t))
         else:
             run_pool(tasks, args.workers or os.cpu_count() or 1, done, task=run_task)
     except BaseException as exc:  # Ctrl-C or an episode's error: keep what finished

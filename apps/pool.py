@@ -22,6 +22,12 @@ def init_worker() -> None:
     # a parent killed (SIGKILL, SIGTERM) cannot stop its workers: they watch it and exit, as the NMPC's do
     threading.Thread(target=_exit_with, args=(os.getppid(),), name="parent-watch", daemon=True).start()
     os.environ["OMP_NUM_THREADS"] = "1"
+    # numpy's BLAS read its thread count when numpy was imported (before the fork): set it now. Left at
+    # one per core, a matrix product of eight or more rows (an eight-robot team's policy) spreads over the
+    # cores and, on a loaded machine, takes milliseconds instead of microseconds
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
     from formation_env.core import threads
 
     threads.set_threads(1)  # the core's threads over large batches, as torch's below

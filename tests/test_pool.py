@@ -52,3 +52,25 @@ def _state(pid: int) -> str:
             return f.read().rsplit(")", 1)[1].split()[0]
     except OSError:
         return "Z"
+
+
+def _blas_threads(_):
+    from threadpoolctl import threadpool_info
+
+    return sorted({pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"})
+
+
+def test_workers_run_one_blas_thread():
+    """numpy's BLAS sized its thread pool at import, before the fork: the workers limit it to one."""
+    import numpy as np  # noqa: F401  (BLAS loaded in the parent, as in the commands)
+    from threadpoolctl import threadpool_info
+
+    from apps.pool import run_pool
+
+    if os.cpu_count() == 1 or all(p["num_threads"] == 1 for p in threadpool_info() if p["user_api"] == "blas"):
+        import pytest
+
+        pytest.skip("BLAS runs one thread here anyway")
+    seen = []
+    run_pool([(k,) for k in range(2)], 2, seen.append, task=_blas_threads)
+    assert seen == [[1], [1]]
