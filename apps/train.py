@@ -140,7 +140,7 @@ def load_config(args: TrainArgs) -> dict[str, Any]:
         scheduled = leaf in SCHEDULED and isinstance(value, str) and value.startswith("lin_")  # checked below
         if leaf in target and target[leaf] is not None and not scheduled:
             value = _typed(f"--set {key}", value, type(target[leaf]))
-        elif not parents and leaf not in CURVE_KEYS and leaf != "shaping":
+        elif not parents and leaf not in CURVE_KEYS:
             raise ValueError(f"--set {key}: not an entry of the config (entries: {', '.join(cfg)})")
         elif parents == ["hyperparams"]:
             _check_hyperparam(key, leaf, cfg)
@@ -173,16 +173,6 @@ def load_config(args: TrainArgs) -> dict[str, Any]:
             raise ValueError(f"{where}: expected {check[1]}, got {value!r}")
     if cfg["env"] not in ("shared", "central"):
         raise ValueError(f"env: expected 'shared' or 'central' in the config, got {cfg['env']!r}")
-    if cfg.get("shaping") is not None:
-        from baselines.vec_env import shaping_weights
-
-        where = "--set shaping" if any(k.startswith("shaping") for k in args.overrides) else f"config: {path}"
-        if cfg["env"] != "shared" or cfg["algo"] not in ("ppo", "sac"):
-            raise ValueError(f"{where}: shaping applies to the shared-policy RL algorithms (ppo, sac) only")
-        try:
-            shaping_weights(cfg["shaping"])
-        except ValueError as exc:
-            raise ValueError(f"{where}: {exc}") from None
     if args.suite:
         from baselines.family import TEAM_RANGE, VALIDATION_SEED
 
@@ -264,14 +254,11 @@ def _check_hyperparam(key: str, leaf: str, cfg: dict[str, Any]) -> None:
         raise ValueError(f"--set {key}: not a keyword argument of stable_baselines3.{algo.__name__}")
 
 
-def make_vec(
-    cfg: dict[str, Any], args: TrainArgs, n_envs: int, seed: int, first_seed: int = 0, training: bool = True
-) -> Any:
+def make_vec(cfg: dict[str, Any], args: TrainArgs, n_envs: int, seed: int, first_seed: int = 0) -> Any:
     """The training VecEnv: ``n_envs`` copies of the scenario, or per team size across the families.
 
     Across the families each copy draws its scenario from ``train_pool(n, cfg["pool_size"],
-    first_seed)`` at every reset (``baselines.family``). The config's ``shaping`` applies to
-    ``training`` envs only (an evaluation env reports the env's own reward).
+    first_seed)`` at every reset (``baselines.family``).
     """
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecMonitor
@@ -284,11 +271,10 @@ def make_vec(
         return make_vec_env(lambda: FormationGymEnv(scenario=args.scenario), n_envs=n_envs, seed=seed)
     if cfg["env"] != "shared":
         raise ValueError(f"env: expected 'shared' or 'central' in the config, got {cfg['env']!r}")
-    shaping = cfg.get("shaping") if training else None
     if args.suite:
-        venv = family_vec_env(n_envs, cfg["pool_size"], first_seed, shaping=shaping)
+        venv = family_vec_env(n_envs, cfg["pool_size"], first_seed)
     else:
-        venv = SharedPolicyVecEnv(lambda: parallel_env(scenario=args.scenario), n_envs=n_envs, shaping=shaping)
+        venv = SharedPolicyVecEnv(lambda: parallel_env(scenario=args.scenario), n_envs=n_envs)
     venv.seed(seed)
     return VecMonitor(venv)
 
@@ -412,13 +398,10 @@ def _train(args: TrainArgs, cfg: dict[str, Any], run: Path) -> dict[str, Any]:
             per_size = int(cfg.get("validation_per_size", VALIDATION_PER_SIZE))
             curve = CurveRecorder(validation_scenarios(per_size), run / "curve.csv")
         result["training"] = fit(model, tasks, cfg, args.seed, curve=curve)
-        norm = result["training"].pop("normalizer")
-        if norm is not None:  # the statistics the student reads through, as VecNormalize's below
-            save_normalization(run / "normalization.npz", norm.mean, norm.var, norm.clip_obs, norm.epsilon)
     else:
         n_envs = int(cfg["n_envs"])
         venv = make_vec(cfg, args, n_envs, args.seed)
-        eval_env = make_vec(cfg, args, 1, args.seed + 10_000, first_seed=VALIDATION_SEED, training=False)
+        eval_env = make_vec(cfg, args, 1, args.seed + 10_000, first_seed=VALIDATION_SEED)
         if cfg.get("normalize"):  # the stage cost is ~1e-3 per step: normalise rewards (and observations)
             venv = VecNormalize(venv, gamma=float(hyper.get("gamma", 0.99)))
             eval_env = VecNormalize(eval_env, training=False, norm_reward=False)  # EvalCallback syncs its stats

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from baselines.policies import LearnedPolicy, ObsNormalization
+from baselines.policies import LearnedPolicy
 from formation_env.parallel import FormationParallelEnv
 
 Task = tuple[FormationParallelEnv, Any]  # an env and the expert (reset/act) that labels it
@@ -55,7 +55,6 @@ def collect(
     rng: np.random.Generator | None = None,
     desc: str = "NMPC labelling",
     first: int = 0,
-    normalizer: ObsNormalization | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Observations and the expert's actions for them, one row per robot and step.
 
@@ -67,7 +66,7 @@ def collect(
 
     rng = rng or np.random.default_rng(seed)
     obs_rows, act_rows = [], []
-    shared = None if learner is None else LearnedPolicy(learner, [], normalizer=normalizer)
+    shared = None if learner is None else LearnedPolicy(learner, [])
     for ep in tqdm(range(episodes), desc=desc, unit="episode", leave=False):
         env, expert = tasks[(first + ep) % len(tasks)]
         student = None if shared is None else shared.for_agents(env.possible_agents).act
@@ -82,14 +81,6 @@ def collect(
     return np.asarray(obs_rows, dtype=np.float32), np.asarray(act_rows, dtype=np.float32)
 
 
-CLIP_OBS, EPSILON = 10.0, 1e-8  # as SB3's VecNormalize: the same statistics file serves both
-
-
-def normalization(obs: np.ndarray) -> ObsNormalization:
-    """The statistics of the labelled observations (``normalize: true``): each entry scaled to unit variance."""
-    return ObsNormalization(obs.mean(axis=0, dtype=np.float64), obs.var(axis=0, dtype=np.float64), CLIP_OBS, EPSILON)
-
-
 def fit(
     policy: Any,
     obs: np.ndarray,
@@ -98,15 +89,9 @@ def fit(
     batch_size: int,
     learning_rate: float,
     seed: int,
-    normalizer: ObsNormalization | None = None,
 ) -> list[float]:
-    """Regress the policy's mean action onto the expert's (MSE), with Adam; returns the epoch losses.
-
-    With a ``normalizer`` the policy reads normalised observations, as it will when it acts.
-    """
+    """Regress the policy's mean action onto the expert's (MSE), with Adam; returns the epoch losses."""
     gen = th.Generator().manual_seed(seed)
-    if normalizer is not None:
-        obs = normalizer(obs)
     x, y = th.as_tensor(obs, device=policy.device), th.as_tensor(actions, device=policy.device)
     opt = th.optim.Adam(policy.parameters(), lr=learning_rate)
     losses = []
@@ -135,18 +120,13 @@ def behaviour_cloning(
     log: Callable[[str], None] = print,
     curve: Any = None,
 ) -> dict[str, Any]:
-    """Label ``expert_episodes`` NMPC episodes (spread over ``tasks``) and fit the model's policy to them.
-
-    Returns the training's figures and, with ``normalize: true``, the observation statistics the
-    policy reads through (``"normalizer"``).
-    """
+    """Label ``expert_episodes`` NMPC episodes (spread over ``tasks``) and fit the model's policy to them."""
     obs, act = collect(tasks, cfg["expert_episodes"], seed)
-    norm = normalization(obs) if cfg.get("normalize") else None
-    losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed, norm)
+    losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed)
     log(f"bc: {len(obs)} labelled robot-steps, loss {losses[0]:.4g} -> {losses[-1]:.4g}")
     if curve is not None:
-        curve.record(len(obs), LearnedPolicy(model, [], normalizer=norm))
-    return {"samples": len(obs), "loss_first": losses[0], "loss_last": losses[-1], "normalizer": norm}
+        curve.record(len(obs), LearnedPolicy(model, []))
+    return {"samples": len(obs), "loss_first": losses[0], "loss_last": losses[-1]}
 
 
 def dagger(
@@ -160,27 +140,23 @@ def dagger(
     """DAgger: BC on expert episodes, then rounds in which the learner drives and the NMPC labels.
 
     The episodes go round ``tasks`` in order across the expert episodes and the rounds, so a
-    family's scenarios are each visited before any is visited twice. With ``normalize: true`` the
-    observation statistics come from the expert episodes and stay fixed over the rounds.
+    family's scenarios are each visited before any is visited twice.
     """
     rng = np.random.default_rng(seed)
     episodes = cfg["expert_episodes"]
     obs, act = collect(tasks, episodes, seed)
-    norm = normalization(obs) if cfg.get("normalize") else None
-    losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed, norm)
+    losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed)
     if curve is not None:  # environment steps: the robot-steps labelled so far
-        curve.record(len(obs), LearnedPolicy(model, [], normalizer=norm))
+        curve.record(len(obs), LearnedPolicy(model, []))
     for r in range(1, cfg["rounds"] + 1):
         beta = 0.5**r
-        o, a = collect(
-            tasks, cfg["episodes_per_round"], seed + 1000 * r, model, beta, rng, first=episodes, normalizer=norm
-        )
+        o, a = collect(tasks, cfg["episodes_per_round"], seed + 1000 * r, model, beta, rng, first=episodes)
         episodes += cfg["episodes_per_round"]
         obs, act = np.concatenate([obs, o]), np.concatenate([act, a])
-        losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed + r, norm)
+        losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed + r)
         log(
             f"dagger round {r}/{cfg['rounds']}: beta {beta:.3f}, {len(obs)} labelled robot-steps, loss {losses[-1]:.4g}"
         )
         if curve is not None:
-            curve.record(len(obs), LearnedPolicy(model, [], normalizer=norm))
-    return {"samples": len(obs), "loss_last": losses[-1], "rounds": cfg["rounds"], "normalizer": norm}
+            curve.record(len(obs), LearnedPolicy(model, []))
+    return {"samples": len(obs), "loss_last": losses[-1], "rounds": cfg["rounds"]}

@@ -10,7 +10,7 @@ pre-reset, and it never sets ``TimeLimit.truncated`` (VecMonitor and VecNormaliz
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from copy import deepcopy
 from types import SimpleNamespace
 from typing import Any
@@ -21,25 +21,8 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 
 from formation_env.batch import FormationBatch
 from formation_env.core.config import FormationConfig
-from formation_env.core.layout import METRIC_FIELDS
 from formation_env.core.pool import check_pool
 from formation_env.parallel import ACTION_DIM, FormationParallelEnv, _info_dict
-
-
-def shaping_weights(shaping: Mapping[str, float] | None) -> np.ndarray | None:
-    """``{metric: weight}`` as a vector over ``METRIC_FIELDS`` (None without shaping); ValueError naming the key."""
-    if not shaping:
-        return None
-    if not isinstance(shaping, Mapping):
-        raise ValueError(f"shaping: expected a mapping of metric names to weights, got {type(shaping).__name__}")
-    weights = np.zeros(len(METRIC_FIELDS))
-    for name, weight in shaping.items():
-        if name not in METRIC_FIELDS:
-            raise ValueError(f"shaping: {name!r} is not a metric (expected one of {', '.join(METRIC_FIELDS)})")
-        if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not (0 <= weight < float("inf")):
-            raise ValueError(f"shaping: {name}: expected a finite weight >= 0, got {weight!r}")
-        weights[METRIC_FIELDS.index(name)] = float(weight)
-    return weights
 
 
 class SharedPolicyVecEnv(VecEnv):
@@ -63,18 +46,11 @@ class SharedPolicyVecEnv(VecEnv):
     With ``action_type="discrete"`` each slot's action space is the env's ``Discrete(153)`` (for SB3's DQN),
     its action an index into the env's table.
 
-    With ``shaping`` (``{metric: weight}``, metrics of ``formation_env.core.layout.METRIC_FIELDS``)
-    every slot's reward is the env's minus ``sum(weight * |metric|)`` of the step: a training
-    objective only (the infos keep the env's reward terms). The env's stage cost (10) is quadratic,
-    so its pull on a small error fades with the error; an absolute-value term keeps pulling, which
-    is the usual remedy for the steady offsets a policy gradient leaves under a quadratic cost.
-
     Args:
         env_fn: makes one parallel env (for example ``lambda: formation_env.parallel_env()``); with a
             ``pool`` it may be None (an env of ``pool[0]``).
         n_envs: number of copies.
         pool: configs the copies draw their scenario from (default: ``env_fn()``'s only).
-        shaping: weights of the absolute metrics subtracted from the reward (none by default).
     """
 
     def __init__(
@@ -82,7 +58,6 @@ class SharedPolicyVecEnv(VecEnv):
         env_fn: Callable[[], FormationParallelEnv] | None,
         n_envs: int = 1,
         pool: Sequence[FormationConfig] | None = None,
-        shaping: Mapping[str, float] | None = None,
     ):
         if not (isinstance(n_envs, int) and n_envs >= 1):
             raise ValueError(f"n_envs: expected a positive integer, got {n_envs!r}")
@@ -106,7 +81,6 @@ class SharedPolicyVecEnv(VecEnv):
         super().__init__(n_envs * self.n_agents, space, self.env.action_space(first))
         self._actions: np.ndarray | None = None
         self._renderer: Any = None
-        self.shaping = shaping_weights(shaping)
 
     def seed(self, seed: int | None = None) -> list[int | None]:
         """Seed copy ``e`` with ``seed + e`` at the next reset; returns each slot's seed (its copy's).
@@ -146,10 +120,7 @@ class SharedPolicyVecEnv(VecEnv):
             batch.step(batch.look_up(self._actions.reshape(self.n_copies, self.n_agents)))
         self._actions = None
         done = batch.terminated | batch.truncated
-        rewards = batch.reward
-        if self.shaping is not None:  # before any reset below overwrites the metrics
-            rewards = rewards - np.abs(batch.out.metrics) @ self.shaping
-        rewards = rewards.reshape(-1).astype(np.float32)
+        rewards = batch.reward.reshape(-1).astype(np.float32)
         dones = np.repeat(done, self.n_agents)
         infos = self._infos()
         ended = np.flatnonzero(done)

@@ -58,11 +58,11 @@ def test_train_save_reload_act(algo, tmp_path):
     run = train(TrainArgs(algo=algo, out=tmp_path, overrides=TINY[algo], progress=False, export=tmp_path / "models"))
     exported = tmp_path / "models" / f"{algo}-paper-triangle"
     assert (exported / "model.zip").is_file() and (exported / "config.yaml").is_file()
-    # every config normalises (bc and dagger by the expert episodes' statistics): plain arrays, no pickle
-    assert (exported / "normalization.npz").is_file()
-    assert not list(exported.glob("*.pkl")) and not list(run.glob("*.pkl"))
-    with np.load(exported / "normalization.npz", allow_pickle=False) as data:
-        assert data["mean"].shape == tuple(data["shape"]) == model_obs_shape(run)
+    if algo in ("ppo", "sac", "ppo-central"):
+        assert (exported / "normalization.npz").is_file()  # the configs normalise: plain arrays, no pickle
+        assert not list(exported.glob("*.pkl")) and not list(run.glob("*.pkl"))
+        with np.load(exported / "normalization.npz", allow_pickle=False) as data:
+            assert data["mean"].shape == tuple(data["shape"]) == model_obs_shape(run)
     assert (run / "config.yaml").is_file() and (run / "model.zip").is_file()
     summary = json.loads((run / "summary.json").read_text())
     assert summary["evaluation"]["steps"] >= 1
@@ -87,15 +87,6 @@ def test_config_errors_and_overrides(tmp_path):
     assert cfg["hyperparams"]["n_steps"] == 64 and cfg["n_envs"] == 2
     with pytest.raises(ValueError, match="KEY=VALUE"):
         parse_overrides(["n_envs"])
-
-
-def test_shaping_is_checked_with_the_config():
-    cfg = load_config(TrainArgs(algo="ppo", overrides={"shaping.formation_error": 0.01}))
-    assert cfg["shaping"] == {"formation_error": 0.01}
-    with pytest.raises(ValueError, match="--set shaping: shaping: 'bogus' is not a metric"):
-        load_config(TrainArgs(algo="ppo", overrides={"shaping.bogus": 0.01}))
-    with pytest.raises(ValueError, match="shaping applies to the shared-policy RL algorithms"):
-        load_config(TrainArgs(algo="dagger", overrides={"shaping.formation_error": 0.01}))
 
 
 def test_a_linear_schedule_decays_from_its_start_to_zero():

@@ -98,29 +98,3 @@ def test_baselines_loads_sb3_on_first_use_only():
         "else: raise SystemExit('no AttributeError')"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
-
-
-def test_shaping_subtracts_the_weighted_absolute_metrics_and_leaves_the_infos_alone():
-    from formation_env.rollout import METRICS
-
-    plain = SharedPolicyVecEnv(lambda: parallel_env(max_steps=30), n_envs=2)
-    weights = {"formation_error": 0.01, "cross_track_error": 0.02}
-    shaped = SharedPolicyVecEnv(lambda: parallel_env(max_steps=30), n_envs=2, shaping=weights)
-    for venv in (plain, shaped):
-        venv.seed(3)
-        venv.reset()
-    rng = np.random.default_rng(0)
-    for _ in range(40):  # past an episode end: the penalty uses the step's metrics, not the reset's
-        a = rng.uniform(-1, 1, (plain.num_envs, 4)).astype(np.float32)
-        _, r0, d0, i0 = plain.step(a)
-        _, r1, d1, i1 = shaped.step(a)
-        assert np.array_equal(d0, d1)
-        for x, y in zip(i0, i1):
-            assert x.keys() == y.keys() and all(np.array_equal(x[k], y[k]) for k in x)
-        penalty = [sum(w * abs(info[m]) for m, w in weights.items()) for info in i0]
-        np.testing.assert_allclose(r0 - r1, penalty, rtol=1e-5, atol=1e-9)
-        assert set(weights) <= set(METRICS)
-    with pytest.raises(ValueError, match="shaping: 'speed_eror' is not a metric"):
-        SharedPolicyVecEnv(lambda: parallel_env(), shaping={"speed_eror": 1.0})
-    with pytest.raises(ValueError, match="shaping: formation_error: expected a finite weight >= 0"):
-        SharedPolicyVecEnv(lambda: parallel_env(), shaping={"formation_error": -1.0})

@@ -1,7 +1,6 @@
 # Behaviour cloning of the distributed NMPC across the scenario families (formation-env train --algo bc --suite train).
 algo: bc
 env: shared
-normalize: true       # observations scaled by the expert episodes' statistics (normalization.npz)
 pool_size: 12          # training scenarios per team size (formation_env.splits.train_pool): 72 episodes visit each once
 validation_per_size: 10  # validation-suite scenarios per team size in the final evaluation (never the test suite)
 expert_episodes: 72    # NMPC episodes, round the team sizes and pools

@@ -1,7 +1,6 @@
 # Behaviour cloning of the distributed NMPC into an SB3 (PPO) policy, parameter sharing.
 algo: bc
 env: shared
-normalize: true       # observations scaled by the expert episodes' statistics (normalization.npz)
 expert_episodes: 20    # NMPC episodes (different seeds) to label
 epochs: 200
 batch_size: 512

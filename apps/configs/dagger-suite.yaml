@@ -2,7 +2,6 @@
 # episodes go round the team sizes 3..8 and each size's pool of training scenarios.
 algo: dagger
 env: shared
-normalize: true       # observations scaled by the expert episodes' statistics (normalization.npz)
 pool_size: 48          # training scenarios per team size (formation_env.splits.train_pool)
 validation_per_size: 10  # validation-suite scenarios per team size in the final evaluation (never the test suite)
 expert_episodes: 72    # initial BC data from the NMPC's own episodes

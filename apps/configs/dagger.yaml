@@ -1,7 +1,6 @@
 # DAgger: the learner drives, the distributed NMPC labels the states it visits.
 algo: dagger
 env: shared
-normalize: true       # observations scaled by the expert episodes' statistics (normalization.npz)
 expert_episodes: 5     # initial BC data from the NMPC's own episodes
 rounds: 10             # DAgger rounds; round r lets the expert act with probability beta = 0.5^r
 episodes_per_round: 3
