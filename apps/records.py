@@ -187,19 +187,30 @@ def check_output_folder(path: str | Path) -> Path:
         parent = parent.parent
     if not parent.is_dir():
         raise ValueError(f"{path}: cannot be created, {parent} is not a folder")
+    created: list[Path] = []  # only these are removed again: runs started side by side share the parents
     try:
-        parent.mkdir(parents=True, exist_ok=True)
-        for folder in reversed(missing):
-            folder.mkdir()
-        probe = tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.", suffix=".probe")
-        os.rmdir(probe)
+        for attempt in range(2):
+            try:
+                for folder in reversed(missing):
+                    try:
+                        folder.mkdir()
+                        created.append(folder)
+                    except FileExistsError:  # made meanwhile by a run started beside this one
+                        if not folder.is_dir():
+                            raise
+                probe = tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.", suffix=".probe")
+                os.rmdir(probe)
+                break
+            except FileNotFoundError:  # a parent another run had made was removed by its own check: once more
+                if attempt:
+                    raise
     except OSError as exc:
         raise ValueError(f"{path}: cannot be created ({exc.strerror or exc})") from None
     finally:
-        for folder in missing:  # innermost first
+        for folder in reversed(created):  # innermost first
             try:
                 folder.rmdir()
-            except OSError:
+            except OSError:  # not empty: another run is writing into it
                 pass
     return Path(path)
 

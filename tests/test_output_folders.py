@@ -232,3 +232,30 @@ def test_another_outputs_staging_is_not_taken_for_this_ones(tmp_path):
     with output_folder(out):
         pass
     assert other.is_dir() and not (tmp_path / "run.x").exists()
+
+
+SIDE_BY_SIDE = """
+import sys, time
+from pathlib import Path
+from apps.records import output_folder
+
+parent, k, start = Path(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3])
+while time.time() < start:  # every process reaches the missing parent at once
+    pass
+with output_folder(parent / "runs" / f"run{k}") as staging:
+    (staging / "done").write_text(str(k))
+"""
+
+
+def test_runs_started_side_by_side_into_a_missing_parent_all_land(tmp_path):
+    """Runs started at once (a sweep, or training seeds launched together) share the missing parent folder."""
+    for round_ in range(3):
+        parent = tmp_path / f"round{round_}"
+        parent.mkdir()
+        start = time.time() + 1.0
+        procs = [
+            subprocess.Popen([sys.executable, "-c", SIDE_BY_SIDE, str(parent), str(k), str(start)], cwd=ROOT)
+            for k in range(6)
+        ]
+        assert [p.wait(timeout=60) for p in procs] == [0] * 6
+        assert sorted(p.name for p in (parent / "runs").iterdir()) == [f"run{k}" for k in range(6)]
