@@ -1,27 +1,28 @@
 algo: ppo
 scenario: paper-triangle
 suite: train
-seed: 0
+seed: 1
 env: shared
-n_envs: 4
+n_envs: 32
 pool_size: 64
-validation_per_size: 2
+validation_per_size: 10
 normalize: true
-total_timesteps: 12000000
-eval_freq: 400000
+total_timesteps: 24000000
+eval_freq: 8000000
 n_eval_episodes: 33
-checkpoint_freq: 1000000
+checkpoint_freq: 8000000
+curve_freq: 3000000
 hyperparams:
-  n_steps: 128
+  n_steps: 64
   batch_size: 4224
   n_epochs: 5
-  learning_rate: 0.0003
+  learning_rate: lin_1.0e-3
   gamma: 0.99
   gae_lambda: 0.95
   clip_range: 0.2
   ent_coef: 0.0
   policy_kwargs:
     net_arch:
-    - 256
-    - 256
-    log_std_init: -1.0
+    - 64
+    - 64
+    log_std_init: -1.5
