@@ -1,22 +1,22 @@
 # PPO with parameter sharing across the scenario families (formation-env train --algo ppo --suite train):
 # per team size 3..8, n_envs copies, each drawing a new training scenario from a pool at every reset.
-# Hundreds of copies and large minibatches with a small network, so that training runs near the env's
-# speed (benchmarks/bench_train.py compares it with the small-batch configuration, 132 slots and 256 x 256).
+# Hundreds of copies with a small network, so that training runs near the env's speed
+# (benchmarks/bench_train.py compares it with the small-batch configuration: 132 slots, 256 x 256).
 algo: ppo
 env: shared
-n_envs: 64             # copies per team size (64 x (3+4+...+8) = 2112 robot slots)
+n_envs: 32             # copies per team size (32 x (3+4+...+8) = 1056 robot slots)
 pool_size: 64          # training scenarios per team size (formation_env.splits.train_pool)
 validation_per_size: 10  # validation-suite scenarios per team size in the final evaluation (never the test suite)
 normalize: true
-total_timesteps: 30000000
-eval_freq: 10000000    # [slot steps] between evaluations (validation pools, never the test suite)
+total_timesteps: 24000000
+eval_freq: 8000000     # [slot steps] between evaluations (validation pools, never the test suite)
 n_eval_episodes: 33
-checkpoint_freq: 10000000
+checkpoint_freq: 8000000
 curve_freq: 3000000    # [slot steps] between the learning curve's points (curve.csv, the validation suite)
 hyperparams:
-  n_steps: 32            # 32 x 2112 = 67,584 slot steps per iteration
-  batch_size: 16896      # a quarter of them
-  n_epochs: 4
+  n_steps: 64            # 64 x 1056 = 67,584 slot steps per iteration
+  batch_size: 4224       # 16 minibatches
+  n_epochs: 5
   learning_rate: lin_1.0e-3  # linear decay to 0
   gamma: 0.99
   gae_lambda: 0.95

@@ -4,7 +4,7 @@ suite: train
 seed: 0
 env: shared
 pool_size: 48
-validation_per_size: 2
+validation_per_size: 10
 expert_episodes: 72
 rounds: 8
 episodes_per_round: 36

@@ -1,5 +1,6 @@
 algo: ppo
 scenario: paper-triangle
+suite: null
 seed: 0
 env: central
 n_envs: 8

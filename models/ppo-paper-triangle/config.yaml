@@ -1,5 +1,6 @@
 algo: ppo
 scenario: paper-triangle
+suite: null
 seed: 0
 env: shared
 n_envs: 8
