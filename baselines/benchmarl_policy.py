@@ -1,6 +1,6 @@
 """BenchMARL's MAPPO and IPPO actors as policies over the env's own dicts, read with numpy alone.
 
-``python -m apps.benchmarl_suite`` (which needs BenchMARL, in an environment of its own) trains
+``python -m formation_apps.benchmarl_suite`` (which needs BenchMARL, in an environment of its own) trains
 one experiment per team size and writes a model folder the main environment reads without it:
 
 - ``config.yaml``: ``algo`` (``mappo`` or ``ippo``), ``env: shared``, ``framework: benchmarl``,
@@ -256,7 +256,7 @@ class BenchmarlPolicy:
 
     @classmethod
     def load(cls, run: str | Path, agents: list[str]) -> BenchmarlPolicy:
-        """The actors of a ``python -m apps.benchmarl_suite`` folder, checked whole first.
+        """The actors of a ``python -m formation_apps.benchmarl_suite`` folder, checked whole first.
 
         Raises:
             ValueError: naming the file and what is wrong.

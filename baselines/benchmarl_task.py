@@ -61,7 +61,7 @@ def _make(
 
 
 class FormationTask(TaskClass):
-    """BenchMARL task class of ``formation_env/OmniFormation-v0``.
+    """BenchMARL task class of ``formation_env/OmniFormation-v1``.
 
     ``config`` holds the env's keyword arguments (:meth:`from_kwargs`), or, for a pool task
     (:meth:`from_pool`), ``config["pool"]`` names the training pool and the other keys override

@@ -166,7 +166,7 @@ def main() -> None:
                 rows.append((f"{marks[-1]['mark']} (alone, after the import)", marks[-1]["cpu"], marks[-1]["wall"]))
                 results[phase] = marks
             if not args.skip_experiment:
-                command = [sys.executable, "-m", "apps.cli", "experiment", "--out", str(root / "run")]
+                command = [sys.executable, "-m", "formation_apps.cli", "experiment", "--out", str(root / "run")]
                 for label in ("cold", "warm"):
                     print(f"formation-env experiment, {label} ...", flush=True)
                     timing = run_command(command, root / "experiment")
@@ -183,7 +183,7 @@ def main() -> None:
             print(f"{name:58s} {seconds:8.2f}")
         print(f"{'all compiled functions':58s} {sum(results['compile_seconds'].values()):8.2f}")
     if args.out:
-        from apps.records import write_json
+        from formation_apps.records import write_json
 
         print(f"wrote {write_json(results, args.out)}")
 

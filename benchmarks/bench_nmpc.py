@@ -38,9 +38,9 @@ from pathlib import Path
 
 import numpy as np
 
-from apps.records import write_json
 from controllers import DistributedNMPC
 from controllers.nmpc.options import SqpOptions
+from formation_apps.records import write_json
 from formation_env import make_config, parallel_env
 from formation_env.core.paths import Circle
 from formation_env.core.sim import compile_kernels

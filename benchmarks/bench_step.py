@@ -140,7 +140,7 @@ def main() -> None:
     args = parser.parse_args()
 
     import formation_env
-    from apps.records import write_json
+    from formation_apps.records import write_json
     from formation_env.core import threads
 
     threads.set_threads(args.threads)

@@ -1,14 +1,14 @@
 """PPO training throughput across the scenario families: the shipped config against the small-batch one.
 
-    python benchmarks/bench_train.py [--iterations 4] [--rounds 2] [--config apps/configs/ppo-suite.yaml]
+    python benchmarks/bench_train.py [--iterations 4] [--rounds 2] [--config formation_apps/configs/ppo-suite.yaml]
 
 Both configurations train SB3's PPO end to end, rollouts and updates, through the same code as
-``formation-env train --algo ppo --suite train`` (``apps.train.make_vec``, ``VecNormalize``, one
+``formation-env train --algo ppo --suite train`` (``formation_apps.train.make_vec``, ``VecNormalize``, one
 torch thread):
 
 - ``small-batch``: the configuration the suite model was first trained with: 4 copies per team
   size (132 robot slots), ``n_steps`` 128, minibatches of 4,224, 5 epochs, a 256 x 256 network;
-- ``shipped``: ``apps/configs/ppo-suite.yaml``, hundreds of copies and large minibatches.
+- ``shipped``: ``formation_apps/configs/ppo-suite.yaml``, hundreds of copies and large minibatches.
 
 After one untimed iteration (numba's compilation or cache load, torch's first calls), each round
 times ``--iterations`` PPO iterations of each configuration in turn, so that both see the same
@@ -47,7 +47,7 @@ SMALL_BATCH = {  # the first suite configuration, kept here as the reference poi
 }
 
 
-SHIPPED = Path(__file__).resolve().parents[1] / "apps" / "configs" / "ppo-suite.yaml"
+SHIPPED = Path(__file__).resolve().parents[1] / "formation_apps" / "configs" / "ppo-suite.yaml"
 
 
 class _Clock:
@@ -91,7 +91,7 @@ def build(name: str, cfg: dict[str, Any]) -> Any:
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from apps.train import TrainArgs, make_vec, schedules
+    from formation_apps.train import TrainArgs, make_vec, schedules
 
     torch.set_num_threads(1)
     args = TrainArgs(algo="ppo", suite="train", seed=0)

@@ -3,7 +3,7 @@
     python benchmarks/bench_vec_env.py [--n-envs 8] [--steps 2000] [--repeats 3] [--scenario paper-triangle]
 
 ``--n-envs`` copies of the parallel env, every robot a slot (8 copies x 3 robots = 24 slots, as in
-``apps/configs/ppo.yaml``); actions drawn beforehand from a seeded generator, finished copies reset
+``formation_apps/configs/ppo.yaml``); actions drawn beforehand from a seeded generator, finished copies reset
 alone (resets included), a warm-up before the clock starts; prints the best and mean of ``--repeats``
 runs in VecEnv steps, env steps (one step of one copy) and slot steps (SB3's timesteps) per second.
 """

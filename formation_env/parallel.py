@@ -226,7 +226,7 @@ class FormationParallelEnv(ParallelEnv):
     :class:`formation_env.scenarios.ConfigKeywordError` (both a ``TypeError`` and a ``ValueError``), naming it.
     """
 
-    metadata = {"render_modes": ["human", "rgb_array"], "name": "omni_formation_v0", "render_fps": 8}
+    metadata = {"render_modes": ["human", "rgb_array"], "name": "omni_formation_v1", "render_fps": 8}
 
     def __init__(
         self,

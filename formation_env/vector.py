@@ -3,7 +3,7 @@
     import gymnasium as gym
     import formation_env
 
-    envs = gym.make_vec("formation_env/OmniFormation-v0", num_envs=1000, vectorization_mode="vector_entry_point")
+    envs = gym.make_vec("formation_env/OmniFormation-v1", num_envs=1000, vectorization_mode="vector_entry_point")
 
 is :class:`FormationVectorEnv`: one ``step`` call advances every copy in one compiled call (no Python
 loop over copies or robots). Each copy is the Gymnasium view :class:`formation_env.gym_env.FormationGymEnv`:

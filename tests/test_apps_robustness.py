@@ -13,12 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import apps.compare
-import apps.experiment
-import apps.pool
-import apps.train
-from apps.cli import main
-from apps.records import MARKER, check_output_folder, output_folder
+import formation_apps.bench
+import formation_apps.experiment
+import formation_apps.pool
+import formation_apps.train
+from formation_apps.cli import main
+from formation_apps.records import MARKER, check_output_folder, output_folder
 from formation_env import FormationParallelEnv
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -31,9 +31,9 @@ def no_work(monkeypatch):
         raise AssertionError("work started before the input was checked")
 
     for module, name in [
-        (apps.compare, "run_all"),
-        (apps.experiment, "_run"),
-        (apps.train, "_train"),
+        (formation_apps.bench, "run_all"),
+        (formation_apps.experiment, "_run"),
+        (formation_apps.train, "_train"),
         (FormationParallelEnv, "step"),
     ]:
         monkeypatch.setattr(module, name, forbidden)
@@ -106,7 +106,7 @@ def test_corrupt_config_yaml_is_named(tmp_path, capsys, monkeypatch):
         ("- 1\n- 2\n", "mapping"),
         ("algo: ppo\nenv: shared\n", "has no 'n_envs'"),
         (
-            (ROOT / "apps/configs/ppo.yaml").read_text().replace("n_envs: 8", "n_envs: many"),
+            (ROOT / "formation_apps/configs/ppo.yaml").read_text().replace("n_envs: 8", "n_envs: many"),
             "n_envs: expected an integer",
         ),
     ]:
@@ -206,9 +206,9 @@ def test_interrupt_while_writing_the_gif_keeps_the_old_folder(tmp_path, monkeypa
         path.write_bytes(b"GIF89a")  # half written, then Ctrl-C
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(apps.experiment, "animation", truncated_gif)
+    monkeypatch.setattr(formation_apps.experiment, "animation", truncated_gif)
     with pytest.raises(KeyboardInterrupt):
-        apps.experiment.run_experiment(duration=1.2, settle=0.6, out=out, progress=False)
+        formation_apps.experiment.run_experiment(duration=1.2, settle=0.6, out=out, progress=False)
     assert contents(out) == before and siblings(out) == []
 
 
@@ -217,9 +217,9 @@ def test_interrupted_training_leaves_no_run_folder(tmp_path, monkeypatch):
         (run / "config.yaml").write_text("partial")
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(apps.train, "_train", interrupted)
+    monkeypatch.setattr(formation_apps.train, "_train", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        apps.train.train(apps.train.TrainArgs(algo="ppo", out=tmp_path, progress=False))
+        formation_apps.train.train(formation_apps.train.TrainArgs(algo="ppo", out=tmp_path, progress=False))
     assert list(tmp_path.iterdir()) == []
 
 
@@ -237,7 +237,7 @@ def bench_args(tmp_path, **kw):
         "out": tmp_path / "bench",
         **kw,
     }
-    return apps.compare.BenchArgs(**kw)
+    return formation_apps.bench.BenchArgs(**kw)
 
 
 def test_interrupted_bench_writes_the_finished_episodes_marked_partial(tmp_path, monkeypatch, capsys):
@@ -245,7 +245,7 @@ def test_interrupted_bench_writes_the_finished_episodes_marked_partial(tmp_path,
     old_set(out)
     StepBomb(monkeypatch, at=25)  # episodes are 10 steps: two finish, the third is interrupted
     with pytest.raises(KeyboardInterrupt):
-        apps.compare.bench(bench_args(tmp_path), progress=False)
+        formation_apps.bench.bench(bench_args(tmp_path), progress=False)
     data = json.loads((out / "summary.json").read_text())
     assert data["partial"] is True and data["episodes_done"] == 2 and data["episodes_planned"] == 4
     assert "interrupted" in data["stopped_by"]
@@ -264,7 +264,7 @@ def contents_names(folder: Path) -> list[str]:
 def test_bench_interrupted_before_any_episode_writes_an_empty_partial_set(tmp_path, monkeypatch):
     StepBomb(monkeypatch, at=1)
     with pytest.raises(KeyboardInterrupt):
-        apps.compare.bench(bench_args(tmp_path), progress=False)
+        formation_apps.bench.bench(bench_args(tmp_path), progress=False)
     data = json.loads((tmp_path / "bench" / "summary.json").read_text())
     assert data["partial"] is True and data["episodes_done"] == 0 and data["summary"] == []
     assert contents_names(tmp_path / "bench") == [
@@ -302,7 +302,7 @@ def test_bench_cli_exits_130_after_writing_partial_results(tmp_path, monkeypatch
 def test_failing_episode_keeps_the_finished_ones_and_raises(tmp_path, monkeypatch):
     StepBomb(monkeypatch, at=15, exc=RuntimeError)
     with pytest.raises(RuntimeError, match="injected"):
-        apps.compare.bench(bench_args(tmp_path), progress=False)
+        formation_apps.bench.bench(bench_args(tmp_path), progress=False)
     data = json.loads((tmp_path / "bench" / "summary.json").read_text())
     assert data["partial"] is True and data["episodes_done"] == 1 and "RuntimeError: injected" in data["stopped_by"]
 
@@ -319,7 +319,7 @@ def test_interrupt_in_the_process_pool_stops_the_workers_at_once(tmp_path, monke
         return step(env, actions)
 
     monkeypatch.setattr(FormationParallelEnv, "step", slow_in_workers)
-    real, interrupted = apps.pool.as_completed, {}
+    real, interrupted = formation_apps.pool.as_completed, {}
 
     def ctrl_c_after_a_second(futures):
         try:
@@ -328,9 +328,9 @@ def test_interrupt_in_the_process_pool_stops_the_workers_at_once(tmp_path, monke
             interrupted["at"] = time.perf_counter()
             raise KeyboardInterrupt from None
 
-    monkeypatch.setattr(apps.pool, "as_completed", ctrl_c_after_a_second)
+    monkeypatch.setattr(formation_apps.pool, "as_completed", ctrl_c_after_a_second)
     with pytest.raises(KeyboardInterrupt):
-        apps.compare.bench(bench_args(tmp_path, seeds=4, workers=2), progress=False)
+        formation_apps.bench.bench(bench_args(tmp_path, seeds=4, workers=2), progress=False)
     # a deadline, not a speed: far below the running 30 s episodes (it takes well under a second)
     assert time.perf_counter() - interrupted["at"] < 25.0
     assert mp.active_children() == []  # the workers are gone (joining alone would leave them running)
@@ -357,14 +357,14 @@ def test_interrupt_on_ray_cancels_the_pending_tasks_and_writes_partial_results(t
     monkeypatch.setattr(ray, "wait", wait)
     monkeypatch.setattr(ray, "cancel", cancel)
     with pytest.raises(KeyboardInterrupt):
-        apps.compare.bench(bench_args(tmp_path, seeds=3, ray_address="local"), progress=False)
+        formation_apps.bench.bench(bench_args(tmp_path, seeds=3, ray_address="local"), progress=False)
     data = json.loads((tmp_path / "bench" / "summary.json").read_text())
     assert data["partial"] is True and data["episodes_done"] == 2 and data["episodes_planned"] == 6
     assert len(cancelled) == 4
 
 
 def test_complete_bench_is_not_partial_and_shows_progress(tmp_path, capsys):
-    apps.compare.bench(bench_args(tmp_path), progress=True)
+    formation_apps.bench.bench(bench_args(tmp_path), progress=True)
     captured = capsys.readouterr()
     assert "bench episodes" in captured.err and "4/4" in captured.err  # tqdm
     assert "| paper-triangle | feedback |" in captured.out and "wrote" in captured.out
@@ -379,7 +379,7 @@ def test_sigint_stops_the_bench_subprocess_quickly_with_partial_files(tmp_path):
     cmd = [
         sys.executable,
         "-m",
-        "apps.cli",
+        "formation_apps.cli",
         "bench",
         "--quick",
         "--policies",
@@ -515,7 +515,7 @@ def test_bench_checks_model_folders_before_any_episode(model, tmp_path, monkeypa
     no_work(monkeypatch)
     corrupt(model, "normalization.npz", b"garbage")
     with pytest.raises(ValueError, match="normalization.npz: not a readable"):
-        apps.compare.bench(bench_args(tmp_path, policies=["feedback", str(model)]), progress=False)
+        formation_apps.bench.bench(bench_args(tmp_path, policies=["feedback", str(model)]), progress=False)
     assert main(["bench", "--policies", str(model), "--out", str(tmp_path / "b")]) == 2
     last = capsys.readouterr().err.strip().splitlines()[-1]
     assert last.startswith("formation-env bench: error: --policies: ") and "normalization.npz" in last
@@ -527,7 +527,7 @@ def test_a_model_fitting_no_scenario_is_refused_up_front(tmp_path, monkeypatch):
         pytest.skip("no shipped central model")
     no_work(monkeypatch)
     with pytest.raises(ValueError, match="fits none of the scenarios circle-square"):
-        apps.compare.bench(
+        formation_apps.bench.bench(
             bench_args(tmp_path, policies=["ppo-central-paper-triangle"], scenarios=["circle-square"]), progress=False
         )
 

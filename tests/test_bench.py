@@ -6,7 +6,7 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from apps.compare import BenchArgs, bench, shipped_models  # noqa: E402
+from formation_apps.bench import BenchArgs, bench, shipped_models  # noqa: E402
 from formation_env.families import FAMILIES  # noqa: E402
 
 
@@ -60,7 +60,7 @@ def test_unknown_policy_is_refused_before_any_work(tmp_path):
 
 
 def test_quick_suite_bench_runs_every_family_and_writes_a_family_summary(tmp_path):
-    from apps.cli import main
+    from formation_apps.cli import main
 
     out = tmp_path / "suite"
     assert main(["bench", "--suite", "test", "--quick", "--policies", "feedback", "nmpc", "--out", str(out)]) == 0
@@ -82,7 +82,7 @@ def test_quick_suite_bench_runs_every_family_and_writes_a_family_summary(tmp_pat
 
 def test_suite_models_run_on_the_paper_scenarios_and_paper_models_are_skipped_on_the_suite():
     """A suite model (four neighbour slots) reads a paper scenario's two padded; a paper model cannot read four."""
-    from apps.compare import BenchArgs, check_policies, run_task
+    from formation_apps.bench import BenchArgs, check_policies, run_task
     from formation_env.splits import load_suite
 
     if not {"dagger-suite", "ppo-paper-triangle"} <= set(shipped_models()):

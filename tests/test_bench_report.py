@@ -3,7 +3,15 @@
 import numpy as np
 import pytest
 
-from apps.bench_report import bootstrap, group_table, plot_groups, plot_tradeoff, policy_table, table_markdown, wilson
+from formation_apps.bench_report import (
+    bootstrap,
+    group_table,
+    plot_groups,
+    plot_tradeoff,
+    policy_table,
+    table_markdown,
+    wilson,
+)
 
 
 def row(policy, scenario, cost, formation, act_ms, success=1.0, family="line", skipped=False):

@@ -1,6 +1,6 @@
 """The BenchMARL task class: specs, a MAPPO experiment of a few hundred frames, and QMIX, VDN and IQL on the
 discrete actions (``action_type="discrete"``) for a few hundred frames each; the pool task of a family's
-team size, and ``apps.benchmarl_suite`` (a tiny MAPPO run on two team sizes) whose exported numpy
+team size, and ``formation_apps.benchmarl_suite`` (a tiny MAPPO run on two team sizes) whose exported numpy
 actors must act as BenchMARL's own deterministic policy.
 
 BenchMARL pins ``torchrl<0.12``, so these run in the second environment of ``.ci/run``
@@ -240,7 +240,7 @@ def _benchmarl_actions(policy, obs: np.ndarray) -> np.ndarray:
 
 def _untrained(algo: str, n_robots: int, sets: dict, seed: int = 0) -> Experiment:
     """The experiment of a tiny run as BenchMARL builds it before training (its policy initialised from ``seed``)."""
-    from apps.benchmarl_suite import algorithm_config, experiment_config, model_config
+    from formation_apps.benchmarl_suite import algorithm_config, experiment_config, model_config
 
     with tempfile.TemporaryDirectory() as tmp:
         experiment = Experiment(
@@ -258,8 +258,8 @@ def _untrained(algo: str, n_robots: int, sets: dict, seed: int = 0) -> Experimen
 def test_suite_run_writes_a_model_folder_whose_numpy_actors_act_as_benchmarl(tmp_path):
     import yaml
 
-    from apps.benchmarl_suite import main, run_suite
     from baselines.benchmarl_policy import BenchmarlPolicy, load_actor
+    from formation_apps.benchmarl_suite import main, run_suite
 
     out = tmp_path / "mappo"
     run = run_suite("mappo", 300, 0, out, pool_size=4, sizes=[3, 4], sets=TINY, progress=False)
@@ -308,8 +308,8 @@ def test_suite_run_writes_a_model_folder_whose_numpy_actors_act_as_benchmarl(tmp
 
 def test_saturated_actions_stay_inside_the_box_as_torchrls_safe_tanh_keeps_them(tmp_path):
     """Large locations: TanhNormal's deterministic sample is tanh clamped to +-(1 - 1e-6), not +-1."""
-    from apps.benchmarl_suite import actor_arrays
     from baselines.benchmarl_policy import TANH_LIMIT, load_actor, save_actor
+    from formation_apps.benchmarl_suite import actor_arrays
 
     experiment = _untrained("mappo", 3, TINY, seed=2)
     policy = experiment.group_policies[GROUP]
@@ -329,8 +329,8 @@ def test_saturated_actions_stay_inside_the_box_as_torchrls_safe_tanh_keeps_them(
 
 def test_an_ippo_actor_with_a_normal_distribution_exports_its_location(tmp_path):
     """``use_tanh_normal: false``: the deterministic action is the location itself (untrained weights suffice)."""
-    from apps.benchmarl_suite import actor_arrays
     from baselines.benchmarl_policy import load_actor, save_actor
+    from formation_apps.benchmarl_suite import actor_arrays
 
     experiment = _untrained("ippo", 3, {**TINY, "algorithm.use_tanh_normal": False}, seed=1)
     arrays = actor_arrays(experiment)
@@ -342,7 +342,7 @@ def test_an_ippo_actor_with_a_normal_distribution_exports_its_location(tmp_path)
 
 
 def test_suite_options_are_checked_before_any_training(tmp_path):
-    from apps.benchmarl_suite import run_suite
+    from formation_apps.benchmarl_suite import run_suite
 
     for kwargs, match in [
         ({"algo": "qmix"}, "algo: expected one of"),

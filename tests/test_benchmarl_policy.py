@@ -201,8 +201,8 @@ def test_a_missing_actor_is_named(folder):
 
 
 def test_the_shared_loaders_dispatch_on_algo(folder):
-    from apps.compare import is_model_folder, model_folder
     from baselines.policies import LearnedPolicy, check_model_folder
+    from formation_apps.bench import is_model_folder, model_folder
 
     cfg, actors, norm = check_model_folder(folder)
     assert cfg["algo"] == "mappo" and sorted(actors) == [3, 4, 5, 6, 7, 8] and norm is None
@@ -221,8 +221,8 @@ def test_the_shared_loaders_dispatch_on_algo(folder):
 def test_the_bench_runs_the_folder_on_a_suite_scenario_and_on_the_paper_triangle(folder, tmp_path):
     import csv
 
-    from apps.cli import main
-    from apps.compare import BenchArgs, check_policies, run_task
+    from formation_apps.bench import BenchArgs, check_policies, run_task
+    from formation_apps.cli import main
 
     check_policies(BenchArgs(policies=["nmpc", str(folder)], suite="test").resolved())
     check_policies(BenchArgs(policies=[str(folder)], scenarios=["paper-triangle"]).resolved())

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from apps.cli import main
+from formation_apps.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -73,12 +73,12 @@ import builtins, sys
 real = builtins.__import__
 
 def interrupted(name, *args, **kwargs):  # Ctrl-C while the command line's modules load
-    if name == "apps.cli":
+    if name == "formation_apps.cli":
         raise KeyboardInterrupt
     return real(name, *args, **kwargs)
 
 builtins.__import__ = interrupted
-from apps.entry import main
+from formation_apps.entry import main
 sys.exit(main(["experiment"]))
 """
 

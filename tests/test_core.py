@@ -89,7 +89,7 @@ def test_the_layout_names_every_entry_once():
     assert np.all(obs[0][:, layout.slot_field("mask")] == 1.0)  # every robot of the square has two neighbours
 
 
-LAYERS = ["formation_env", "controllers", "baselines", "apps"]  # each may import only those before it
+LAYERS = ["formation_env", "controllers", "baselines", "formation_apps"]  # each may import only those before it
 
 
 def imported_packages(path: Path) -> set[str]:

@@ -8,9 +8,9 @@ import pytest
 pytest.importorskip("rliable")
 pytest.importorskip("stable_baselines3")
 
-from apps.cli import main  # noqa: E402
-from apps.curves import FIELDS, CurveArgs, aggregate, curves, label_of  # noqa: E402
-from apps.train import TrainArgs, train  # noqa: E402
+from formation_apps.cli import main  # noqa: E402
+from formation_apps.curves import FIELDS, CurveArgs, aggregate, curves, label_of  # noqa: E402
+from formation_apps.train import TrainArgs, train  # noqa: E402
 from tests.test_train import TINY_SUITE  # noqa: E402
 
 pytestmark = pytest.mark.slow

@@ -73,7 +73,7 @@ def test_the_shipped_suites_are_the_generators(name):
 
 
 def test_the_validation_suite_lies_above_every_training_pool_and_below_the_test_suite(suite):
-    from apps.train import TrainArgs, load_config
+    from formation_apps.train import TrainArgs, load_config
 
     seeds = sorted(s.seed for s in load_suite("validation"))
     assert VALIDATION_SEED_BASE <= seeds[0] and seeds[-1] < TEST_SEED_BASE

@@ -4,8 +4,8 @@ import json
 
 import pytest
 
-from apps.cli import main
-from apps.faults import FaultArgs, cases, markdown, summarise, targets
+from formation_apps.cli import main
+from formation_apps.fault_sweep import FaultArgs, cases, markdown, summarise, targets
 
 
 def rows():
@@ -89,9 +89,9 @@ def test_bad_options_name_the_option(capsys):
 
 
 def test_options_are_checked_before_any_work(tmp_path, capsys, monkeypatch):
-    import apps.faults
+    import formation_apps.fault_sweep
 
-    monkeypatch.setattr(apps.faults, "run_all", lambda *a, **k: pytest.fail("work started"))
+    monkeypatch.setattr(formation_apps.fault_sweep, "run_all", lambda *a, **k: pytest.fail("work started"))
     assert main(["faults", "--quick", "--policies", "nmpc", "--out", "/proc/x"]) == 2
     assert "--out" in capsys.readouterr().err
     assert main(["faults", "--policies", "nmpc", "--duration", "5", "--settle", "6", "--out", str(tmp_path / "a")]) == 2
@@ -103,7 +103,7 @@ def test_options_are_checked_before_any_work(tmp_path, capsys, monkeypatch):
 
 
 def test_an_interrupted_sweep_writes_what_finished_marked_partial(tmp_path, monkeypatch):
-    import apps.faults
+    import formation_apps.fault_sweep
 
     def two_then_ctrl_c(tasks, workers, done, task):
         for t in tasks[:2]:
@@ -111,10 +111,10 @@ def test_an_interrupted_sweep_writes_what_finished_marked_partial(tmp_path, monk
                   "skipped": False, "formation_rms": 0.01})  # fmt: skip
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(apps.faults, "run_pool", two_then_ctrl_c)
+    monkeypatch.setattr(formation_apps.fault_sweep, "run_pool", two_then_ctrl_c)
     out = tmp_path / "faults"
     with pytest.raises(KeyboardInterrupt):
-        apps.faults.run_faults(FaultArgs(policies=["nmpc"], quick=True, out=out), progress=False)
+        formation_apps.fault_sweep.run_faults(FaultArgs(policies=["nmpc"], quick=True, out=out), progress=False)
     data = json.loads((out / "summary.json").read_text())
     assert data["partial"] and data["episodes_done"] == 2 and "Ctrl-C" in data["stopped_by"]
     assert (out / "summary.md").read_text().startswith("**Partial**")

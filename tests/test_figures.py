@@ -5,7 +5,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from PIL import Image, ImageSequence
 
-from apps.figures import animation
+from formation_apps.figures import animation
 from formation_env import make_config
 from formation_env.core.kinematics import reference_pose
 from formation_env.render import RobotArtists, draw_paths, draw_scene, set_view

@@ -13,21 +13,21 @@ from hypothesis import given, settings
 from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, render_test, seed_test
 
 import formation_env
-from formation_env import ENV_ID, ConfigKeywordError, FormationParallelEnv, omni_formation_v0
+from formation_env import ENV_ID, ConfigKeywordError, FormationParallelEnv, omni_formation_v1
 from formation_env.core.layout import STATE_FIELDS
 
 matplotlib.use("Agg")
 
 
 def test_pettingzoo_module_layout_and_aec_checkers():
-    assert formation_env.env is omni_formation_v0.env and formation_env.parallel_env is omni_formation_v0.parallel_env
+    assert formation_env.env is omni_formation_v1.env and formation_env.parallel_env is omni_formation_v1.parallel_env
     max_cycles_test(formation_env)
-    max_cycles_test(omni_formation_v0)
+    max_cycles_test(omni_formation_v1)
     api_test(formation_env.env(), num_cycles=300)
     api_test(formation_env.raw_env(scenario="circle-square", max_steps=40), num_cycles=100)
     seed_test(formation_env.env, num_cycles=100)
     render_test(formation_env.env)
-    parallel_api_test(omni_formation_v0.parallel_env(scenario="figure8-column", max_steps=40), num_cycles=100)
+    parallel_api_test(omni_formation_v1.parallel_env(scenario="figure8-column", max_steps=40), num_cycles=100)
 
 
 NO_REGISTRY = pytest.mark.skipif(
@@ -47,6 +47,17 @@ def test_both_forms_are_registered():
         aec.step(None if term or trunc else np.zeros(4, dtype=np.float32))
         steps += 1
     assert steps == 5 * 2 + 2  # five rounds of two robots, then each finished robot steps out
+
+
+def test_the_retired_v0_id_points_at_v1():
+    # v1 collects v0's numeric changes (formation_env.omni_formation_v1's version history): the old id is refused
+    # by both registries, naming the new version, rather than served with different numbers
+    assert ENV_ID.endswith("-v1")
+    with pytest.raises(gymnasium.error.DeprecatedEnv, match="OmniFormation-v1"):
+        gymnasium.make("formation_env/OmniFormation-v0")
+    if hasattr(pettingzoo, "register"):
+        with pytest.raises(Exception, match="Available version: v1"):
+            pettingzoo.make("parallel", "formation_env/OmniFormation-v0")
 
 
 def test_the_package_imports_without_a_pettingzoo_registry():

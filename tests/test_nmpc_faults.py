@@ -1,5 +1,5 @@
 """The NMPC under faults: bad observations, raising solvers, dead and stalled workers, and the
-communication and timing faults of controllers.nmpc.faults (bursts, switching topology, asynchrony)."""
+communication and timing faults of controllers.nmpc.comm_faults (bursts, switching topology, asynchrony)."""
 
 import os
 import signal
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from controllers.nmpc import DistributedNMPC, Message, Network
-from controllers.nmpc.faults import BurstChannel, SwitchingTopology, UpdateSchedule
+from controllers.nmpc.comm_faults import BurstChannel, SwitchingTopology, UpdateSchedule
 from formation_env import parallel_env
 from formation_env.rollout import run_episode
 

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 
-import apps.experiment
-from apps import records
-from apps.cli import main
-from apps.records import check_output_folder, output_folder
+import formation_apps.experiment
+from formation_apps import records
+from formation_apps.cli import main
+from formation_apps.records import check_output_folder, output_folder
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -52,9 +52,9 @@ def test_cli_refuses_a_lookalike_folder_and_keeps_the_users_files(tmp_path, caps
 def test_the_library_refuses_a_lookalike_folder_before_any_work(tmp_path, monkeypatch):
     d = tmp_path / "d"
     before = user_folder(d)
-    monkeypatch.setattr(apps.experiment, "_run", lambda *a: pytest.fail("work started on a foreign folder"))
+    monkeypatch.setattr(formation_apps.experiment, "_run", lambda *a: pytest.fail("work started on a foreign folder"))
     with pytest.raises(ValueError, match=r"did not write.*marker"):
-        apps.experiment.run_experiment(duration=1.2, settle=0.6, out=d, progress=False)
+        formation_apps.experiment.run_experiment(duration=1.2, settle=0.6, out=d, progress=False)
     with pytest.raises(ValueError, match="remove it or choose another --out"):
         check_output_folder(d)
     assert contents(d) == before and siblings(d) == []
@@ -106,7 +106,7 @@ def test_the_writer_is_recorded(tmp_path):
 
 HOLD = """
 import sys, time
-from apps.records import output_folder
+from formation_apps.records import output_folder
 with output_folder(sys.argv[1]) as staging:
     (staging / "metrics.json").write_text("partial")
     print(staging, flush=True)
@@ -237,7 +237,7 @@ def test_another_outputs_staging_is_not_taken_for_this_ones(tmp_path):
 SIDE_BY_SIDE = """
 import sys, time
 from pathlib import Path
-from apps.records import output_folder
+from formation_apps.records import output_folder
 
 parent, k, start = Path(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3])
 while time.time() < start:  # every process reaches the missing parent at once

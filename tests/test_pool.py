@@ -11,7 +11,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 ORPHAN = """
 import time
-from apps.pool import run_pool
+from formation_apps.pool import run_pool
 
 def nap(k):
     time.sleep(60)
@@ -23,9 +23,9 @@ run_pool([(k,) for k in range(8)], 2, print, task=nap)
 
 def test_pool_workers_exit_when_their_parent_is_killed():
     """SIGKILL of a command left its workers running (PPID 1 ten minutes later)."""
-    import apps.pool
+    import formation_apps.pool
 
-    assert apps.pool.pool_size(8, 3) <= 3 and apps.pool.pool_size(1, 100) == 1
+    assert formation_apps.pool.pool_size(8, 3) <= 3 and formation_apps.pool.pool_size(1, 100) == 1
     proc = subprocess.Popen([sys.executable, "-c", ORPHAN], cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
     children: list[int] = []
     deadline = time.monotonic() + 60
@@ -65,7 +65,7 @@ def test_workers_run_one_blas_thread():
     import numpy as np  # noqa: F401  (BLAS loaded in the parent, as in the commands)
     from threadpoolctl import threadpool_info
 
-    from apps.pool import run_pool
+    from formation_apps.pool import run_pool
 
     if os.cpu_count() == 1 or all(p["num_threads"] == 1 for p in threadpool_info() if p["user_api"] == "blas"):
         import pytest

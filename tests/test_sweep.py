@@ -10,9 +10,9 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-import apps.train  # noqa: E402
-from apps.cli import main  # noqa: E402
-from apps.sweep import SweepArgs, sweep  # noqa: E402
+import formation_apps.train  # noqa: E402
+from formation_apps.cli import main  # noqa: E402
+from formation_apps.sweep import SweepArgs, sweep  # noqa: E402
 
 TINY = {
     "bc:expert_episodes": 1,
@@ -52,7 +52,7 @@ def leftovers(folder):
 
 
 def test_a_failed_run_leaves_no_folder_and_the_others_complete(tmp_path, monkeypatch):
-    monkeypatch.setattr(apps.train, "_train", fake_train(fail_seed=1))
+    monkeypatch.setattr(formation_apps.train, "_train", fake_train(fail_seed=1))
     rows = sweep(SweepArgs(algos=["bc", "ppo"], seeds=[0, 1, 2], out=tmp_path, workers=2), progress=False)
     status = {r["run"]: r["status"] for r in rows}
     assert status == {
@@ -72,7 +72,7 @@ def test_a_failed_run_leaves_no_folder_and_the_others_complete(tmp_path, monkeyp
 
 
 def test_an_interrupted_sweep_keeps_complete_runs_only(tmp_path, monkeypatch):
-    monkeypatch.setattr(apps.train, "_train", fake_train(hang_seed=1))
+    monkeypatch.setattr(formation_apps.train, "_train", fake_train(hang_seed=1))
     # Python leaves SIGINT ignored when it starts ignored (a background job): Ctrl-C as in a terminal
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     main_thread = threading.main_thread().ident
@@ -93,10 +93,10 @@ def test_an_interrupted_sweep_keeps_complete_runs_only(tmp_path, monkeypatch):
 
 
 def test_resume_keeps_complete_runs_and_trains_the_rest(tmp_path, monkeypatch):
-    monkeypatch.setattr(apps.train, "_train", fake_train(fail_seed=1))
+    monkeypatch.setattr(formation_apps.train, "_train", fake_train(fail_seed=1))
     sweep(SweepArgs(algos=["bc"], seeds=[0, 1], out=tmp_path, workers=1), progress=False)
     before = (tmp_path / "bc-paper-triangle-s0" / "model.zip").stat().st_mtime_ns
-    monkeypatch.setattr(apps.train, "_train", fake_train())
+    monkeypatch.setattr(formation_apps.train, "_train", fake_train())
     rows = sweep(SweepArgs(algos=["bc"], seeds=[0, 1], out=tmp_path, workers=1, resume=True), progress=False)
     assert [r["status"] for r in rows] == ["kept", "done"]
     assert rows[0]["eval_return"] == -0.5 and rows[1]["eval_return"] == -1.5

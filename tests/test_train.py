@@ -9,8 +9,8 @@ pytest.importorskip("stable_baselines3")
 
 from stable_baselines3 import PPO, SAC  # noqa: E402
 
-from apps.train import TrainArgs, load_config, parse_overrides, train  # noqa: E402
 from baselines.policies import LearnedPolicy  # noqa: E402
+from formation_apps.train import TrainArgs, load_config, parse_overrides, train  # noqa: E402
 from formation_env import parallel_env  # noqa: E402
 
 TINY = {
@@ -90,7 +90,7 @@ def test_config_errors_and_overrides(tmp_path):
 
 
 def test_a_linear_schedule_decays_from_its_start_to_zero():
-    from apps.train import schedules
+    from formation_apps.train import schedules
 
     cfg = load_config(TrainArgs(algo="ppo", overrides={"hyperparams.learning_rate": "lin_1e-3"}))
     lr = schedules(cfg["hyperparams"])["learning_rate"]

@@ -635,7 +635,7 @@ def test_actions_of_non_real_dtypes_are_refused_everywhere(kind):
     with pytest.raises(ValueError, match=r"actions\['robot_1'\]: expected real numbers, got an array of dtype"):
         env.step(actions)
     np.testing.assert_array_equal(env.state(), before)  # nothing stepped
-    envs = gymnasium.make_vec("formation_env/OmniFormation-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    envs = gymnasium.make_vec("formation_env/OmniFormation-v1", num_envs=2, vectorization_mode="vector_entry_point")
     envs.reset(seed=0)
     with pytest.raises(ValueError, match="actions: expected real numbers"):
         envs.step(np.stack([np.tile(odd, 3)] * 2))
@@ -656,7 +656,7 @@ def test_unclear_errors_name_the_argument():
         parallel_env(scenario=["paper-triangle"])
     with pytest.raises(TypeError, match="config: expected a FormationConfig .*scenario='paper-triangle'"):
         parallel_env(config="paper-triangle")
-    envs = gymnasium.make_vec("formation_env/OmniFormation-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    envs = gymnasium.make_vec("formation_env/OmniFormation-v1", num_envs=2, vectorization_mode="vector_entry_point")
     with pytest.raises(ValueError, match="seed: expected None, an int or a list of 2 seeds, got 1.5"):
         envs.reset(seed=1.5)
     cfg = make_config()

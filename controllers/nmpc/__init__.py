@@ -1,6 +1,6 @@
 """The distributed NMPC of the paper (Sec. III): model, local problem, network, policy."""
 
-from controllers.nmpc.faults import UpdateSchedule
+from controllers.nmpc.comm_faults import UpdateSchedule
 from controllers.nmpc.network import Message, Network
 from controllers.nmpc.options import SqpOptions, Weights
 from controllers.nmpc.policy import DistributedNMPC

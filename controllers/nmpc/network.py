@@ -3,8 +3,8 @@
 A separate, seeded component so that communication effects live here and not in the solver. By
 default delivery is perfect and immediate, as in the paper. The paper's future work, all off by
 default: ``delay`` (whole control periods), independent ``loss`` (probability per message),
-bursts of loss (a Gilbert-Elliott channel, :class:`~controllers.nmpc.faults.BurstChannel`) and
-a time-varying topology (:class:`~controllers.nmpc.faults.SwitchingTopology`). A receiver always
+bursts of loss (a Gilbert-Elliott channel, :class:`~controllers.nmpc.comm_faults.BurstChannel`) and
+a time-varying topology (:class:`~controllers.nmpc.comm_faults.SwitchingTopology`). A receiver always
 gets the newest message that has arrived, stamped with the step it starts at, so a stale
 trajectory can be shifted onto the current time grid and extended at the reference speed
 (:func:`align`, :meth:`Network.received`).
@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from controllers.nmpc.checks import check_network
-from controllers.nmpc.faults import BurstChannel, SwitchingTopology
+from controllers.nmpc.comm_faults import BurstChannel, SwitchingTopology
 from formation_env.core import checks as formation_checks
 
 

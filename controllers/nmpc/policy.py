@@ -18,7 +18,7 @@ import numpy as np
 from controllers.base import env_config
 from controllers.nmpc.actions import PlanActions
 from controllers.nmpc.checks import check_policy_options
-from controllers.nmpc.faults import UpdateSchedule
+from controllers.nmpc.comm_faults import UpdateSchedule
 from controllers.nmpc.kernels import compile_kernels, kappa_lin, measure, pack_parameters, shift_plan
 from controllers.nmpc.lemma import UpdateRecord
 from controllers.nmpc.model import NU, NX, PHI_E, THETA_E, S, terminal_control
@@ -87,7 +87,7 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
             robots (0: one after another in this process). Call :meth:`close` when done.
         sqp: options of the Gauss-Newton SQP and its QP solver.
         schedule: asynchronous updates (own periods, skipped updates, clock jitter), see
-            :class:`~controllers.nmpc.faults.UpdateSchedule` (default: every robot every period).
+            :class:`~controllers.nmpc.comm_faults.UpdateSchedule` (default: every robot every period).
         deadline: [s] the longest an update waits for the worker processes; a worker that misses
             it is killed and replaced, and its robots fall back for that update.
 
@@ -140,7 +140,7 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
         self.deadline = formation_checks.real("deadline", deadline, 0.0, 3600.0, open="lo", unit="s")
         if schedule is not None and not isinstance(schedule, UpdateSchedule):
             raise ValueError(
-                f"schedule: expected a controllers.nmpc.faults.UpdateSchedule or None, got {type(schedule).__name__}"
+                f"schedule: expected a controllers.nmpc.comm_faults.UpdateSchedule or None, got {type(schedule).__name__}"
             )
         self.schedule = schedule or UpdateSchedule()
         if isinstance(self.schedule.update_every, tuple) and len(self.schedule.update_every) != cfg.n_robots:

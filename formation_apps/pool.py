@@ -1,6 +1,6 @@
 """Episodes in parallel: a process pool (one thread per worker) or a Ray cluster, stopped at once on Ctrl-C.
 
-Shared by the policy comparison (:mod:`apps.compare`) and the fault sweep (:mod:`apps.faults`).
+Shared by the policy comparison (:mod:`formation_apps.bench`) and the fault sweep (:mod:`formation_apps.fault_sweep`).
 """
 
 from __future__ import annotations

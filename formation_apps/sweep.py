@@ -1,6 +1,6 @@
 """``formation-env sweep``: ``formation-env train`` over algorithms x seeds x scenarios (or suites).
 
-Every run is :func:`apps.train.train` into ``<out>/<run name>/`` (the names of ``formation-env
+Every run is :func:`formation_apps.train.train` into ``<out>/<run name>/`` (the names of ``formation-env
 train``), in worker processes (one thread each) or as Ray tasks given a cluster's address. A run
 folder is complete or absent: each run trains into a hidden sibling that is moved into place only
 when training and its evaluation have finished, so a run that fails or is interrupted leaves no
@@ -28,9 +28,9 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from apps.pool import run_pool, run_ray
-from apps.records import check_output_folder, write_text
-from apps.train import ALGOS, TrainArgs, load_config
+from formation_apps.pool import run_pool, run_ray
+from formation_apps.records import check_output_folder, write_text
+from formation_apps.train import ALGOS, TrainArgs, load_config
 
 SUMMARY_FIELDS = (
     "algo",
@@ -50,7 +50,7 @@ SUMMARY_FIELDS = (
 class SweepArgs:
     """Options of a sweep; every run gets the same config overrides (``algo:key`` for one algorithm's)."""
 
-    algos: list[str]  # each one of apps.train.ALGOS
+    algos: list[str]  # each one of formation_apps.train.ALGOS
     seeds: list[int] = field(default_factory=lambda: [0])
     scenarios: list[str] = field(default_factory=lambda: ["paper-triangle"])  # named presets to train on
     suites: list[str] | None = None  # train on these suites instead (needs TrainArgs.suite)
@@ -145,7 +145,7 @@ def run_one(run: TrainArgs, worker: bool = True) -> dict[str, Any]:
     In a worker (``worker``), its prints are dropped and SIGTERM unwinds the run (removing its
     hidden sibling), then ends the process.
     """
-    from apps.train import train
+    from formation_apps.train import train
 
     old = None
     if worker:

@@ -14,23 +14,23 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from apps import options as opt
-from apps.train import ALGOS
 from controllers.nmpc.checks import SOLVER_NAMES
+from formation_apps import options as opt
+from formation_apps.train import ALGOS
 from formation_env.rollout import SETTLE_TIME
 from formation_env.scenarios import SCENARIOS
 from formation_env.splits import SUITES
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from apps.demo import run_demo
+    from formation_apps.demo import run_demo
 
     run_demo(scenario=args.scenario, seed=args.seed, steps=args.steps, settle=args.settle, out=args.out)
     return 0
 
 
 def _experiment(args: argparse.Namespace) -> int:
-    from apps.experiment import run_experiment
+    from formation_apps.experiment import run_experiment
 
     run_experiment(
         scenario=args.scenario,
@@ -53,7 +53,7 @@ def _stability(args: argparse.Namespace) -> int:
 
 
 def _train_args(args: argparse.Namespace) -> object:
-    from apps.train import TrainArgs
+    from formation_apps.train import TrainArgs
 
     return TrainArgs(
         algo=args.algo,
@@ -69,14 +69,14 @@ def _train_args(args: argparse.Namespace) -> object:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from apps.train import train
+    from formation_apps.train import train
 
     train(_train_args(args))
     return 0
 
 
 def _sweep_args(args: argparse.Namespace) -> object:
-    from apps.sweep import SweepArgs
+    from formation_apps.sweep import SweepArgs
 
     return SweepArgs(
         algos=args.algos,
@@ -92,14 +92,14 @@ def _sweep_args(args: argparse.Namespace) -> object:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from apps.sweep import sweep
+    from formation_apps.sweep import sweep
 
     rows = sweep(_sweep_args(args), progress=not args.no_progress)
     return 1 if any(r["status"] == "failed" for r in rows) else 0
 
 
 def _bench_args(args: argparse.Namespace) -> object:
-    from apps.compare import BenchArgs
+    from formation_apps.bench import BenchArgs
 
     return BenchArgs(
         policies=args.policies or [],
@@ -116,14 +116,14 @@ def _bench_args(args: argparse.Namespace) -> object:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from apps.compare import bench
+    from formation_apps.bench import bench
 
     bench(_bench_args(args))
     return 0
 
 
 def _curves(args: argparse.Namespace) -> int:
-    from apps.curves import CurveArgs, curves
+    from formation_apps.curves import CurveArgs, curves
 
     try:
         curves(CurveArgs(runs=args.runs, out=args.out, workers=args.workers))
@@ -133,7 +133,7 @@ def _curves(args: argparse.Namespace) -> int:
 
 
 def _faults_args(args: argparse.Namespace) -> object:
-    from apps.faults import FaultArgs
+    from formation_apps.fault_sweep import FaultArgs
 
     return FaultArgs(
         policies=args.policies or [],
@@ -148,7 +148,7 @@ def _faults_args(args: argparse.Namespace) -> object:
 
 
 def _faults(args: argparse.Namespace) -> int:
-    from apps.faults import run_faults
+    from formation_apps.fault_sweep import run_faults
 
     run_faults(_faults_args(args))
     return 0
@@ -177,7 +177,7 @@ def _check(args: argparse.Namespace) -> None:
         if not args.settle < duration:
             raise ValueError(f"--settle: expected less than the episode's {duration:g} s, got {args.settle:g}")
     elif args.command == "bench":
-        from apps.compare import check_policies
+        from formation_apps.bench import check_policies
 
         try:
             resolved = _bench_args(args).resolved()
@@ -185,7 +185,7 @@ def _check(args: argparse.Namespace) -> None:
             raise ValueError(f"--{str(exc).replace('_', '-')}") from None
         _check_policies(check_policies, resolved)
     elif args.command == "faults":
-        from apps.faults import check_policies as check_fault_policies
+        from formation_apps.fault_sweep import check_policies as check_fault_policies
 
         try:
             resolved = _faults_args(args).resolved()
@@ -210,8 +210,8 @@ def _check(args: argparse.Namespace) -> None:
         if args.lipschitz < 1:
             raise ValueError(f"--lipschitz: expected K >= 1 (Assumption 3b), got {args.lipschitz:g}")
     elif args.command == "train":
-        from apps.records import check_output_folder
-        from apps.train import load_config
+        from formation_apps.records import check_output_folder
+        from formation_apps.train import load_config
 
         train_args = _train_args(args)
         try:
@@ -274,7 +274,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--config",
         type=opt.yaml_file,
         default=None,
-        help="YAML config (default: apps/configs/<algo>.yaml, or <algo>-suite.yaml with --suite)",
+        help="YAML config (default: formation_apps/configs/<algo>.yaml, or <algo>-suite.yaml with --suite)",
     )
     tr.add_argument(
         "--set",

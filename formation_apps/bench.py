@@ -4,14 +4,14 @@ Every (policy, scenario, seed) episode starts from ``env.reset(seed=seed)``, so 
 the same initial conditions. Episodes run in parallel worker processes (one thread each), or on a
 Ray cluster given its address. Results: one row per episode (``episodes.csv``), means with 95%
 confidence intervals over seeds (``summary.csv``, ``summary.md``, ``summary.json``), and per policy
-over all its episodes the table and figures of :mod:`apps.bench_report` (``policies.csv``, first
+over all its episodes the table and figures of :mod:`formation_apps.bench_report` (``policies.csv``, first
 in ``summary.md``; ``tradeoff.png``, ``families.png`` or ``scenarios.png``). The compute per
 action is the mean wall time of ``act()`` (the median is in ``episodes.csv``).
 
 Model folders are checked whole before any episode runs. Ctrl-C stops the run within about a
 second (pending episodes cancelled, workers terminated); the episodes finished so far are
 written, marked partial, and the ``KeyboardInterrupt`` is raised again. The output folder is
-written whole (``apps.records.output_folder``).
+written whole (``formation_apps.records.output_folder``).
 """
 
 from __future__ import annotations
@@ -27,10 +27,10 @@ from typing import Any
 
 import numpy as np
 
-from apps.bench_report import TABLE_FIELDS, group_table, policy_table, table_markdown, write_figures
-from apps.options import default_settle
-from apps.pool import run_pool, run_ray
-from apps.records import check_output_folder, output_folder, write_text
+from formation_apps.bench_report import TABLE_FIELDS, group_table, policy_table, table_markdown, write_figures
+from formation_apps.options import default_settle
+from formation_apps.pool import run_pool, run_ray
+from formation_apps.records import check_output_folder, output_folder, write_text
 from formation_env.rollout import SETTLE_TIME
 from formation_env.scenarios import SCENARIOS
 from formation_env.splits import SUITES
@@ -73,7 +73,7 @@ class BenchArgs:
         """Defaults filled in and every field checked (ValueError naming it)."""
         a = BenchArgs(**asdict(self))
         if a.suite is not None:  # one episode per scenario of the suite, seeded by the scenario
-            from apps.suite_bench import suite_scenarios
+            from formation_apps.suite_bench import suite_scenarios
 
             if a.suite not in SUITES:
                 raise ValueError(f"suite: expected one of {SUITES}, got {a.suite!r}")
@@ -241,7 +241,7 @@ def run_task(
 
 def tasks_of(args: BenchArgs) -> list[tuple[str, str | dict[str, Any], int, float, float]]:
     if args.suite is not None:
-        from apps.suite_bench import suite_scenarios
+        from formation_apps.suite_bench import suite_scenarios
 
         scenarios = suite_scenarios(args.suite, args.quick)
         return [(p, s.to_dict(), s.seed, args.duration, args.settle) for s in scenarios for p in args.policies]
@@ -275,7 +275,9 @@ def run_all(args: BenchArgs, progress: bool = True) -> tuple[list[dict[str, Any]
     try:
         if args.ray_address:
             run_ray(tasks, args.ray_address, done, task=run_task)
-        elif args.workers == 1:  # in this process, with one BLAS thread as a worker has (apps.pool.init_worker)
+        elif (
+            args.workers == 1
+        ):  # in this process, with one BLAS thread as a worker has (formation_apps.pool.init_worker)
             from threadpoolctl import threadpool_limits
 
             with threadpool_limits(1):
@@ -354,7 +356,7 @@ def bench(args: BenchArgs, progress: bool = True) -> list[dict[str, Any]]:
     table = markdown(summary, args)
     families = None
     if args.suite is not None:  # per family, over scenarios
-        from apps.suite_bench import family_markdown, family_summary
+        from formation_apps.suite_bench import family_markdown, family_summary
 
         families = family_summary(rows, METRICS)
         table = family_markdown(families, args.suite, args.duration, args.settle) + "\n" + table

@@ -65,7 +65,7 @@ def nonneg_int(text: str) -> int:
 
 def output_folder(text: str) -> Path:
     """A folder that can be written whole (created, or replaced if formation-env wrote it)."""
-    from apps.records import check_output_folder
+    from formation_apps.records import check_output_folder
 
     try:
         return check_output_folder(text)
@@ -75,7 +75,7 @@ def output_folder(text: str) -> Path:
 
 def parent_folder(text: str) -> Path:
     """A folder in which run folders can be created."""
-    from apps.records import check_output_folder
+    from formation_apps.records import check_output_folder
 
     try:
         check_output_folder(Path(text) / ".formation-env-probe")

@@ -13,7 +13,7 @@ validation scenarios:
 both with 95% stratified-bootstrap intervals over the runs (rliable's ``get_interval_estimates``).
 The NMPC's episodes run here, in worker processes, on the scenarios the curves name.
 
-Writes, whole (``apps.records.output_folder``): ``curves.csv`` (one row per label and point:
+Writes, whole (``formation_apps.records.output_folder``): ``curves.csv`` (one row per label and point:
 steps, mean wall and CPU seconds of training so far, runs, both aggregates and their intervals,
 the median formation RMS), ``nmpc.csv`` (the reference episodes) and ``curves.png`` (success
 and cost against steps and against wall time).
@@ -95,7 +95,7 @@ def reference(names: list[str], workers: int) -> dict[str, dict[str, Any]]:
     """The NMPC's validation episode of every scenario named, by name."""
     from tqdm import tqdm
 
-    from apps.pool import run_pool
+    from formation_apps.pool import run_pool
     from formation_env.splits import load_suite
 
     suite = {s.name: s for s in load_suite("validation")}
@@ -206,7 +206,7 @@ def _csv(rows: list[dict[str, Any]], fields: tuple[str, ...]) -> str:
 
 def curves(args: CurveArgs) -> Path:
     """Read the runs, run the NMPC reference, aggregate, write the output folder; returns it."""
-    from apps.records import check_output_folder, output_folder, write_text
+    from formation_apps.records import check_output_folder, output_folder, write_text
 
     if not args.runs:
         raise ValueError("runs: expected at least one run folder")

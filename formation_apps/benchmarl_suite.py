@@ -1,6 +1,6 @@
 """MAPPO and IPPO through BenchMARL on the scenario families: one experiment per team size, exported for the benchmark.
 
-    python -m apps.benchmarl_suite --algo mappo --frames 1000000 --seed 0 --out models/mappo-suite
+    python -m formation_apps.benchmarl_suite --algo mappo --frames 1000000 --seed 0 --out models/mappo-suite
 
 needs BenchMARL (the ``stacks`` extra, in an environment of its own; see :mod:`baselines.benchmarl_task`).
 For each team size (3 to 8, or ``--sizes``) it runs a BenchMARL experiment on that size's training pool
@@ -11,7 +11,7 @@ frames, team steps of one env copy (a team of ``N`` robots gives ``N`` robot ste
 size; BenchMARL rounds it up to whole batches. Its settings are BenchMARL's yaml defaults
 (``benchmarl/conf``) but for :data:`EXPERIMENT_CHANGES` (each with its reason) and ``--set KEY=VALUE``.
 
-The model folder ``--out`` is written whole (:func:`apps.records.output_folder`: built in a hidden
+The model folder ``--out`` is written whole (:func:`formation_apps.records.output_folder`: built in a hidden
 sibling, moved into place when every size has trained), and read by the main environment without
 BenchMARL (:mod:`baselines.benchmarl_policy`; ``formation-env bench --policies nmpc <folder>``):
 
@@ -55,7 +55,9 @@ __all__ = ["ALGORITHMS", "EXPERIMENT_CHANGES", "OptionError", "SuiteRun", "actor
 
 ALGORITHMS = {"mappo": MappoConfig, "ippo": IppoConfig}
 CRITIC = {"mappo": "centralised", "ippo": "local"}
-POOL_SIZE = 64  # training scenarios per team size, as the project's SB3 PPO suite (apps/configs/ppo-suite.yaml)
+POOL_SIZE = (
+    64  # training scenarios per team size, as the project's SB3 PPO suite (formation_apps/configs/ppo-suite.yaml)
+)
 
 # The values of BenchMARL's conf/experiment/base_experiment.yaml (1.5.2) this entry point changes, and why (times
 # measured with 5 robots on one core). The rest stay: gamma 0.99, Adam eps 1e-6, gradient norm clipped at 5,
@@ -291,7 +293,7 @@ def run_suite(
     """
     import yaml
 
-    from apps.records import check_output_folder, output_folder
+    from formation_apps.records import check_output_folder, output_folder
 
     try:  # every setting, the first pool and the output folder, before any training
         if algo not in ALGORITHMS:
@@ -386,10 +388,10 @@ def run_suite(
 
 
 def main(argv: list[str] | None = None) -> int:
-    from apps.options import key_value
+    from formation_apps.options import key_value
 
     parser = argparse.ArgumentParser(
-        prog="python -m apps.benchmarl_suite",
+        prog="python -m formation_apps.benchmarl_suite",
         description="MAPPO or IPPO (BenchMARL) on each team size's training pool, exported for formation-env bench.",
     )
     parser.add_argument("--algo", choices=tuple(ALGORITHMS), required=True)

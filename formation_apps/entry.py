@@ -1,6 +1,6 @@
 """The ``formation-env`` script's entry point: Ctrl-C exits with 130 from the first instant.
 
-The command line (:mod:`apps.cli`) imports numpy, numba, gymnasium and PettingZoo to build its
+The command line (:mod:`formation_apps.cli`) imports numpy, numba, gymnasium and PettingZoo to build its
 parser (about half a second); a Ctrl-C then would end in a traceback and a death by signal, so the
 import happens here, where it is caught.
 """
@@ -11,9 +11,9 @@ import sys
 
 
 def main(argv: list[str] | None = None) -> int:
-    """:func:`apps.cli.main`, imported here; 130 if interrupted while it is imported."""
+    """:func:`formation_apps.cli.main`, imported here; 130 if interrupted while it is imported."""
     try:
-        from apps.cli import main as run
+        from formation_apps.cli import main as run
     except KeyboardInterrupt:
         print("formation-env: interrupted", file=sys.stderr)
         return 130

@@ -6,7 +6,7 @@ same seed, averaged over seeds (per-seed ratios are kept too). The sweep:
 
 - NMPC communication (:class:`~controllers.nmpc.network.Network`): message loss 0 to 0.5 x delay 0
   to 5 updates (the heat map), bursts of loss, a switching topology.
-- NMPC timing (:class:`~controllers.nmpc.faults.UpdateSchedule`): clock jitter up to half a period
+- NMPC timing (:class:`~controllers.nmpc.comm_faults.UpdateSchedule`): clock jitter up to half a period
   (with and without the latency compensation), skipped updates, robots on their own periods.
 - The env's faults (:mod:`formation_env.core.faults`), for every policy alike: pose noise, a
   delay on the neighbour part of the observation, computation latency.
@@ -29,9 +29,9 @@ from typing import Any
 
 import numpy as np
 
-from apps.options import default_settle
-from apps.pool import run_pool
-from apps.records import write_json, write_text
+from formation_apps.options import default_settle
+from formation_apps.pool import run_pool
+from formation_apps.records import write_json, write_text
 from formation_env.rollout import SETTLE_TIME
 
 LOSSES = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
@@ -86,7 +86,7 @@ class FaultArgs:
 
     def resolved(self) -> FaultArgs:
         """Defaults filled in and every field checked (ValueError naming it)."""
-        from apps.compare import fitting_models
+        from formation_apps.bench import fitting_models
 
         a = FaultArgs(**asdict(self))
         defaults = QUICK if a.quick else DEFAULTS
@@ -110,8 +110,8 @@ class FaultArgs:
 
 def check_policies(args: FaultArgs) -> None:
     """Before any episode: every name is ``nmpc`` or a model folder that loads whole and fits the scenario."""
-    from apps.compare import BenchArgs
-    from apps.compare import check_policies as check_models
+    from formation_apps.bench import BenchArgs
+    from formation_apps.bench import check_policies as check_models
 
     learned = [p for p in args.policies if p != "nmpc"]
     if learned:
@@ -161,7 +161,7 @@ def run_case(case: dict[str, Any], seed: int, scenario: str, duration: float, se
     row: dict[str, Any] = {"policy": case["policy"], "family": case["family"], "fault": case["label"], "seed": seed}
     if case["policy"] == "nmpc":
         from controllers.nmpc import DistributedNMPC, Network
-        from controllers.nmpc.faults import UpdateSchedule
+        from controllers.nmpc.comm_faults import UpdateSchedule
 
         policy: Any = DistributedNMPC(
             env,
@@ -169,7 +169,7 @@ def run_case(case: dict[str, Any], seed: int, scenario: str, duration: float, se
             schedule=UpdateSchedule(**case["schedule"]),
         )
     else:
-        from apps.compare import make_policy
+        from formation_apps.bench import make_policy
 
         policy = make_policy(case["policy"], env)
         if policy is None:
@@ -191,7 +191,7 @@ def run_all(args: FaultArgs, progress: bool = True) -> tuple[list[dict[str, Any]
     """Every episode, in worker processes; returns the rows finished and what stopped the run early.
 
     On Ctrl-C or a failing episode the pending episodes are cancelled and the workers stopped at
-    once (the pool of :mod:`apps.compare`).
+    once (the pool of :mod:`formation_apps.bench`).
     """
     from tqdm import tqdm
 
@@ -302,7 +302,7 @@ def markdown(summary: list[dict[str, Any]], goals: list[dict[str, Any]], args: F
 
 
 def _save(fig: Any, path: Path) -> Path:
-    """Save a figure (into the staging folder of :func:`apps.records.output_folder`, moved whole)."""
+    """Save a figure (into the staging folder of :func:`formation_apps.records.output_folder`, moved whole)."""
     fig.savefig(path)
     return path
 
@@ -378,7 +378,7 @@ def run_faults(args: FaultArgs, progress: bool = True) -> dict[str, Any]:
         ValueError: a bad option or model folder, before any episode runs.
         KeyboardInterrupt: after writing the episodes finished so far, marked partial.
     """
-    from apps.records import check_output_folder, output_folder
+    from formation_apps.records import check_output_folder, output_folder
 
     args = args.resolved()
     check_output_folder(args.out)

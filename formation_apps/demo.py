@@ -6,9 +6,9 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
-from apps.figures import overview_figure
-from apps.records import check_output_folder, output_folder, write_json, write_steps_csv
 from controllers import FeedbackPolicy
+from formation_apps.figures import overview_figure
+from formation_apps.records import check_output_folder, output_folder, write_json, write_steps_csv
 from formation_env.parallel import FormationParallelEnv
 from formation_env.rollout import SETTLE_TIME, run_episode
 

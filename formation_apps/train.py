@@ -1,6 +1,6 @@
 """``formation-env train``: PPO, SAC, centralised PPO, BC and DAgger on the formation env.
 
-Hyperparameters live in ``apps/configs/<algo>.yaml`` (like rl-baselines3-zoo's); ``--set
+Hyperparameters live in ``formation_apps/configs/<algo>.yaml`` (like rl-baselines3-zoo's); ``--set
 key=value`` overrides any entry (dotted keys reach into ``hyperparams``). Each run writes to
 ``<out>/<algo>-<scenario>-s<seed>/``: the config it used, TensorBoard logs, evaluations,
 checkpoints, ``model.zip`` (with ``normalization.npz``, the observation statistics as plain
@@ -79,7 +79,7 @@ class TrainArgs:
     suite: str | None = None  # "train": across the scenario families instead of one scenario
     seed: int = 0
     out: Path = Path("runs/train")
-    config: Path | None = None  # default: apps/configs/<algo>.yaml
+    config: Path | None = None  # default: formation_apps/configs/<algo>.yaml
     overrides: dict[str, Any] = field(default_factory=dict)  # dotted keys, e.g. {"hyperparams.n_steps": 64}
     progress: bool = True
     export: Path | None = None  # also copy config, model and normalisation to <export>/<algo>-<target>/
@@ -118,7 +118,7 @@ def load_config(args: TrainArgs) -> dict[str, Any]:
     try:
         cfg = yaml.safe_load(path.read_text())
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        from apps.options import yaml_error
+        from formation_apps.options import yaml_error
 
         raise ValueError(f"config: {path} is not valid YAML ({yaml_error(exc)})") from None
     if not isinstance(cfg, dict):
@@ -332,7 +332,7 @@ def evaluate(args: TrainArgs, run: Path, per_size: int = VALIDATION_PER_SIZE) ->
 
 def train(args: TrainArgs) -> Path:
     """Train one model; returns its run folder (written whole: an interrupted run leaves the old one as it was)."""
-    from apps.records import check_output_folder, output_folder
+    from formation_apps.records import check_output_folder, output_folder
 
     cfg = load_config(args)
     final = Path(args.out) / args.run_name()
@@ -448,7 +448,7 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
     """``["a.b=3", "c=[1, 2]"]`` -> ``{"a.b": 3, "c": [1, 2]}`` (values parsed as YAML)."""
     import argparse
 
-    from apps.options import key_value
+    from formation_apps.options import key_value
 
     out = {}
     for item in items:
