@@ -26,7 +26,7 @@ one batch of the compiled core (a vectorised env, as BenchMARL's VMAS tasks are,
 ``SerialEnv``), copy ``k`` seeded with ``seed + k``. The robots form one group ``"robot"``, whose flat infos
 (``formation_env.parallel.INFO_KEYS``) are ``("robot", "info", key)``. BenchMARL 1.5 pins ``torchrl<0.12``,
 so it cannot be installed beside this project's ``torchrl`` extra: install it in an environment of its own,
-with the ``stacks`` extra (README, "BenchMARL and RLlib").
+with the ``stacks`` extra (docs/integrations.md, "Version pins").
 """
 
 from __future__ import annotations
@@ -83,7 +83,9 @@ class FormationTask(TaskClass):
 
         Args:
             n_robots: the team size (one fixed group of ``n_robots`` agents, as BenchMARL needs).
-            pool_size, first_seed: as :func:`formation_env.splits.train_pool` takes them (checked here).
+            pool_size: the number of training scenarios, as :func:`formation_env.splits.train_pool` takes it
+                (checked here).
+            first_seed: the first scenario's generator seed, likewise.
             **overrides: fields of every scenario's config (``max_steps=100``, ``action_type="discrete"``, ...);
                 an unknown one fails here, naming it.
         """

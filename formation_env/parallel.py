@@ -119,7 +119,9 @@ class FormationParallelEnv(ParallelEnv):
     ``s_j = s_i + p_ij``. In turns, outer robots must go faster and inner ones slower (eq. (2)).
 
     ## Action space
-    ``Box(-1, 1, (4,), float32)`` per robot; out-of-range values are clipped.
+    ``Box(-1, 1, (4,), float32)`` per robot; out-of-range values are clipped, so the wheel limits
+    always hold. NaN or inf, a wrong shape, and a missing or unknown agent raise a ``ValueError``
+    naming the agent and leave the state untouched.
 
     | index | meaning | mapping |
     |---|---|---|
@@ -141,12 +143,17 @@ class FormationParallelEnv(ParallelEnv):
 
     The body twist ``(u, v, omega)`` gives the wheel speeds through eq. (6), scaled down uniformly
     where one would pass ``wheel_speed_limit`` (never with the default wheels and speeds);
-    ``formation_env.core.actions`` builds the table.
+    ``formation_env.core.actions`` builds the table. With discrete actions the Gymnasium view's
+    action is ``MultiDiscrete([153] * N)`` (``make_vec`` batches it to ``(num_envs, N)`` integers),
+    the TorchRL env's a ``Categorical`` ``(num_envs, N)``, the SB3 ``SharedPolicyVecEnv``'s
+    ``Discrete(153)`` per slot (for SB3's DQN); BenchMARL's task offers both kinds (the algorithm
+    picks).
 
     ## Observation space
     ``Box(float32)`` per robot, of length ``9 + P + 5 D`` (P preview points, D the config's
     ``max_degree``, by default the graph's maximum degree; a robot's unused slots are zeros, mask
-    included); ``env.observation_labels`` names every entry. The bounds are finite and follow
+    included); ``env.observation_labels`` names every entry and ``env.layout`` holds their
+    positions (defined once, read by every adapter; no code indexes ``obs[7]``). The bounds are finite and follow
     from the config (``e_max`` below: ``max(max_tracking_error, sqrt(2) init_position_noise)``
     plus one step of the fastest robot and virtual vehicle, since the episode ends as soon as a robot
     is farther than ``max_tracking_error`` from its reference pose; ``u_f_max``: the fastest forward
@@ -180,7 +187,7 @@ class FormationParallelEnv(ParallelEnv):
     ``-L_i * dt`` with ``L_i`` the stage cost of eq. (10): ``x_e' Q x_e + u_e' R u_e + W sum_j e_ij^2``,
     where ``u_e`` are the inputs of eq. (8) realised over the step, minus ``termination_penalty``
     on the step that terminates the episode (without it, a cost-only reward teaches RL agents to
-    end episodes early). The parts are the ``reward/...`` entries of the info (each ``>= 0``; the
+    end episodes early: PPO's episodes were ~20 steps long after 1M steps). The parts are the ``reward/...`` entries of the info (each ``>= 0``; the
     reward is minus their sum).
 
     ## Info
@@ -209,7 +216,18 @@ class FormationParallelEnv(ParallelEnv):
     ## Starting state
     Virtual vehicles in formation from ``start_s`` (the leader at ``start_s``) plus a uniform spread
     of ``init_s_noise``; robots at their reference poses plus uniform position and heading noise;
-    all at rest. ``reset(options={"poses": (N, 3), "s": (N,)})`` sets them exactly.
+    all at rest. ``reset(options={"poses": (N, 3), "s": (N,)})`` sets them exactly. The same seed
+    and actions give the same trajectory bit for bit.
+
+    ## Faults
+    Off by default and seeded by the episode: ``faults={"pose_noise": 0.01, "neighbour_delay": 2,
+    "latency": 0.5, ...}`` (a dict or a ``FaultConfig``, whose fields document each with its unit
+    and range) adds Gaussian sensing noise on the own pose errors (``pose_noise``,
+    ``heading_noise``) and on the neighbour part of the observation (``neighbour_noise``), a delay
+    of the neighbour part (``neighbour_delay`` steps), noise on the applied wheel speeds
+    (``wheel_noise``), and computation latency from the observation to the action taking effect
+    (``latency``, whole or fractional periods) with a jitter drawn each period (``latency_jitter``).
+    The reward and the metrics stay those of the true state.
 
     ## Episode end
     Truncation after ``max_steps`` steps (``max_cycles`` is accepted as an alias) and, on an open
