@@ -26,7 +26,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -366,8 +366,21 @@ def write_steps_csv(ep: Episode, path: Path) -> Path:
     return write_text(f.getvalue(), path)
 
 
+def json_text(data: Any) -> str:
+    """``data`` as indented JSON: numpy values as lists, paths and other objects as their text."""
+    return json.dumps(data, indent=2, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o))
+
+
 def write_json(data: Any, path: Path) -> Path:
-    """Write ``data`` as indented JSON (numpy values as lists), creating the folder."""
-    return write_text(
-        json.dumps(data, indent=2, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)), path
-    )
+    """Write ``data`` as indented JSON (:func:`json_text`), creating the folder."""
+    return write_text(json_text(data), path)
+
+
+def csv_text(rows: list[dict[str, Any]], fields: Sequence[str] | None = None) -> str:
+    """``rows`` as CSV with the columns ``fields`` (others left out), by default every key seen (missing: empty)."""
+    f = io.StringIO()
+    fields = list(dict.fromkeys(k for r in rows for k in r)) if fields is None else list(fields)
+    w = csv.DictWriter(f, fieldnames=fields, restval="", extrasaction="ignore")
+    w.writeheader()
+    w.writerows(rows)
+    return f.getvalue()

@@ -74,3 +74,25 @@ def test_workers_run_one_blas_thread():
     seen = []
     run_pool([(k,) for k in range(2)], 2, seen.append, task=_blas_threads)
     assert seen == [[1], [1]]
+
+
+def _row_or_ctrl_c(k):
+    if k == 2:
+        raise KeyboardInterrupt
+    return {"k": k}
+
+
+def test_a_grid_stopped_early_returns_the_rows_finished_and_why():
+    from formation_apps.grid import run_grid
+
+    outcome = run_grid([(k,) for k in range(4)], _row_or_ctrl_c, workers=1, progress=False)
+    assert outcome.rows == [{"k": 0}, {"k": 1}] and outcome.planned == 4 and outcome.partial
+    assert outcome.status() == {
+        "partial": True,
+        "episodes_done": 2,
+        "episodes_planned": 4,
+        "stopped_by": "interrupted (Ctrl-C)",
+    }
+    assert outcome.note("runs") == "**Partial**: interrupted (Ctrl-C) after 2 of 4 runs.\n\n"
+    complete = run_grid([(k,) for k in (0, 1)], _row_or_ctrl_c, workers=2, progress=False)
+    assert sorted(r["k"] for r in complete.rows) == [0, 1] and not complete.partial and complete.note() == ""
