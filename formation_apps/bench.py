@@ -16,21 +16,31 @@ written whole (``formation_apps.records.output_folder``).
 
 from __future__ import annotations
 
-import csv
-import io
-import json
-import math
-import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from formation_apps.arguments import (
+    NONNEG,
+    NONNEG_INT,
+    OUT_HELP,
+    POSITIVE,
+    POSITIVE_INT,
+    RAY_HELP,
+    SETTLE_HELP,
+    WORKERS_HELP,
+    EpisodeArgs,
+    FieldError,
+    arg,
+    check_output,
+    default_settle,
+)
 from formation_apps.bench_report import TABLE_FIELDS, group_table, policy_table, table_markdown, write_figures
-from formation_apps.options import default_settle
-from formation_apps.pool import run_pool, run_ray
-from formation_apps.records import check_output_folder, output_folder, write_text
+from formation_apps.grid import Outcome, run_grid, write_results
+from formation_apps.records import csv_text, json_text
+from formation_apps.suite_bench import family_markdown, family_summary, suite_scenarios
 from formation_env.rollout import SETTLE_TIME
 from formation_env.scenarios import SCENARIOS
 from formation_env.splits import SUITES
@@ -53,58 +63,54 @@ DEFAULTS = {"scenarios": ["paper-triangle", "circle-square"], "seeds": 5, "durat
 QUICK = {"scenarios": ["paper-triangle"], "seeds": 2, "duration": 8.0, "settle": 4.0}
 
 
-@dataclass
-class BenchArgs:
-    """Options of the benchmark; ``None`` takes the default (``QUICK``'s with ``quick``)."""
+@dataclass(frozen=True)
+class BenchArgs(EpisodeArgs):
+    """``formation-env bench``: NMPC, feedback, random and learned policies on the same episodes.
 
-    policies: list[str] = field(default_factory=list)  # default: BUILTIN + every folder in models/
-    scenarios: list[str] | None = None  # default: paper-triangle circle-square
-    seeds: int | None = None  # episodes k = 0 .. seeds - 1 per policy and scenario; default 5
-    duration: float | None = None  # [s] per episode; default 30
-    settle: float | None = None  # [s] errors summarised after this; < duration; default SETTLE_TIME or duration / 2
-    workers: int = 0  # processes; 0 = one per core, 1 = in this process
-    ray_address: str | None = None  # run on this Ray cluster instead ("local" starts one here)
-    out: Path = Path("runs/bench")
-    quick: bool = False  # 2 seeds, 8 s episodes, the paper scenario only: about a minute
-    suite: str | None = None  # a named suite (formation_env.splits.SUITES) instead of scenarios and seeds
-    named: bool = True  # the policies were named (resolved() sets False when it fills in the default list)
+    ``None`` takes the default (``QUICK``'s with ``quick``): :meth:`resolved` fills it in.
+    """
+
+    policies: list[str] = arg(
+        [], "nmpc, feedback, random and/or model folders (default: all, with every model in models/)"
+    )
+    scenarios: list[str] | None = arg(None, "default: paper-triangle circle-square", choices=sorted(SCENARIOS))
+    seeds: int | None = arg(None, "episodes per policy and scenario: seeds 0..SEEDS-1 (default: 5)", check=POSITIVE_INT)
+    suite: str | None = arg(
+        None,
+        "run every scenario of this suite of formation_env.splits instead (one episode each, its own seed; "
+        "with --quick the first scenario of each family); adds a summary per family",
+        choices=SUITES,
+    )
+    duration: float | None = arg(None, "[s] per episode (default: 30)", check=POSITIVE)
+    settle: float | None = arg(None, SETTLE_HELP, check=NONNEG)  # < duration
+    workers: int = arg(0, WORKERS_HELP, check=NONNEG_INT)
+    ray_address: str | None = arg(None, RAY_HELP)
+    out: Path = arg(Path("runs/bench"), OUT_HELP)
+    quick: bool = arg(False, "defaults of 2 seeds, 8 s episodes (settle 4 s), paper scenario: about a minute")
+    named: bool = arg(True, cli=False)  # the policies were named (resolved() sets False when it fills in all)
 
     def resolved(self) -> BenchArgs:
-        """Defaults filled in and every field checked (ValueError naming it)."""
-        a = BenchArgs(**asdict(self))
-        if a.suite is not None:  # one episode per scenario of the suite, seeded by the scenario
-            from formation_apps.suite_bench import suite_scenarios
-
-            if a.suite not in SUITES:
-                raise ValueError(f"suite: expected one of {SUITES}, got {a.suite!r}")
-            for name in ("scenarios", "seeds"):
-                if getattr(a, name) is not None:
-                    raise ValueError(f"{name}: not with suite (a suite fixes its scenarios and their seeds)")
-            a.scenarios, a.seeds = [s.name for s in suite_scenarios(a.suite, a.quick)], 1
-        defaults = QUICK if a.quick else DEFAULTS
-        if a.settle is None and a.duration is not None:  # the default, or half of a shorter episode
-            a.settle = default_settle(a.duration, defaults["settle"])
+        """Defaults filled in and checked (FieldError naming the field); a suite's scenarios are its own (tasks_of)."""
+        new: dict[str, Any] = {}
+        if self.suite is not None:  # one episode per scenario of the suite (tasks_of), seeded by the scenario
+            if self.scenarios is not None or self.seeds not in (None, 1):
+                name = "scenarios" if self.scenarios is not None else "seeds"
+                raise FieldError(name, "not with --suite (a suite fixes its scenarios and their seeds)")
+            new["seeds"] = 1
+        defaults = QUICK if self.quick else DEFAULTS
+        if self.settle is None and self.duration is not None:  # the default, or half of a shorter episode
+            new["settle"] = default_settle(self.duration, defaults["settle"])
         for key, value in defaults.items():
-            if getattr(a, key) is None:
-                setattr(a, key, list(value) if isinstance(value, list) else value)
-        if not a.policies:
-            a.policies, a.named = [*BUILTIN, *shipped_models()], False
-        if isinstance(a.seeds, bool) or not isinstance(a.seeds, (int, np.integer)) or a.seeds < 1:
-            raise ValueError(f"seeds: expected a positive integer, got {a.seeds!r}")
-        if isinstance(a.workers, bool) or not isinstance(a.workers, (int, np.integer)) or a.workers < 0:
-            raise ValueError(f"workers: expected an integer >= 0, got {a.workers!r}")
-        for name in ("duration", "settle"):
-            v = getattr(a, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not math.isfinite(v) or v < 0:
-                raise ValueError(f"{name}: expected a finite number of seconds >= 0, got {v!r}")
-        if not a.duration > 0:
-            raise ValueError(f"duration: expected a positive number of seconds, got {a.duration!r}")
-        if not a.settle < a.duration:
-            raise ValueError(f"settle: expected less than duration = {a.duration:g} s, got {a.settle:g}")
-        for sc in a.scenarios if a.suite is None else ():
-            if sc not in SCENARIOS:
-                raise ValueError(f"scenarios: {sc!r} is not one of {sorted(SCENARIOS)}")
-        return a
+            if getattr(self, key) is None and not (key == "scenarios" and self.suite is not None):
+                new.setdefault(key, list(value) if isinstance(value, list) else value)
+        if not self.policies:
+            new |= {"policies": [*BUILTIN, *shipped_models()], "named": False}
+        return replace(self, **new)
+
+    def check(self) -> None:
+        """Of the resolved arguments: the output folder can be written, every policy is one (:func:`check_policies`)."""
+        check_output(self.out)
+        check_policies(self)
 
 
 NOT_A_POLICY = "is neither one of {builtin} nor a model folder (with model.zip, or BenchMARL's actor_n<N>.npz)"
@@ -165,7 +171,7 @@ def make_policy(name: str, env: Any) -> Any | None:
 
     folder = model_folder(name)
     if folder is None:
-        raise ValueError(f"policies: {name!r} " + NOT_A_POLICY.format(builtin=BUILTIN))
+        raise FieldError("policies", f"{name!r} " + NOT_A_POLICY.format(builtin=BUILTIN))
     policy = LearnedPolicy.load(folder, env.possible_agents)
     return policy.for_env(env) if policy.fits(env) else None
 
@@ -178,7 +184,7 @@ def check_policies(args: BenchArgs) -> None:
     model of the default list that fits none (one trained for other scenarios) is skipped on all.
 
     Raises:
-        ValueError: naming the policy or the file and what is wrong.
+        FieldError: of ``policies``, naming the policy or the file and what is wrong.
     """
     from baselines.policies import LearnedPolicy
     from formation_env import parallel_env
@@ -189,19 +195,22 @@ def check_policies(args: BenchArgs) -> None:
             continue
         folder = model_folder(name)
         if folder is None:
-            raise ValueError(f"policies: {name!r} " + NOT_A_POLICY.format(builtin=BUILTIN))
-        if args.suite is not None:  # a model that fits none of the suite's scenarios is skipped on all of them
-            LearnedPolicy.load(folder, parallel_env().possible_agents)
-            continue
-        envs = envs or {sc: parallel_env(scenario=sc) for sc in args.scenarios}
-        policy = LearnedPolicy.load(folder, envs[args.scenarios[0]].possible_agents)
+            raise FieldError("policies", f"{name!r} " + NOT_A_POLICY.format(builtin=BUILTIN))
+        try:
+            if args.suite is not None:  # a model that fits none of the suite's scenarios is skipped on all of them
+                LearnedPolicy.load(folder, parallel_env().possible_agents)
+                continue
+            envs = envs or {sc: parallel_env(scenario=sc) for sc in args.scenarios}
+            policy = LearnedPolicy.load(folder, envs[args.scenarios[0]].possible_agents)
+        except ValueError as exc:  # a file of the folder, named
+            raise FieldError("policies", str(exc)) from None
         if args.named and not any(policy.fits(env) for env in envs.values()):
             first = args.scenarios[0]
             try:
                 policy.for_env(envs[first])
             except ValueError as exc:
-                raise ValueError(
-                    f"policies: the model fits none of the scenarios {', '.join(args.scenarios)} ({first}: {exc})"
+                raise FieldError(
+                    "policies", f"the model fits none of the scenarios {', '.join(args.scenarios)} ({first}: {exc})"
                 ) from None
 
 
@@ -241,8 +250,6 @@ def run_task(
 
 def tasks_of(args: BenchArgs) -> list[tuple[str, str | dict[str, Any], int, float, float]]:
     if args.suite is not None:
-        from formation_apps.suite_bench import suite_scenarios
-
         scenarios = suite_scenarios(args.suite, args.quick)
         return [(p, s.to_dict(), s.seed, args.duration, args.settle) for s in scenarios for p in args.policies]
     return [
@@ -253,44 +260,19 @@ def tasks_of(args: BenchArgs) -> list[tuple[str, str | dict[str, Any], int, floa
     ]
 
 
-def run_all(args: BenchArgs, progress: bool = True) -> tuple[list[dict[str, Any]], BaseException | None]:
-    """Run every episode; returns the rows finished and what stopped the run early (None if nothing did).
-
-    On Ctrl-C or a failing episode, pending episodes are cancelled and the workers stopped at once.
-    """
-    tasks = tasks_of(args)
-    rows: list[dict[str, Any]] = []
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(tasks), desc="bench episodes", unit="ep")
-
-    def done(row: dict[str, Any]) -> None:
-        rows.append(row)
-        if bar is not None:
-            bar.update(1)
-
-    stopped = None
-    try:
-        if args.ray_address:
-            run_ray(tasks, args.ray_address, done, task=run_task)
-        elif (
-            args.workers == 1
-        ):  # in this process, with one BLAS thread as a worker has (formation_apps.pool.init_worker)
-            from threadpoolctl import threadpool_limits
-
-            with threadpool_limits(1):
-                for t in tasks:
-                    done(run_task(*t))
-        else:
-            run_pool(tasks, args.workers or os.cpu_count() or 1, done, task=run_task)
-    except BaseException as exc:  # Ctrl-C or an episode's error: keep what finished
-        stopped = exc
-    finally:
-        if bar is not None:
-            bar.close()
-    return sorted(rows, key=lambda r: (r["scenario"], r["policy"], r["seed"])), stopped
+def run_all(args: BenchArgs, progress: bool = True) -> Outcome:
+    """Every episode (:func:`formation_apps.grid.run_grid`), rows sorted by scenario, policy and seed."""
+    outcome = run_grid(
+        tasks_of(args),
+        run_task,
+        workers=args.workers,
+        ray_address=args.ray_address,
+        desc="bench episodes",
+        unit="ep",
+        progress=progress,
+    )
+    outcome.rows.sort(key=lambda r: (r["scenario"], r["policy"], r["seed"]))
+    return outcome
 
 
 def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -336,17 +318,10 @@ def bench(args: BenchArgs, progress: bool = True) -> list[dict[str, Any]]:
         KeyboardInterrupt: after writing the episodes finished so far, marked partial.
     """
     args = args.resolved()
-    check_output_folder(args.out)
-    check_policies(args)  # fail before any work on a name that cannot be a policy or a broken model folder
-    rows, stopped = run_all(args, progress)
+    args.check()  # fail before any work on a name that cannot be a policy or a broken model folder
+    outcome = run_all(args, progress)
+    rows = outcome.rows
     summary = summarise(rows)
-    planned = len(tasks_of(args))
-    status = {"partial": stopped is not None, "episodes_done": len(rows), "episodes_planned": planned}
-    if stopped is not None:
-        why = (
-            "interrupted (Ctrl-C)" if isinstance(stopped, KeyboardInterrupt) else f"{type(stopped).__name__}: {stopped}"
-        )
-        status["stopped_by"] = why
     group_key = "family" if args.suite is not None else "scenario"
     policies, groups = policy_table(rows), group_table(rows, group_key)
     if args.suite is not None:
@@ -356,48 +331,31 @@ def bench(args: BenchArgs, progress: bool = True) -> list[dict[str, Any]]:
     table = markdown(summary, args)
     families = None
     if args.suite is not None:  # per family, over scenarios
-        from formation_apps.suite_bench import family_markdown, family_summary
-
         families = family_summary(rows, METRICS)
         table = family_markdown(families, args.suite, args.duration, args.settle) + "\n" + table
-    table = table_markdown(policies, what) + "\n" + table  # the table a reader wants first
-    if status["partial"]:
-        table = f"**Partial**: {status['stopped_by']} after {len(rows)} of {planned} episodes.\n\n" + table
-    out = Path(args.out)
-    with output_folder(out) as staging:
-        fields = ["policy", "scenario", *(["family"] if families is not None else []), "seed", "skipped", "steps"]
-        fields += [*METRICS, "act_ms_median"]
-        write_text(_csv(rows, fields), staging / "episodes.csv")
-        write_text(
-            _csv(summary, ["scenario", "policy", "episodes", *(k for m in METRICS for k in (m, m + "_ci95"))]),
-            staging / "summary.csv",
-        )
-        write_text(table, staging / "summary.md")
-        record = {**status, "args": {**asdict(args), "out": str(args.out)}, "policies": policies, "summary": summary}
-        record["groups"] = groups
-        if families is not None:
-            record["families"] = families
-        write_text(json.dumps(record, indent=2), staging / "summary.json")
-        names = ["episodes.csv", "summary.csv", "summary.md", "summary.json"]
-        if families is not None:
-            keys = ["family", "policy", "scenarios", "skipped", *(k for m in METRICS for k in (m, m + "_ci95"))]
-            write_text(_csv(families, keys), staging / "families.csv")
-            names.append("families.csv")
-        write_text(_csv(policies, list(TABLE_FIELDS)), staging / "policies.csv")
-        names.append("policies.csv")
-        if policies:
-            title = f"suite {args.suite!r}" if args.suite is not None else ", ".join(args.scenarios)
-            names += write_figures(policies, groups, group_key, staging, title)
-    print("\n" + table)
-    print(f"wrote {out}/" + ", ".join(names))
-    if isinstance(stopped, BaseException):
-        raise stopped
+    table = outcome.note() + table_markdown(policies, what) + "\n" + table  # the table a reader wants first
+    fields = ["policy", "scenario", *(["family"] if families is not None else []), "seed", "skipped", "steps"]
+    scenarios = args.scenarios if args.suite is None else [s.name for s in suite_scenarios(args.suite, args.quick)]
+    record = {**outcome.status(), "args": {**asdict(args), "scenarios": scenarios, "out": str(args.out)}}
+    record["policies"] = policies
+    record |= {"summary": summary, "groups": groups, **({"families": families} if families is not None else {})}
+    files = {
+        "episodes.csv": csv_text(rows, [*fields, *METRICS, "act_ms_median"]),
+        "summary.csv": csv_text(
+            summary, ["scenario", "policy", "episodes", *(k for m in METRICS for k in (m, m + "_ci95"))]
+        ),
+        "summary.md": table,
+        "summary.json": json_text(record),
+    }
+    if families is not None:
+        keys = ["family", "policy", "scenarios", "skipped", *(k for m in METRICS for k in (m, m + "_ci95"))]
+        files["families.csv"] = csv_text(families, keys)
+    files["policies.csv"] = csv_text(policies, list(TABLE_FIELDS))
+    title = f"suite {args.suite!r}" if args.suite is not None else ", ".join(args.scenarios)
+
+    def figures(folder: Path) -> list[str]:
+        return write_figures(policies, groups, group_key, folder, title) if policies else []
+
+    names = write_results(args.out, files, figures=figures)
+    outcome.finish(table, f"{args.out}/" + ", ".join(names))
     return summary
-
-
-def _csv(rows: list[dict[str, Any]], fields: list[str]) -> str:
-    f = io.StringIO()
-    w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
-    w.writeheader()
-    w.writerows(rows)
-    return f.getvalue()

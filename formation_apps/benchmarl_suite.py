@@ -388,7 +388,7 @@ def run_suite(
 
 
 def main(argv: list[str] | None = None) -> int:
-    from formation_apps.options import key_value
+    from formation_apps.arguments import key_value
 
     parser = argparse.ArgumentParser(
         prog="python -m formation_apps.benchmarl_suite",

@@ -22,7 +22,6 @@ and cost against steps and against wall time).
 from __future__ import annotations
 
 import csv
-import io
 import re
 import warnings
 from dataclasses import dataclass
@@ -30,6 +29,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from formation_apps.arguments import NONNEG_INT, OUT_HELP, CommandArgs, FieldError, arg, check_output
 
 REPS = 2000  # bootstrap resamples
 FIELDS = (
@@ -49,11 +50,23 @@ FIELDS = (
 )
 
 
-@dataclass
-class CurveArgs:
-    runs: list[Path]  # run folders, each with curve.csv
-    out: Path = Path("runs/curves")
-    workers: int = 0  # processes for the NMPC's episodes; 0 = one per core
+@dataclass(frozen=True)
+class CurveArgs(CommandArgs):
+    """``formation-env curves``: learning curves of training runs against the NMPC."""
+
+    runs: list[Path] = arg(
+        help="run folders of formation-env train --suite train with curve_freq set (each has curve.csv); "
+        "labelled by the folder name without -s<seed>",
+        positional=True,
+    )
+    workers: int = arg(0, "processes for the NMPC's reference episodes (0: one per core)", check=NONNEG_INT)
+    out: Path = arg(Path("runs/curves"), OUT_HELP)
+
+    def check(self) -> None:
+        """The output folder can be written, every run folder holds a curve (:func:`read_curve`)."""
+        check_output(self.out)
+        for run in self.runs:
+            read_curve(run)
 
 
 def label_of(run: Path) -> str:
@@ -62,24 +75,24 @@ def label_of(run: Path) -> str:
 
 
 def read_curve(run: Path) -> list[dict[str, Any]]:
-    """The rows of ``run/curve.csv``, typed; ValueError naming the file if it is missing or not a curve."""
+    """The rows of ``run/curve.csv``, typed; FieldError naming the file if it is missing or not a curve."""
     from baselines.curves import CURVE_FIELDS
 
     path = Path(run) / "curve.csv"
     if not path.is_file():
-        raise ValueError(f"runs: {path} is missing (train with --suite train --set curve_freq=STEPS)")
+        raise FieldError("runs", f"{path} is missing (train with --suite train --set curve_freq=STEPS)")
     with path.open(newline="") as f:
         reader = csv.DictReader(f)
         if tuple(reader.fieldnames or ()) != CURVE_FIELDS:
-            raise ValueError(f"runs: {path}: expected the columns {', '.join(CURVE_FIELDS)}")
+            raise FieldError("runs", f"{path}: expected the columns {', '.join(CURVE_FIELDS)}")
         rows = list(reader)
     if not rows:
-        raise ValueError(f"runs: {path} has no evaluation")
+        raise FieldError("runs", f"{path} has no evaluation")
     numeric = ("steps", "wall_s", "cpu_s", "n_robots", "return", "success", "formation_error_rms")
     try:
         return [{**r, **{k: float(r[k]) for k in numeric}} for r in rows]
     except ValueError:
-        raise ValueError(f"runs: {path}: a value of {', '.join(numeric)} is not a number") from None
+        raise FieldError("runs", f"{path}: a value of {', '.join(numeric)} is not a number") from None
 
 
 def _nmpc_row(scenario: dict[str, Any]) -> dict[str, Any]:
@@ -93,24 +106,18 @@ def _nmpc_row(scenario: dict[str, Any]) -> dict[str, Any]:
 
 def reference(names: list[str], workers: int) -> dict[str, dict[str, Any]]:
     """The NMPC's validation episode of every scenario named, by name."""
-    from tqdm import tqdm
-
-    from formation_apps.pool import run_pool
+    from formation_apps.grid import run_grid
     from formation_env.splits import load_suite
 
     suite = {s.name: s for s in load_suite("validation")}
     unknown = sorted(set(names) - set(suite))
     if unknown:
-        raise ValueError(f"runs: scenarios {', '.join(unknown[:3])} are not in the validation suite")
-    out: dict[str, dict[str, Any]] = {}
-    with tqdm(total=len(names), desc="NMPC reference", unit="episode") as bar:
-
-        def done(row: dict[str, Any]) -> None:
-            out[row["scenario"]] = row
-            bar.update()
-
-        run_pool([(suite[n].to_dict(),) for n in names], workers, done, _nmpc_row)
-    return out
+        raise FieldError("runs", f"scenarios {', '.join(unknown[:3])} are not in the validation suite")
+    tasks = [(suite[n].to_dict(),) for n in names]
+    outcome = run_grid(tasks, _nmpc_row, workers=workers, desc="NMPC reference", unit="episode")
+    if outcome.stopped is not None:
+        raise outcome.stopped
+    return {row["scenario"]: row for row in outcome.rows}
 
 
 def aggregate(
@@ -124,12 +131,12 @@ def aggregate(
     for label, runs in curves.items():
         points = [sorted({r["steps"] for r in rows}) for rows in runs]
         if any(p != points[0] for p in points):
-            raise ValueError(f"runs: the runs labelled {label} were evaluated at different steps (curve_freq)")
+            raise FieldError("runs", f"the runs labelled {label} were evaluated at different steps (curve_freq)")
         for k, steps in enumerate(points[0]):
             at = [[r for r in rows if r["steps"] == steps] for rows in runs]
             names = sorted(r["scenario"] for r in at[0])
             if any(sorted(r["scenario"] for r in rows) != names for rows in at):
-                raise ValueError(f"runs: the runs labelled {label} used different validation scenarios")
+                raise FieldError("runs", f"the runs labelled {label} used different validation scenarios")
             at = [sorted(rows, key=lambda r: r["scenario"]) for rows in at]
             success = np.array([[r["success"] for r in rows] for rows in at])
             costs = np.array([[-r["return"] / -ref[r["scenario"]]["return"] for r in rows] for rows in at])
@@ -196,21 +203,11 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
     plt.close(fig)
 
 
-def _csv(rows: list[dict[str, Any]], fields: tuple[str, ...]) -> str:
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore")
-    writer.writeheader()
-    writer.writerows(rows)
-    return buf.getvalue()
-
-
 def curves(args: CurveArgs) -> Path:
     """Read the runs, run the NMPC reference, aggregate, write the output folder; returns it."""
-    from formation_apps.records import check_output_folder, output_folder, write_text
+    from formation_apps.records import csv_text, output_folder, write_text
 
-    if not args.runs:
-        raise ValueError("runs: expected at least one run folder")
-    check_output_folder(args.out)
+    check_output(args.out)
     grouped: dict[str, list[list[dict[str, Any]]]] = {}
     for run in args.runs:
         grouped.setdefault(label_of(run), []).append(read_curve(run))
@@ -218,8 +215,8 @@ def curves(args: CurveArgs) -> Path:
     ref = reference(names, args.workers)
     rows = aggregate(grouped, ref)
     with output_folder(args.out) as staging:
-        write_text(_csv(rows, FIELDS), staging / "curves.csv")
-        write_text(_csv([ref[n] for n in names], tuple(ref[names[0]])), staging / "nmpc.csv")
+        write_text(csv_text(rows, FIELDS), staging / "curves.csv")
+        write_text(csv_text([ref[n] for n in names], tuple(ref[names[0]])), staging / "nmpc.csv")
         plot(rows, staging / "curves.png")
     print(f"{'label':<20} {'runs':>4} {'steps':>12} {'wall min':>9} {'success':>18} {'cost / NMPC (IQM)':>22}")
     for label in grouped:

@@ -6,48 +6,83 @@ import dataclasses
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from controllers.nmpc import DistributedNMPC, check_stability_conditions
+from controllers.nmpc.checks import SOLVER_NAMES
+from formation_apps.arguments import (
+    NONNEG,
+    NONNEG_INT,
+    OUT_HELP,
+    POSITIVE,
+    POSITIVE_INT,
+    SETTLE_HELP,
+    EpisodeArgs,
+    arg,
+)
 from formation_apps.figures import animation, lemma1_figure, overview_figure, paper_figures
 from formation_apps.records import output_folder, write_json, write_steps_csv
 from formation_env.core._jit import compiled
 from formation_env.core.sim import compile_kernels
 from formation_env.parallel import FormationParallelEnv
-from formation_env.rollout import SETTLE_TIME, run_episode
+from formation_env.rollout import run_episode
+from formation_env.scenarios import SCENARIOS
 
 PAPER = {"formation_time_s": 8.4, "update_s": 0.12}  # Sec. IV: formation by ~8.4 s, ~0.12 s per update
 SNAPSHOT_TIMES = (0.0, 8.4, 18.3)  # [s] the times of the paper's Fig. 5
 
 
-def run_experiment(
-    scenario: str = "paper-triangle",
-    horizon: int = 3,
-    duration: float = 30.0,
-    solver: str = "auto",
-    seed: int = 0,
-    out: str | Path = "runs/experiment",
-    gif: bool = True,
-    settle: float = SETTLE_TIME,
-    progress: bool = True,
-) -> dict[str, Any]:
+@dataclass(frozen=True)
+class ExperimentArgs(EpisodeArgs):
+    """``formation-env experiment``: the paper's experiment with the distributed NMPC."""
+
+    scenario: str = arg("paper-triangle", choices=sorted(SCENARIOS))
+    horizon: int = arg(3, "prediction horizon in control periods (paper: 3)", check=POSITIVE_INT)
+    duration: float = arg(30.0, "[s] simulated time", check=POSITIVE)
+    solver: str = arg(
+        "auto",
+        "auto: the Gauss-Newton SQP (qrqp up to horizon 5, HPIPM beyond), IPOPT as its rescue",
+        choices=SOLVER_NAMES,
+    )
+    seed: int = arg(0, "the episode's seed (env.reset)", check=NONNEG_INT)
+    settle: float | None = arg(None, SETTLE_HELP, check=NONNEG)  # < duration
+    out: Path = arg(Path("runs/experiment"), OUT_HELP)
+    gif: bool = arg(True, "skip the GIF (faster)", flag="--no-animation")  # write animation.gif
+    progress: bool = arg(True, cli=False)  # a progress bar over the steps
+
+
+def run_experiment(**kwargs: Any) -> dict[str, Any]:
     """Run the distributed NMPC on ``scenario`` for ``duration`` seconds; write figures and metrics.
 
-    The folder ``out`` is written whole: an interrupted run leaves the old one as it was.
+    Takes the fields of :class:`ExperimentArgs` as keywords. The folder ``out`` is written whole: an
+    interrupted run leaves the old one as it was.
 
     Returns:
         The summary written to ``metrics.json``.
     """
-    if not (duration > 0 and np.isfinite(duration)):
-        raise ValueError(f"duration: expected a positive, finite number of seconds, got {duration!r}")
-    if not (0 <= settle < duration):
-        raise ValueError(f"settle: expected 0 <= settle < duration = {duration:g} s, got {settle!r}")
-    with output_folder(out) as staging:
-        record, files = _run(scenario, horizon, duration, solver, seed, staging, gif, settle, progress)
-    print("wrote " + ", ".join(str(Path(out) / f.name) for f in files))
+    return experiment(ExperimentArgs(**kwargs))
+
+
+def experiment(args: ExperimentArgs) -> dict[str, Any]:
+    """:func:`run_experiment` of checked arguments."""
+    args = args.resolved()
+    with output_folder(args.out) as staging:
+        record, files = _run(
+            args.scenario,
+            args.horizon,
+            args.duration,
+            args.solver,
+            args.seed,
+            staging,
+            args.gif,
+            args.settle,
+            args.progress,
+        )
+    print("wrote " + ", ".join(str(args.out / f.name) for f in files))
     return record
 
 

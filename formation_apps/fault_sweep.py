@@ -20,19 +20,28 @@ and ``env_faults.png``.
 
 from __future__ import annotations
 
-import csv
-import io
-import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from formation_apps.options import default_settle
-from formation_apps.pool import run_pool
-from formation_apps.records import write_json, write_text
+from formation_apps.arguments import (
+    NONNEG,
+    NONNEG_INT,
+    OUT_HELP,
+    SETTLE_HELP,
+    WORKERS_HELP,
+    Check,
+    EpisodeArgs,
+    arg,
+    check_output,
+    default_settle,
+)
+from formation_apps.grid import Outcome, run_grid, write_results
+from formation_apps.records import csv_text, json_text
 from formation_env.rollout import SETTLE_TIME
+from formation_env.scenarios import SCENARIOS
 
 LOSSES = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
 DELAYS = (0, 1, 2, 3, 4, 5)
@@ -71,41 +80,41 @@ QUICK = {"seeds": 1, "duration": 6.0, "settle": 3.0}  # the defaults of --quick
 DEFAULTS = {"seeds": 3, "duration": 30.0, "settle": SETTLE_TIME}
 
 
-@dataclass
-class FaultArgs:
-    """Options of the sweep; ``None`` takes the default (``QUICK``'s with ``quick``)."""
+@dataclass(frozen=True)
+class FaultArgs(EpisodeArgs):
+    """``formation-env faults``: the sweep's options; ``None`` takes the default (``QUICK``'s with ``quick``)."""
 
-    policies: list[str] = field(default_factory=list)  # default: nmpc + every model in models/ that fits the scenario
-    seeds: int | None = None  # seeds 1..seeds; default 3
-    duration: float | None = None  # [s] per episode; default 30
-    settle: float | None = None  # [s] the formation RMS is taken after this; default SETTLE_TIME or duration / 2
-    scenario: str = "paper-triangle"
-    workers: int = 0  # processes; 0 = one per core
-    out: Path = Path("runs/faults")
-    quick: bool = False  # 1 seed, 6 s episodes, loss {0, 0.5} x delay {0, 5}, a few other cases
+    policies: list[str] = arg(
+        [], "nmpc and/or model folders (default: nmpc + the models in models/ that fit the scenario)"
+    )
+    seeds: int | None = arg(
+        None, "seeds 1..SEEDS (default: 3)", check=Check(lambda v: 1 <= v <= 1000, "a number of seeds from 1 to 1000")
+    )
+    duration: float | None = arg(
+        None, "[s] per episode (default: 30)", check=Check(lambda v: 0 < v <= 3600, "seconds in (0, 3600]")
+    )
+    settle: float | None = arg(None, SETTLE_HELP, check=NONNEG)  # the formation RMS is taken after this; < duration
+    scenario: str = arg("paper-triangle", choices=sorted(SCENARIOS))
+    workers: int = arg(0, WORKERS_HELP, check=NONNEG_INT)
+    out: Path = arg(Path("runs/faults"), OUT_HELP)
+    quick: bool = arg(False, "defaults of 1 seed, 6 s episodes, a corner of each sweep (for tests)")
 
     def resolved(self) -> FaultArgs:
-        """Defaults filled in and every field checked (ValueError naming it)."""
+        """Defaults filled in (the policies: nmpc and the shipped models that fit the scenario)."""
         from formation_apps.bench import fitting_models
 
-        a = FaultArgs(**asdict(self))
-        defaults = QUICK if a.quick else DEFAULTS
-        if a.settle is None and a.duration is not None:  # the default, or half of a shorter episode
-            a.settle = default_settle(a.duration, defaults["settle"])
-        for key, value in defaults.items():
-            if getattr(a, key) is None:
-                setattr(a, key, value)
-        if isinstance(a.seeds, bool) or not isinstance(a.seeds, (int, np.integer)) or not 1 <= a.seeds <= 1000:
-            raise ValueError(f"seeds: expected a number of seeds from 1 to 1000, got {a.seeds!r}")
-        if isinstance(a.workers, bool) or not isinstance(a.workers, (int, np.integer)) or a.workers < 0:
-            raise ValueError(f"workers: expected an integer >= 0, got {a.workers!r}")
-        if not (np.isfinite(a.duration) and 0 < a.duration <= 3600):
-            raise ValueError(f"duration: expected seconds in (0, 3600], got {a.duration!r}")
-        if not (np.isfinite(a.settle) and 0 <= a.settle < a.duration):
-            raise ValueError(f"settle: expected seconds in [0, duration = {a.duration:g}), got {a.settle!r}")
-        if not a.policies:
-            a.policies = ["nmpc", *fitting_models(a.scenario)]
-        return a
+        defaults, new = QUICK if self.quick else DEFAULTS, {}
+        if self.settle is None and self.duration is not None:  # the default, or half of a shorter episode
+            new["settle"] = default_settle(self.duration, defaults["settle"])
+        new |= {key: value for key, value in defaults.items() if getattr(self, key) is None and key not in new}
+        if not self.policies:
+            new["policies"] = ["nmpc", *fitting_models(self.scenario)]
+        return replace(self, **new)
+
+    def check(self) -> None:
+        """Of the resolved arguments: the output folder can be written, every policy is one (:func:`check_policies`)."""
+        check_output(self.out)
+        check_policies(self)
 
 
 def check_policies(args: FaultArgs) -> None:
@@ -115,10 +124,7 @@ def check_policies(args: FaultArgs) -> None:
 
     learned = [p for p in args.policies if p != "nmpc"]
     if learned:
-        try:
-            check_models(BenchArgs(policies=learned, scenarios=[args.scenario]))
-        except ValueError as exc:
-            raise ValueError(str(exc).replace("neither one of", "neither nmpc nor one of")) from None
+        check_models(BenchArgs(policies=learned, scenarios=[args.scenario]))
 
 
 def cases(args: FaultArgs) -> list[dict[str, Any]]:
@@ -187,34 +193,17 @@ def run_case(case: dict[str, Any], seed: int, scenario: str, duration: float, se
     return row
 
 
-def run_all(args: FaultArgs, progress: bool = True) -> tuple[list[dict[str, Any]], BaseException | None]:
-    """Every episode, in worker processes; returns the rows finished and what stopped the run early.
-
-    On Ctrl-C or a failing episode the pending episodes are cancelled and the workers stopped at
-    once (the pool of :mod:`formation_apps.bench`).
-    """
-    from tqdm import tqdm
-
+def run_all(args: FaultArgs, progress: bool = True) -> Outcome:
+    """Every episode (:func:`formation_apps.grid.run_grid`), rows sorted by policy (NMPC first), family, fault, seed."""
     tasks = [
         (c, seed, args.scenario, args.duration, args.settle) for c in cases(args) for seed in range(1, args.seeds + 1)
     ]
-    rows: list[dict[str, Any]] = []
-    stopped = None
-    with tqdm(total=len(tasks), desc="fault episodes", unit="ep", disable=not progress) as bar:
-
-        def done(row: dict[str, Any]) -> None:
-            rows.append(row)
-            bar.update(1)
-
-        try:
-            run_pool(tasks, args.workers or os.cpu_count() or 1, done, task=run_case)
-        except BaseException as exc:  # Ctrl-C or an episode's error: keep what finished
-            stopped = exc
+    outcome = run_grid(tasks, run_case, workers=args.workers, desc="fault episodes", unit="ep", progress=progress)
     order = ["none", "loss x delay", "bursts", "topology", "asynchrony", "env"]
-    rows = sorted(
-        rows, key=lambda r: (r["policy"] != "nmpc", r["policy"], order.index(r["family"]), r["fault"], r["seed"])
+    outcome.rows.sort(
+        key=lambda r: (r["policy"] != "nmpc", r["policy"], order.index(r["family"]), r["fault"], r["seed"])
     )
-    return rows, stopped
+    return outcome
 
 
 def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -362,15 +351,6 @@ def plot(summary: list[dict[str, Any]], out: Path) -> list[Path]:
     return paths
 
 
-def _csv(rows: list[dict[str, Any]]) -> str:
-    fields = list(dict.fromkeys(k for r in rows for k in r))
-    f = io.StringIO()
-    w = csv.DictWriter(f, fieldnames=fields, restval="")
-    w.writeheader()
-    w.writerows(rows)
-    return f.getvalue()
-
-
 def run_faults(args: FaultArgs, progress: bool = True) -> dict[str, Any]:
     """Run the sweep and write its files (the folder whole); returns the summary and the targets.
 
@@ -378,31 +358,21 @@ def run_faults(args: FaultArgs, progress: bool = True) -> dict[str, Any]:
         ValueError: a bad option or model folder, before any episode runs.
         KeyboardInterrupt: after writing the episodes finished so far, marked partial.
     """
-    from formation_apps.records import check_output_folder, output_folder
-
     args = args.resolved()
-    check_output_folder(args.out)
-    check_policies(args)
-    rows, stopped = run_all(args, progress)
-    summary = summarise(rows)
+    args.check()
+    outcome = run_all(args, progress)
+    summary = summarise(outcome.rows)
     goals = targets(summary)
-    table = markdown(summary, goals, args)
-    status: dict[str, Any] = {"partial": stopped is not None, "episodes_done": len(rows)}
-    if stopped is not None:
-        status["stopped_by"] = (
-            "interrupted (Ctrl-C)" if isinstance(stopped, KeyboardInterrupt) else f"{type(stopped).__name__}: {stopped}"
-        )
-        table = f"**Partial**: {status['stopped_by']} after {len(rows)} episodes.\n\n" + table
-    out = Path(args.out)
-    with output_folder(out) as staging:
-        write_text(_csv(rows), staging / "episodes.csv")
-        write_text(_csv(summary), staging / "summary.csv")
-        write_text(table, staging / "summary.md")
-        record = {**status, "args": {**asdict(args), "out": str(args.out)}, "summary": summary, "targets": goals}
-        write_json(record, staging / "summary.json")
-        figures = plot(summary, staging) if summary else []
-    print("\n" + table)
-    print(f"wrote {out}/episodes.csv, summary.csv, summary.md, summary.json" + "".join(", " + p.name for p in figures))
-    if stopped is not None:
-        raise stopped
+    table = outcome.note() + markdown(summary, goals, args)
+    record = {**outcome.status(), "args": {**asdict(args), "out": str(args.out)}, "summary": summary, "targets": goals}
+    files = {
+        "episodes.csv": csv_text(outcome.rows),
+        "summary.csv": csv_text(summary),
+        "summary.md": table,
+        "summary.json": json_text(record),
+    }
+    names = write_results(
+        args.out, files, figures=lambda folder: [p.name for p in plot(summary, folder)] if summary else []
+    )
+    outcome.finish(table, f"{args.out}/" + ", ".join(names))
     return {"summary": summary, "targets": goals}

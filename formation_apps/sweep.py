@@ -16,7 +16,6 @@ of each); ``--set ALGO:KEY=VALUE`` of one of them.
 from __future__ import annotations
 
 import contextlib
-import csv
 import io
 import json
 import math
@@ -24,13 +23,16 @@ import os
 import shutil
 import signal
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, fields
+from functools import partial
 from pathlib import Path
 from typing import Any
 
-from formation_apps.pool import run_pool, run_ray
-from formation_apps.records import check_output_folder, write_text
-from formation_apps.train import ALGOS, TrainArgs, load_config
+from formation_apps.arguments import NONNEG_INT, RAY_HELP, WORKERS_HELP, CommandArgs, FieldError, arg
+from formation_apps.grid import run_grid, write_results
+from formation_apps.records import csv_text, json_text
+from formation_apps.train import ALGOS, TrainArgs
+from formation_env.scenarios import SCENARIOS
 
 SUMMARY_FIELDS = (
     "algo",
@@ -46,58 +48,63 @@ SUMMARY_FIELDS = (
 )
 
 
-@dataclass
-class SweepArgs:
-    """Options of a sweep; every run gets the same config overrides (``algo:key`` for one algorithm's)."""
+# TrainArgs' fields as the sweep's options name them (its errors name the option of the sweep)
+TRAIN_FIELDS = {"algo": "algos", "seed": "seeds", "scenario": "scenarios", "suite": "suites", "out": "out"}
 
-    algos: list[str]  # each one of formation_apps.train.ALGOS
-    seeds: list[int] = field(default_factory=lambda: [0])
-    scenarios: list[str] = field(default_factory=lambda: ["paper-triangle"])  # named presets to train on
-    suites: list[str] | None = None  # train on these suites instead (needs TrainArgs.suite)
-    overrides: dict[str, Any] = field(default_factory=dict)  # {"epochs": 5, "ppo:total_timesteps": 2000}
-    out: Path = Path("runs/sweep")  # parent of the run folders
-    workers: int = 0  # processes; 0 = one per core (at most one per run), 1 = in this process
-    ray_address: str | None = None  # run on this Ray cluster instead ("local" starts one here)
-    resume: bool = False  # keep run folders that are complete (hold summary.json) instead of training again
+
+@dataclass(frozen=True)
+class SweepArgs(CommandArgs):
+    """``formation-env sweep``: every run gets the same config overrides (``algo:key`` for one algorithm's)."""
+
+    algos: list[str] = arg(help="algorithms to train", choices=ALGOS)
+    seeds: list[int] = arg([0], "training seeds", check=NONNEG_INT)
+    scenarios: list[str] = arg(["paper-triangle"], "named presets to train on", choices=sorted(SCENARIOS))
+    suites: list[str] | None = arg(None, "train across the families of these splits (train) instead")
+    overrides: dict[str, Any] = arg(
+        {},
+        "override a config entry of every algorithm (or of ALGO's only), e.g. --set ppo:total_timesteps=5000",
+        flag="--set",
+        metavar="[ALGO:]KEY=VALUE",
+    )
+    out: Path = arg(Path("runs/sweep"), "parent of the run folders")
+    workers: int = arg(0, WORKERS_HELP, check=NONNEG_INT)  # at most one process per run
+    ray_address: str | None = arg(None, RAY_HELP)
+    resume: bool = arg(False, "keep complete run folders (holding summary.json) instead of training again")
+    progress: bool = arg(True, "no progress bar")  # a progress bar, and a line per run that ends
 
     def runs(self) -> list[TrainArgs]:
-        """The training runs, checked (config, overrides, run folders) before any work; ValueError naming the field."""
-        if not self.algos:
-            raise ValueError(f"algos: expected at least one of {ALGOS}")
-        for algo in self.algos:
-            if algo not in ALGOS:
-                raise ValueError(f"algos: expected each one of {ALGOS}, got {algo!r}")
-        if not self.seeds or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in self.seeds):
-            raise ValueError(f"seeds: expected integers >= 0, got {self.seeds!r}")
-        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 0:
-            raise ValueError(f"workers: expected an integer >= 0, got {self.workers!r}")
+        """The training runs, checked (config, overrides, run folders) before any work; FieldError naming the field."""
         for key in self.overrides:
             algo, sep, _ = key.partition(":")
             if sep and algo not in self.algos:
-                raise ValueError(f"--set {key}: {algo!r} is not an algorithm of this sweep ({', '.join(self.algos)})")
+                msg = f"{algo!r} is not an algorithm of this sweep ({', '.join(self.algos)})"
+                raise FieldError("overrides", msg, where=f"--set {key}")
         if self.suites is not None and "suite" not in {f.name for f in fields(TrainArgs)}:
-            raise ValueError("suites: this version of formation-env train does not train on suites")
+            raise FieldError("suites", "this version of formation-env train does not train on suites")
         targets = [{"suite": s} for s in self.suites] if self.suites is not None else []
         targets = targets or [{"scenario": s} for s in self.scenarios]
-        if not targets:
-            raise ValueError("scenarios: expected at least one")
         out = []
         for algo in self.algos:
             mine = {k: v for k, v in self.overrides.items() if ":" not in k}  # for every algorithm
             mine.update({k.split(":", 1)[1]: v for k, v in self.overrides.items() if k.startswith(f"{algo}:")})
             for target in targets:
                 for seed in self.seeds:
-                    run = TrainArgs(algo=algo, seed=seed, out=Path(self.out), overrides=mine, progress=False, **target)
+                    run = TrainArgs(algo=algo, seed=seed, out=self.out, overrides=mine, progress=False, **target)
                     try:
-                        load_config(run)
-                    except ValueError as exc:
-                        raise ValueError(f"{exc} (for {algo})") from None
-                    check_output_folder(Path(self.out) / run.run_name())
+                        run.check()
+                    except FieldError as exc:  # named as the sweep's option (a config's: for which algorithm)
+                        field = TRAIN_FIELDS.get(exc.field, exc.field)
+                        message = exc.message if field == "out" else f"{exc.message} (for {algo})"
+                        raise FieldError(field, message, where=exc.where) from None
                     out.append(run)
         names = [r.run_name() for r in out]
         if len(set(names)) < len(names):
-            raise ValueError("seeds: each run needs its own folder; a seed, scenario or suite is repeated")
+            raise FieldError("seeds", "each run needs its own folder; a seed, scenario or suite is repeated")
         return out
+
+    def check(self) -> None:
+        """The runs' configs, overrides and folders (:meth:`runs`)."""
+        self.runs()
 
 
 def target_of(run: TrainArgs) -> str:
@@ -177,9 +184,8 @@ def remove_staging(out: Path, runs: list[TrainArgs]) -> None:
             shutil.rmtree(leftover, ignore_errors=True)
 
 
-def markdown(rows: list[dict[str, Any]], partial: str | None) -> str:
-    lines = [f"**Partial**: {partial}.", ""] if partial else []
-    lines += [
+def markdown(rows: list[dict[str, Any]]) -> str:
+    lines = [
         "| algo | seed | scenario or suite | status | wall [s] | eval return | eval formation RMS [m] | eval success |",
         "|---|---|---|---|---|---|---|---|",
     ]
@@ -201,54 +207,30 @@ def sweep(args: SweepArgs, progress: bool = True) -> list[dict[str, Any]]:
             the runs finished so far, marked partial.
     """
     runs = args.runs()
-    todo = [r for r in runs if not (args.resume and complete(Path(args.out) / r.run_name()))]
-    rows = [_result(r, "kept", math.nan) for r in runs if r not in todo]
-    bar = None
-    if progress:
-        from tqdm import tqdm
+    todo = [r for r in runs if not (args.resume and complete(args.out / r.run_name()))]
+    kept = [_result(r, "kept", math.nan) for r in runs if r not in todo]
 
-        bar = tqdm(total=len(todo), desc="sweep runs", unit="run")
+    def note(row: dict[str, Any]) -> str:
+        return f"{row['run']}: {row['status']} in {row['wall_s']:.1f} s {row['error']}".rstrip()
 
-    def done(row: dict[str, Any]) -> None:
-        rows.append(row)
-        if bar is not None:
-            bar.update(1)
-            bar.write(f"{row['run']}: {row['status']} in {row['wall_s']:.1f} s {row['error']}".rstrip())
-
-    stopped: BaseException | None = None
-    try:
-        if args.ray_address:
-            run_ray([(r, True) for r in todo], args.ray_address, done, task=run_one)
-        elif args.workers == 1:
-            for r in todo:
-                done(run_one(r, worker=False))
-        else:
-            workers = min(args.workers or os.cpu_count() or 1, max(len(todo), 1))
-            run_pool([(r, True) for r in todo], workers, done, task=run_one)
-    except BaseException as exc:  # Ctrl-C or a worker's crash: keep the runs that finished
-        stopped = exc
-        remove_staging(args.out, todo)
-    finally:
-        if bar is not None:
-            bar.close()
+    outcome = run_grid(
+        [(r,) for r in todo],
+        run_one,
+        workers=args.workers,
+        ray_address=args.ray_address,
+        desc="sweep runs",
+        unit="run",
+        progress=progress and args.progress,
+        in_process=partial(run_one, worker=False),
+        note=note,
+    )
+    if outcome.partial:
+        remove_staging(args.out, todo)  # of runs whose workers were stopped before they could
     order = {r.run_name(): i for i, r in enumerate(runs)}
-    rows.sort(key=lambda r: order[r["run"]])
-    partial = None
-    if stopped is not None:
-        why = "interrupted (Ctrl-C)" if isinstance(stopped, KeyboardInterrupt) else type(stopped).__name__
-        partial = f"{why} after {len(rows)} of {len(runs)} runs"
-    table = markdown(rows, partial)
-    out = Path(args.out)
-    write_text(table, out / "sweep.md")
-    f = io.StringIO()
-    w = csv.DictWriter(f, fieldnames=list(SUMMARY_FIELDS))
-    w.writeheader()
-    w.writerows(rows)
-    write_text(f.getvalue(), out / "sweep.csv")
-    record = {"partial": partial is not None, "args": {**asdict(args), "out": str(out)}, "runs": rows}
-    write_text(json.dumps(record, indent=2, default=str), out / "sweep.json")
-    print("\n" + table)
-    print(f"wrote {out}/sweep.md, sweep.csv, sweep.json and the run folders")
-    if stopped is not None:
-        raise stopped
+    rows = sorted(kept + outcome.rows, key=lambda r: order[r["run"]])
+    table = outcome.note("runs", done=len(rows), planned=len(runs)) + markdown(rows)
+    record = {"partial": outcome.partial, "args": {**asdict(args), "out": str(args.out)}, "runs": rows}
+    files = {"sweep.md": table, "sweep.csv": csv_text(rows, SUMMARY_FIELDS), "sweep.json": json_text(record)}
+    names = write_results(args.out, files, whole=False)
+    outcome.finish(table, f"{args.out}/" + ", ".join(names) + " and the run folders")
     return rows

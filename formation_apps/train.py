@@ -14,9 +14,13 @@ import inspect
 import json
 import math
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from formation_apps.arguments import NONNEG_INT, CommandArgs, FieldError, arg, check_output, key_value, yaml_error
+from formation_env.scenarios import SCENARIOS
 
 CONFIGS = Path(__file__).parent / "configs"
 ALGOS = ("ppo", "sac", "ppo-central", "bc", "dagger")
@@ -72,17 +76,32 @@ TRAIN_SUITES = ("train",)  # the families' training split (formation_env.splits)
 SUITE_ALGOS = ("ppo", "bc", "dagger")  # shared policies (a central policy fits one team size)
 
 
-@dataclass
-class TrainArgs:
-    algo: str  # one of ALGOS
-    scenario: str = "paper-triangle"
-    suite: str | None = None  # "train": across the scenario families instead of one scenario
-    seed: int = 0
-    out: Path = Path("runs/train")
-    config: Path | None = None  # default: formation_apps/configs/<algo>.yaml
-    overrides: dict[str, Any] = field(default_factory=dict)  # dotted keys, e.g. {"hyperparams.n_steps": 64}
-    progress: bool = True
-    export: Path | None = None  # also copy config, model and normalisation to <export>/<algo>-<target>/
+@dataclass(frozen=True)
+class TrainArgs(CommandArgs):
+    """``formation-env train``: one model, into the run folder ``<out>/<algo>-<scenario or suite>-s<seed>/``."""
+
+    algo: str = arg(help="the algorithm", choices=ALGOS)
+    scenario: str = arg("paper-triangle", "the named preset to train on", choices=sorted(SCENARIOS))
+    suite: str | None = arg(
+        None,
+        "train across the scenario families on this split instead of one scenario: 'train' (ppo, bc, dagger; "
+        "team sizes 3-8, models exported as <algo>-suite)",
+    )
+    seed: int = arg(0, "seeds torch, SB3 and the envs", check=NONNEG_INT)
+    config: Path | None = arg(
+        None, "YAML config (default: formation_apps/configs/<algo>.yaml, or <algo>-suite.yaml with --suite)"
+    )
+    overrides: dict[str, Any] = arg(  # dotted keys reach into mappings: {"hyperparams.n_steps": 64}
+        {},
+        "override a config entry, e.g. --set total_timesteps=5000 --set hyperparams.n_steps=64",
+        flag="--set",
+        metavar="KEY=VALUE",
+    )
+    out: Path = arg(Path("runs/train"), "parent of the run folder")
+    progress: bool = arg(True, "no progress bar")  # SB3's progress bar
+    export: Path | None = arg(
+        None, "copy the trained model to <EXPORT>/<algo>-<scenario>/, or <algo>-suite/ (e.g. models)"
+    )  # config, model and normalisation
 
     @property
     def target(self) -> str:
@@ -92,69 +111,80 @@ class TrainArgs:
     def run_name(self) -> str:
         return f"{self.algo}-{self.target}-s{self.seed}"
 
+    def check(self) -> None:
+        """The config with the overrides (:func:`load_config`), the run folder and the export folder."""
+        load_config(self)
+        check_output(self.out / self.run_name())
+        if self.export is not None:
+            check_output(self.export / f"{self.algo}-{self.target}", "export")
+
 
 def load_config(args: TrainArgs) -> dict[str, Any]:
     """The YAML config with ``args.overrides`` applied, checked: keys used, their types, counts >= 1.
 
     Raises:
-        ValueError: naming the file or the ``--set`` key and what is wrong.
+        FieldError: of ``config`` naming the file and the entry, or of ``overrides`` naming the ``--set`` key.
     """
-    if args.algo not in ALGOS:
-        raise ValueError(f"algo: expected one of {ALGOS}, got {args.algo!r}")
     if args.suite is not None:
         if args.suite not in TRAIN_SUITES:
-            raise ValueError(
-                f"suite: expected one of {TRAIN_SUITES} (training never sees the test suite), got {args.suite!r}"
+            raise FieldError(
+                "suite", f"expected one of {TRAIN_SUITES} (training never sees the test suite), got {args.suite!r}"
             )
         if args.algo not in SUITE_ALGOS:
-            raise ValueError(
-                f"suite: training across the families needs a shared policy ({SUITE_ALGOS}), not {args.algo}"
+            raise FieldError(
+                "suite", f"training across the families needs a shared policy ({SUITE_ALGOS}), not {args.algo}"
             )
     path = Path(args.config or CONFIGS / (f"{args.algo}-suite.yaml" if args.suite else f"{args.algo}.yaml"))
+
+    def in_file(key: str) -> Callable[[str], FieldError]:
+        return lambda message: FieldError("config", f"{path}: {key}: {message}")
+
+    def in_set(key: str) -> Callable[[str], FieldError]:
+        return lambda message: FieldError("overrides", message, where=f"--set {key}")
+
+    def of(key: str) -> Callable[[str], FieldError]:  # the entry's value came from --set, or from the file
+        return in_set(key) if key in args.overrides else in_file(key)
+
     if not path.is_file():
-        raise ValueError(f"config: no such file {path}")
+        raise FieldError("config", f"no such file {path}")
     import yaml  # the rl extra's: the package's core commands run without it
 
     try:
         cfg = yaml.safe_load(path.read_text())
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        from formation_apps.options import yaml_error
-
-        raise ValueError(f"config: {path} is not valid YAML ({yaml_error(exc)})") from None
+        raise FieldError("config", f"{path} is not valid YAML ({yaml_error(exc)})") from None
     if not isinstance(cfg, dict):
-        raise ValueError(f"config: {path}: expected a YAML mapping, got {type(cfg).__name__}")
+        raise FieldError("config", f"{path}: expected a YAML mapping, got {type(cfg).__name__}")
     required = {**REQUIRED[args.algo], **(_SUITE if args.suite else {})}
     for key, kind in required.items():
         if key not in cfg:
-            raise ValueError(f"config: {path} has no {key!r} (needed by {args.algo})")
-        cfg[key] = _typed(f"config: {path}: {key}", cfg[key], kind)
+            raise FieldError("config", f"{path} has no {key!r} (needed by {args.algo})")
+        cfg[key] = _typed(cfg[key], kind, in_file(key))
     if not isinstance(cfg.get("hyperparams", {}), dict):
-        raise ValueError(f"config: {path}: hyperparams: expected a mapping")
+        raise in_file("hyperparams")("expected a mapping")
     for key, value in args.overrides.items():
         *parents, leaf = key.split(".")
         target = cfg
         for i, part in enumerate(parents):
             target = target.setdefault(part, {})
             if not isinstance(target, dict):
-                raise ValueError(f"--set {key}: {'.'.join(parents[: i + 1])} is not a mapping in the config")
+                raise in_set(key)(f"{'.'.join(parents[: i + 1])} is not a mapping in the config")
         scheduled = leaf in SCHEDULED and isinstance(value, str) and value.startswith("lin_")  # checked below
         if leaf in target and target[leaf] is not None and not scheduled:
-            value = _typed(f"--set {key}", value, type(target[leaf]))
+            value = _typed(value, type(target[leaf]), in_set(key))
         elif not parents and leaf not in CURVE_KEYS:
-            raise ValueError(f"--set {key}: not an entry of the config (entries: {', '.join(cfg)})")
+            raise in_set(key)(f"not an entry of the config (entries: {', '.join(cfg)})")
         elif parents == ["hyperparams"]:
-            _check_hyperparam(key, leaf, cfg)
+            _check_hyperparam(leaf, cfg, in_set(key))
         target[leaf] = value
     for key, kind in CURVE_KEYS.items():
         if cfg.get(key) is not None:
-            cfg[key] = _typed(f"--set {key}" if key in args.overrides else f"config: {path}: {key}", cfg[key], kind)
+            cfg[key] = _typed(cfg[key], kind, of(key))
     for key, kind in {**required, **{k: v for k, v in CURVE_KEYS.items() if cfg.get(k) is not None}}.items():
         if kind is int and cfg[key] < 1:
-            where = f"--set {key}" if key in args.overrides else f"config: {path}: {key}"
-            raise ValueError(f"{where}: expected a positive integer, got {cfg[key]!r}")
+            raise of(key)(f"expected a positive integer, got {cfg[key]!r}")
     if cfg.get("n_envs", 1) > MAX_ENVS:
-        where = "--set n_envs" if "n_envs" in args.overrides else f"config: {path}: n_envs"
-        raise ValueError(f"{where}: expected at most {MAX_ENVS} copies, got {cfg['n_envs']!r}")
+        raise of("n_envs")(f"expected at most {MAX_ENVS} copies, got {cfg['n_envs']!r}")
     for leaf, value in (cfg.get("hyperparams") or {}).items():
         check = _HYPER_RANGES.get(leaf)
         key = f"hyperparams.{leaf}"
@@ -163,34 +193,28 @@ def load_config(args: TrainArgs) -> dict[str, Any]:
         if leaf in SCHEDULED and isinstance(value, str) and value.startswith("lin_"):  # rl-baselines3-zoo's notation
             start = _number(value.removeprefix("lin_"))
             if start is None or not (math.isfinite(start) and start > 0):
-                where = f"--set {key}" if key in args.overrides else f"config: {path}: {key}"
-                raise ValueError(f"{where}: expected lin_<a positive number> (linear decay to 0), got {value!r}")
+                raise of(key)(f"expected lin_<a positive number> (linear decay to 0), got {value!r}")
             continue
         if check is not None and not (
             isinstance(value, (int, float)) and not isinstance(value, bool) and check[0](value)
         ):
-            where = f"--set {key}" if key in args.overrides else f"config: {path}: {key}"
-            raise ValueError(f"{where}: expected {check[1]}, got {value!r}")
+            raise of(key)(f"expected {check[1]}, got {value!r}")
     if cfg["env"] not in ("shared", "central"):
-        raise ValueError(f"env: expected 'shared' or 'central' in the config, got {cfg['env']!r}")
+        raise of("env")(f"expected 'shared' or 'central', got {cfg['env']!r}")
     if args.suite:
         from baselines.family import TEAM_RANGE, VALIDATION_SEED
 
         if cfg["pool_size"] > VALIDATION_SEED:  # the validation suite's seeds start there
-            where = "--set pool_size" if "pool_size" in args.overrides else f"config: {path}: pool_size"
-            raise ValueError(
-                f"{where}: expected at most {VALIDATION_SEED} (the validation scenarios' seeds start there)"
-            )
+            raise of("pool_size")(f"expected at most {VALIDATION_SEED} (the validation scenarios' seeds start there)")
         per_size = len(validation_scenarios(10**6)) // len(TEAM_RANGE)
         if cfg["validation_per_size"] > per_size:
-            key = "validation_per_size"
-            where = f"--set {key}" if key in args.overrides else f"config: {path}: {key}"
-            raise ValueError(f"{where}: expected at most {per_size} (the validation suite's scenarios per team size)")
+            msg = f"expected at most {per_size} (the validation suite's scenarios per team size)"
+            raise of("validation_per_size")(msg)
     return cfg
 
 
-def _typed(name: str, value: Any, kind: type) -> Any:
-    """``value`` as the config's type ``kind`` (numbers from YAML strings like ``1e6``); else ValueError."""
+def _typed(value: Any, kind: type, error: Callable[[str], FieldError]) -> Any:
+    """``value`` as the config's type ``kind`` (numbers from YAML strings like ``1e6``); else ``error(message)``."""
     if kind in (int, float) and isinstance(value, str):
         try:
             value = float(value)
@@ -216,7 +240,7 @@ def _typed(name: str, value: Any, kind: type) -> Any:
             list: "a list",
             dict: "a mapping",
         }.get(kind, kind.__name__)
-        raise ValueError(f"{name}: expected {label} (as in the config), got {value!r}")
+        raise error(f"expected {label} (as in the config), got {value!r}")
     return value
 
 
@@ -242,7 +266,7 @@ def schedules(hyper: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _check_hyperparam(key: str, leaf: str, cfg: dict[str, Any]) -> None:
+def _check_hyperparam(leaf: str, cfg: dict[str, Any], error: Callable[[str], FieldError]) -> None:
     """An added ``hyperparams`` entry must be a keyword argument of the SB3 algorithm."""
     try:
         from stable_baselines3 import PPO, SAC
@@ -251,7 +275,7 @@ def _check_hyperparam(key: str, leaf: str, cfg: dict[str, Any]) -> None:
     algo = SAC if cfg.get("algo") == "sac" else PPO
     names = set(inspect.signature(algo.__init__).parameters) - {"self", "policy", "env"}
     if leaf not in names:
-        raise ValueError(f"--set {key}: not a keyword argument of stable_baselines3.{algo.__name__}")
+        raise error(f"not a keyword argument of stable_baselines3.{algo.__name__}")
 
 
 def make_vec(cfg: dict[str, Any], args: TrainArgs, n_envs: int, seed: int, first_seed: int = 0) -> Any:
@@ -332,12 +356,12 @@ def evaluate(args: TrainArgs, run: Path, per_size: int = VALIDATION_PER_SIZE) ->
 
 def train(args: TrainArgs) -> Path:
     """Train one model; returns its run folder (written whole: an interrupted run leaves the old one as it was)."""
-    from formation_apps.records import check_output_folder, output_folder
+    from formation_apps.records import output_folder
 
     cfg = load_config(args)
-    final = Path(args.out) / args.run_name()
+    final = args.out / args.run_name()
     if args.export is not None:
-        check_output_folder(Path(args.export) / f"{args.algo}-{args.target}")
+        check_output(args.export / f"{args.algo}-{args.target}", "export")
     with output_folder(final) as run:
         result = _train(args, cfg, run)
     if args.export is not None:
@@ -447,8 +471,6 @@ def _train(args: TrainArgs, cfg: dict[str, Any], run: Path) -> dict[str, Any]:
 def parse_overrides(items: list[str]) -> dict[str, Any]:
     """``["a.b=3", "c=[1, 2]"]`` -> ``{"a.b": 3, "c": [1, 2]}`` (values parsed as YAML)."""
     import argparse
-
-    from formation_apps.options import key_value
 
     out = {}
     for item in items:

@@ -90,3 +90,44 @@ def test_ctrl_c_while_the_command_starts_exits_130_without_a_traceback():
     proc = subprocess.run([sys.executable, "-c", INTERRUPTED_IMPORT], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 130, proc.stderr
     assert "Traceback" not in proc.stderr and "interrupted" in proc.stderr
+
+
+def test_every_option_is_a_documented_field_of_its_commands_frozen_dataclass():
+    """The parser is made from the dataclasses: each option is one field, with its help text."""
+    import argparse
+    import dataclasses
+
+    from formation_apps.cli import COMMANDS, build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    for name, (cls, _, _) in COMMANDS.items():
+        assert cls.__dataclass_params__.frozen, name
+        options = {a.dest: a for a in sub.choices[name]._actions if a.dest != "help"}
+        cli_fields = [f for f in dataclasses.fields(cls) if f.metadata.get("cli", True)]
+        assert sorted(options) == sorted(f.name for f in cli_fields), name
+        assert all(options[f.name].help for f in cli_fields), name
+
+
+def test_the_dataclasses_check_their_fields_naming_them():
+    import dataclasses
+
+    from formation_apps.arguments import FieldError
+    from formation_apps.bench import BenchArgs
+    from formation_apps.experiment import ExperimentArgs
+    from formation_apps.sweep import SweepArgs
+
+    for make, field, expected in [
+        (lambda: BenchArgs(seeds=0), "seeds", "seeds: expected a positive integer, got 0"),
+        (lambda: BenchArgs(scenarios=["nowhere"]), "scenarios", "scenarios: expected one of"),
+        (lambda: ExperimentArgs(duration=float("inf")), "duration", "duration: expected a finite number"),
+        (lambda: ExperimentArgs(duration=2.0, settle=3.0), "settle", "settle: expected less than the episode's 2 s"),
+        (lambda: SweepArgs(algos=[]), "algos", "algos: expected a list of one or more values"),
+        (lambda: SweepArgs(algos=["bc"], seeds=[True]), "seeds", "seeds: expected an integer >= 0, got True"),
+    ]:
+        with pytest.raises(FieldError) as info:
+            make()
+        assert info.value.field == field and str(info.value).startswith(expected), str(info.value)
+    args = ExperimentArgs(duration=4.0, out="runs/x")
+    assert args.out == Path("runs/x") and args.resolved().settle == 2.0  # half of a short episode
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        args.seed = 1

@@ -104,6 +104,7 @@ def test_options_are_checked_before_any_work(tmp_path, capsys, monkeypatch):
 
 def test_an_interrupted_sweep_writes_what_finished_marked_partial(tmp_path, monkeypatch):
     import formation_apps.fault_sweep
+    import formation_apps.grid
 
     def two_then_ctrl_c(tasks, workers, done, task):
         for t in tasks[:2]:
@@ -111,7 +112,7 @@ def test_an_interrupted_sweep_writes_what_finished_marked_partial(tmp_path, monk
                   "skipped": False, "formation_rms": 0.01})  # fmt: skip
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(formation_apps.fault_sweep, "run_pool", two_then_ctrl_c)
+    monkeypatch.setattr(formation_apps.grid, "run_pool", two_then_ctrl_c)  # the pool of every grid
     out = tmp_path / "faults"
     with pytest.raises(KeyboardInterrupt):
         formation_apps.fault_sweep.run_faults(FaultArgs(policies=["nmpc"], quick=True, out=out), progress=False)

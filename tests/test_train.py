@@ -110,8 +110,9 @@ TINY_SUITE = {
 @pytest.mark.parametrize("algo", sorted(TINY_SUITE))
 def test_train_across_the_families(algo, tmp_path):
     """One shared policy trained over every team size, evaluated on validation scenarios, acting for 3 to 8 robots."""
-    args = TrainArgs(algo=algo, suite="train", out=tmp_path, overrides=TINY_SUITE[algo], progress=False)
-    args.export = tmp_path / "models"
+    args = TrainArgs(
+        algo=algo, suite="train", out=tmp_path, overrides=TINY_SUITE[algo], progress=False, export=tmp_path / "models"
+    )
     run = train(args)
     assert run.name == f"{algo}-suite-s0" and (tmp_path / "models" / f"{algo}-suite" / "model.zip").is_file()
     summary = json.loads((run / "summary.json").read_text())
