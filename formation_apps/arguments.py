@@ -228,7 +228,10 @@ def add_arguments(parser: argparse.ArgumentParser, cls: type) -> None:
             continue
         default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
         kw: dict[str, Any] = {"help": meta.get("help", "")}
-        if default not in (None, False, True, [], dataclasses.MISSING) and "default" not in kw["help"]:
+        shown = not (
+            default is None or default is dataclasses.MISSING or isinstance(default, bool) or default in ([], {})
+        )
+        if shown and "default" not in kw["help"]:
             kw["help"] += f" (default: {' '.join(map(str, default)) if container is list else default})"
         if kind is bool:
             kw["action"] = "store_false" if default is True else "store_true"

@@ -1,6 +1,6 @@
 """Episodes in parallel: a process pool (one thread per worker) or a Ray cluster, stopped at once on Ctrl-C.
 
-Shared by the policy comparison (:mod:`formation_apps.bench`) and the fault sweep (:mod:`formation_apps.fault_sweep`).
+The back ends of :func:`formation_apps.grid.run_grid` (``bench``, ``faults``, ``sweep``, the curves' NMPC reference).
 """
 
 from __future__ import annotations
