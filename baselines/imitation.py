@@ -55,27 +55,32 @@ def collect(
     rng: np.random.Generator | None = None,
     desc: str = "NMPC labelling",
     first: int = 0,
+    prior: str | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Observations and the expert's actions for them, one row per robot and step.
 
     Episode ``k`` (seed ``seed + k``) runs on ``tasks[(first + k) % len(tasks)]``. With a
     ``learner`` (an SB3 model), each step is driven by the expert with probability ``beta`` and by
-    the learner otherwise (DAgger); the expert labels every visited state either way.
+    the learner otherwise (DAgger); the expert labels every visited state either way. With a
+    ``prior`` (``baselines.policies.PRIORS``) the label is the expert's action minus the prior
+    controller's, the correction the learner adds to it.
     """
     from tqdm import tqdm
 
     rng = rng or np.random.default_rng(seed)
     obs_rows, act_rows = [], []
-    shared = None if learner is None else LearnedPolicy(learner, [])
+    shared = None if learner is None else LearnedPolicy(learner, [], prior=prior)
     for ep in tqdm(range(episodes), desc=desc, unit="episode", leave=False):
         env, expert = tasks[(first + ep) % len(tasks)]
-        student = None if shared is None else shared.for_agents(env.possible_agents).act
+        student = None if shared is None else shared.for_env(env).act
+        base = None if prior is None else LearnedPolicy.prior_controller(prior, env)
         obs, _ = env.reset(seed=seed + ep)
         expert.reset(seed=seed + ep)
         while env.agents:
             labels = expert.act(obs)
+            offset = {a: 0.0 for a in env.agents} if base is None else base(obs)
             obs_rows += [obs[a] for a in env.agents]
-            act_rows += [labels[a] for a in env.agents]
+            act_rows += [labels[a] - offset[a] for a in env.agents]
             drive = labels if student is None or rng.random() < beta else student(obs)
             obs, *_ = env.step(drive)
     return np.asarray(obs_rows, dtype=np.float32), np.asarray(act_rows, dtype=np.float32)
@@ -121,11 +126,12 @@ def behaviour_cloning(
     curve: Any = None,
 ) -> dict[str, Any]:
     """Label ``expert_episodes`` NMPC episodes (spread over ``tasks``) and fit the model's policy to them."""
-    obs, act = collect(tasks, cfg["expert_episodes"], seed)
+    prior = cfg.get("prior")
+    obs, act = collect(tasks, cfg["expert_episodes"], seed, prior=prior)
     losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed)
     log(f"bc: {len(obs)} labelled robot-steps, loss {losses[0]:.4g} -> {losses[-1]:.4g}")
     if curve is not None:
-        curve.record(len(obs), LearnedPolicy(model, []))
+        curve.record(len(obs), LearnedPolicy(model, [], prior=prior))
     return {"samples": len(obs), "loss_first": losses[0], "loss_last": losses[-1]}
 
 
@@ -143,14 +149,14 @@ def dagger(
     family's scenarios are each visited before any is visited twice.
     """
     rng = np.random.default_rng(seed)
-    episodes = cfg["expert_episodes"]
-    obs, act = collect(tasks, episodes, seed)
+    episodes, prior = cfg["expert_episodes"], cfg.get("prior")
+    obs, act = collect(tasks, episodes, seed, prior=prior)
     losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed)
     if curve is not None:  # environment steps: the robot-steps labelled so far
-        curve.record(len(obs), LearnedPolicy(model, []))
+        curve.record(len(obs), LearnedPolicy(model, [], prior=prior))
     for r in range(1, cfg["rounds"] + 1):
         beta = 0.5**r
-        o, a = collect(tasks, cfg["episodes_per_round"], seed + 1000 * r, model, beta, rng, first=episodes)
+        o, a = collect(tasks, cfg["episodes_per_round"], seed + 1000 * r, model, beta, rng, first=episodes, prior=prior)
         episodes += cfg["episodes_per_round"]
         obs, act = np.concatenate([obs, o]), np.concatenate([act, a])
         losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed + r)
@@ -158,5 +164,5 @@ def dagger(
             f"dagger round {r}/{cfg['rounds']}: beta {beta:.3f}, {len(obs)} labelled robot-steps, loss {losses[-1]:.4g}"
         )
         if curve is not None:
-            curve.record(len(obs), LearnedPolicy(model, []))
+            curve.record(len(obs), LearnedPolicy(model, [], prior=prior))
     return {"samples": len(obs), "loss_last": losses[-1], "rounds": cfg["rounds"]}

@@ -27,6 +27,8 @@ from formation_env.parallel import ACTION_DIM
 NORMALIZATION = "normalization.npz"
 ALGOS = ("ppo", "sac")  # config.yaml "algo": the SB3 class of model.zip
 ENVS = ("shared", "central")  # config.yaml "env": one policy per robot, or the joint gymnasium view
+# config.yaml "prior" (optional, shared models): the model gives a correction added to this controller's action
+PRIORS = ("feedback",)
 
 
 @dataclass(frozen=True)
@@ -126,6 +128,7 @@ def check_model_folder(run: str | Path) -> tuple[dict[str, Any], Any, ObsNormali
         )
     if cfg.get("env") not in ENVS:
         raise ValueError(f"{path}: env: expected one of {ENVS}, got {cfg.get('env')!r}")
+    check_prior(cfg.get("prior"), cfg["env"], f"{path}: prior")
     from stable_baselines3 import PPO, SAC
 
     path = run / "model.zip"
@@ -151,6 +154,20 @@ def check_model_folder(run: str | Path) -> tuple[dict[str, Any], Any, ObsNormali
     return cfg, model, norm
 
 
+def check_prior(prior: Any, env: str, where: str = "prior") -> None:
+    """A model's ``prior``: None, or one of :data:`PRIORS` for a shared (per-robot) model.
+
+    Raises:
+        ValueError: naming ``where`` and what was expected.
+    """
+    if prior is None:
+        return
+    if prior not in PRIORS:
+        raise ValueError(f"{where}: expected one of {PRIORS} (or no prior), got {prior!r}")
+    if env != "shared":
+        raise ValueError(f"{where}: a prior corrects each robot's own action; it needs env: shared, got {env!r}")
+
+
 class LearnedPolicy:
     """An SB3 model acting for every robot.
 
@@ -164,13 +181,24 @@ class LearnedPolicy:
         central: the model was trained on the gymnasium view (joint observation and action);
             otherwise it is a shared per-robot policy.
         normalizer: the observation statistics the model was trained with, if any.
+        prior: ``"feedback"``: the model's output is a correction added to the feedback
+            controller's action (:class:`controllers.FeedbackPolicy`) and the sum is clipped to
+            the action box, so the policy starts from a controller that already keeps the
+            formation; made for an env with :meth:`for_env`, whose config the controller needs.
     """
 
     def __init__(
-        self, model: Any, agents: list[str], central: bool = False, normalizer: ObsNormalization | None = None
+        self,
+        model: Any,
+        agents: list[str],
+        central: bool = False,
+        normalizer: ObsNormalization | None = None,
+        prior: str | None = None,
     ):
+        check_prior(prior, "central" if central else "shared")
         self.model, self.agents, self.central = model, list(agents), central
-        self.normalizer = normalizer
+        self.normalizer, self.prior = normalizer, prior
+        self._prior: Any = None  # the prior controller's act, set by for_env
         self._actor = numpy_actor(model)  # None: act through model.predict
         self._widen: Any = None  # (K, env's size) -> (K, the model's size), set by for_env
         self.source: Path | None = None  # the model.zip it was loaded from, named in errors
@@ -190,7 +218,7 @@ class LearnedPolicy:
         cfg, model, norm = check_model_folder(run)
         if cfg["algo"] in BENCHMARL_ALGOS:
             return BenchmarlPolicy(model, agents, source=run)
-        policy = cls(model, agents, central=cfg["env"] == "central", normalizer=norm)
+        policy = cls(model, agents, central=cfg["env"] == "central", normalizer=norm, prior=cfg.get("prior"))
         policy.source = Path(run) / "model.zip"
         return policy
 
@@ -235,7 +263,17 @@ class LearnedPolicy:
             )
         if theirs.n_slots > layout.n_slots:
             other._widen = lambda obs: layout.widen(obs, theirs.n_slots)
+        if self.prior is not None:
+            other._prior = self.prior_controller(self.prior, env)
         return other
+
+    @staticmethod
+    def prior_controller(prior: str, env: Any) -> Any:
+        """The ``act`` of the prior controller ``prior`` (one of :data:`PRIORS`) for ``env``."""
+        check_prior(prior, "shared")
+        from controllers.feedback import FeedbackPolicy  # controllers sit below baselines
+
+        return FeedbackPolicy(env).act
 
     def fits(self, env: Any) -> bool:
         """Whether :meth:`for_env` takes ``env``."""
@@ -272,4 +310,12 @@ class LearnedPolicy:
             joint = np.concatenate([observations[a] for a in self.agents])
             return dict(zip(self.agents, self._predict(joint).reshape(len(self.agents), -1)))
         live = [a for a in self.agents if a in observations]
-        return dict(zip(live, self._predict(np.stack([observations[a] for a in live]))))
+        actions = self._predict(np.stack([observations[a] for a in live]))
+        if self.prior is not None:
+            if self._prior is None:
+                raise RuntimeError(
+                    f"{self.source or 'model'}: a model with a prior acts once made for an env (for_env)"
+                )
+            base = self._prior({a: observations[a] for a in live})
+            actions = np.clip(np.stack([base[a] for a in live]) + actions, -1.0, 1.0).astype(np.float32)
+        return dict(zip(live, actions))

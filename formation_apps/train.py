@@ -63,6 +63,8 @@ _IMITATION = {
 _SUITE = {"pool_size": int, "validation_per_size": int}  # per team size: training and validation scenarios
 # optional, suite runs: slot steps between the learning curve's points (bc and dagger: a point after every fit)
 CURVE_KEYS = {"curve_freq": int}
+# optional, bc and dagger: the controller whose action the student corrects (baselines.policies.PRIORS)
+PRIOR_KEY = "prior"
 REQUIRED = {
     "ppo": _RL,
     "sac": _RL,
@@ -172,7 +174,7 @@ def load_config(args: TrainArgs) -> dict[str, Any]:
         scheduled = leaf in SCHEDULED and isinstance(value, str) and value.startswith("lin_")  # checked below
         if leaf in target and target[leaf] is not None and not scheduled:
             value = _typed(value, type(target[leaf]), in_set(key))
-        elif not parents and leaf not in CURVE_KEYS:
+        elif not parents and leaf not in CURVE_KEYS and leaf != PRIOR_KEY:
             raise in_set(key)(f"not an entry of the config (entries: {', '.join(cfg)})")
         elif parents == ["hyperparams"]:
             _check_hyperparam(leaf, cfg, in_set(key))
@@ -201,6 +203,15 @@ def load_config(args: TrainArgs) -> dict[str, Any]:
             raise of(key)(f"expected {check[1]}, got {value!r}")
     if cfg["env"] not in ("shared", "central"):
         raise of("env")(f"expected 'shared' or 'central', got {cfg['env']!r}")
+    if cfg.get(PRIOR_KEY) is not None:
+        from baselines.policies import PRIORS
+
+        if args.algo not in ("bc", "dagger"):
+            raise of(PRIOR_KEY)(f"a prior is for the imitation students (bc, dagger), not {args.algo}")
+        if cfg[PRIOR_KEY] not in PRIORS:
+            raise of(PRIOR_KEY)(f"expected one of {PRIORS}, got {cfg[PRIOR_KEY]!r}")
+        if cfg["env"] != "shared":
+            raise of(PRIOR_KEY)(f"a prior corrects each robot's own action: it needs env: shared, got {cfg['env']!r}")
     if args.suite:
         from baselines.family import TEAM_RANGE, VALIDATION_SEED
 

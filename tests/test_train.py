@@ -195,3 +195,66 @@ def test_dagger_records_a_curve_point_after_every_fit(tmp_path):
     points = sorted({int(r["steps"]) for r in rows})
     assert len(points) == 2 and 0 < points[0] < points[1]  # labelled robot-steps after BC, then after round 1
     assert len(rows) == 12
+
+
+def test_a_residual_student_acts_as_the_feedback_law_plus_its_correction(tmp_path):
+    """``prior: feedback``: labels are the NMPC's action minus the feedback law's; the policy adds them back."""
+    from baselines import imitation
+    from baselines.policies import PRIORS
+    from controllers import DistributedNMPC, FeedbackPolicy
+
+    assert PRIORS == ("feedback",)
+    env = parallel_env()
+    tasks = [(env, DistributedNMPC(env))]
+    obs, labels = imitation.collect(tasks, 1, seed=3)
+    residual_obs, residual = imitation.collect(tasks, 1, seed=3, prior="feedback")
+    np.testing.assert_array_equal(obs, residual_obs)  # the expert drives alike: the same states
+    feedback = FeedbackPolicy(env)
+    first = feedback.act(dict(zip(env.possible_agents, obs[:3])))
+    np.testing.assert_allclose(residual[:3], labels[:3] - np.stack(list(first.values())), atol=1e-7)
+
+    model = PPO("MlpPolicy", imitation_env(), seed=0, device="cpu")
+    policy = LearnedPolicy(model, env.possible_agents, prior="feedback")
+    with pytest.raises(RuntimeError, match="made for an env"):
+        policy.act(dict(zip(env.possible_agents, obs[:3])))
+    sample = dict(zip(env.possible_agents, obs[:3]))
+    plain = LearnedPolicy(model, env.possible_agents).act(sample)
+    acted = policy.for_env(env).act(sample)
+    for a in env.possible_agents:
+        np.testing.assert_allclose(acted[a], np.clip(first[a] + plain[a], -1, 1), atol=1e-6)
+    with pytest.raises(ValueError, match="prior: expected one of"):
+        LearnedPolicy(model, env.possible_agents, prior="nmpc")
+    with pytest.raises(ValueError, match="needs env: shared"):
+        LearnedPolicy(model, env.possible_agents, central=True, prior="feedback")
+
+
+def imitation_env():
+    from formation_apps.train import make_vec
+
+    cfg = load_config(TrainArgs(algo="dagger"))
+    return make_vec(cfg, TrainArgs(algo="dagger"), 1, 0)
+
+
+def test_a_prior_is_checked_with_the_config():
+    cfg = load_config(TrainArgs(algo="dagger", overrides={"prior": "feedback"}))
+    assert cfg["prior"] == "feedback"
+    with pytest.raises(ValueError, match="--set prior: expected one of \\('feedback',\\), got 'nmpc'"):
+        load_config(TrainArgs(algo="dagger", overrides={"prior": "nmpc"}))
+    with pytest.raises(ValueError, match="--set prior: a prior is for the imitation students"):
+        load_config(TrainArgs(algo="ppo", overrides={"prior": "feedback"}))
+
+
+@pytest.mark.slow
+def test_a_residual_dagger_run_saves_its_prior_and_reloads_acting_through_it(tmp_path):
+    overrides = {**TINY["dagger"], "prior": "feedback"}
+    run = train(TrainArgs(algo="dagger", out=tmp_path, overrides=overrides, progress=False))
+    env = parallel_env()
+    policy = LearnedPolicy.load(run, env.possible_agents)
+    assert policy.prior == "feedback"
+    from controllers import FeedbackPolicy
+
+    obs, _ = env.reset(seed=0)
+    base, acted = FeedbackPolicy(env).act(obs), policy.for_env(env).act(obs)
+    correction = LearnedPolicy(policy.model, env.possible_agents).act(obs)
+    for a in env.possible_agents:
+        np.testing.assert_allclose(acted[a], np.clip(base[a] + correction[a], -1, 1), atol=1e-6)
