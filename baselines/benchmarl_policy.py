@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from formation_env.core.layout import ObservationLayout
+from formation_env.core.model.layout import ObservationLayout
 from formation_env.parallel import ACTION_DIM
 
 __all__ = [

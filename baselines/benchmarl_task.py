@@ -40,7 +40,7 @@ from torchrl.data import Composite
 from torchrl.envs import EnvBase
 
 import formation_env
-from formation_env.core.config import FormationConfig
+from formation_env.core.model.config import FormationConfig
 from formation_env.torchrl_env import GROUP, FormationTorchRLEnv
 
 __all__ = ["FormationTask", "GROUP", "POOL"]
@@ -65,7 +65,7 @@ class FormationTask(TaskClass):
 
     ``config`` holds the env's keyword arguments (:meth:`from_kwargs`), or, for a pool task
     (:meth:`from_pool`), ``config["pool"]`` names the training pool and the other keys override
-    fields of every scenario's :class:`~formation_env.core.config.FormationConfig`. Either is plain
+    fields of every scenario's :class:`~formation_env.core.model.config.FormationConfig`. Either is plain
     data: BenchMARL logs and pickles it; a pool's configs are built on first use and kept out of
     pickles (they hold the path tables, tens of megabytes).
     """

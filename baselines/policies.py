@@ -21,7 +21,7 @@ import numpy as np
 from baselines.benchmarl_policy import ALGOS as BENCHMARL_ALGOS
 from baselines.benchmarl_policy import BenchmarlPolicy, check_benchmarl_folder
 from baselines.numpy_actor import numpy_actor
-from formation_env.core.layout import ObservationLayout
+from formation_env.core.model.layout import ObservationLayout
 from formation_env.parallel import ACTION_DIM
 
 NORMALIZATION = "normalization.npz"

@@ -20,8 +20,8 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
 from formation_env.batch import FormationBatch
-from formation_env.core.config import FormationConfig
-from formation_env.core.pool import check_pool
+from formation_env.core.kernels.scenario_pool import check_pool
+from formation_env.core.model.config import FormationConfig
 from formation_env.parallel import ACTION_DIM, FormationParallelEnv, _info_dict
 
 

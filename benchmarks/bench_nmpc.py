@@ -42,7 +42,7 @@ from controllers import DistributedNMPC
 from controllers.nmpc.options import SqpOptions
 from formation_apps.records import write_json
 from formation_env import make_config, parallel_env
-from formation_env.core.paths import Circle
+from formation_env.core.model.reference_paths import Circle
 from formation_env.core.sim import compile_kernels
 from formation_env.parallel import FormationParallelEnv
 from formation_env.rollout import SETTLE_TIME, run_episode

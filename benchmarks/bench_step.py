@@ -15,7 +15,7 @@ vectorization_mode="vector_entry_point")`` (autoresets included) against VMAS's 
 agents and as many envs on CPU with ``--vmas-threads`` torch threads (default one; ``pip install -e
 ".[bench]"``), timed in alternation so that both see the same machine load, each timed run after a
 few untimed steps of its own; best and mean of ``--repeats``. Ours runs on ``--threads`` threads (default ``NUMBA_NUM_THREADS``, see
-:mod:`formation_env.core.threads`).
+:mod:`formation_env.core.runtime.threads`).
 """
 
 from __future__ import annotations
@@ -141,7 +141,7 @@ def main() -> None:
 
     import formation_env
     from formation_apps.records import write_json
-    from formation_env.core import threads
+    from formation_env.core.runtime import threads
 
     threads.set_threads(args.threads)
 

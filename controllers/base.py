@@ -21,7 +21,7 @@ class Policy(Protocol):
 
 def env_config(env: Any) -> Any:
     """The :class:`formation_env.FormationConfig` behind a parallel env, a Gymnasium view or a wrapper (or itself)."""
-    from formation_env.core.config import FormationConfig
+    from formation_env.core.model.config import FormationConfig
 
     if isinstance(env, FormationConfig):
         return env

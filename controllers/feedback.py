@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from controllers.base import env_config
-from formation_env.core.kinematics import WheelGeometry
-from formation_env.core.layout import KAPPA, THETA_E, X_E, Y_E, ObservationLayout
+from formation_env.core.model.kinematics import WheelGeometry
+from formation_env.core.model.layout import KAPPA, THETA_E, X_E, Y_E, ObservationLayout
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ import numpy as np
 from controllers.nmpc import DistributedNMPC, check_stability_conditions
 from formation_apps.figures import animation, lemma1_figure, overview_figure, paper_figures
 from formation_apps.records import output_folder, write_json, write_steps_csv
-from formation_env.core._jit import compiled
+from formation_env.core.runtime.jit import compiled
 from formation_env.core.sim import compile_kernels
 from formation_env.parallel import FormationParallelEnv
 from formation_env.rollout import SETTLE_TIME, run_episode

@@ -8,7 +8,7 @@ same seed, averaged over seeds (per-seed ratios are kept too). The sweep:
   to 5 updates (the heat map), bursts of loss, a switching topology.
 - NMPC timing (:class:`~controllers.nmpc.comm_faults.UpdateSchedule`): clock jitter up to half a period
   (with and without the latency compensation), skipped updates, robots on their own periods.
-- The env's faults (:mod:`formation_env.core.faults`), for every policy alike: pose noise, a
+- The env's faults (:mod:`formation_env.core.model.injected_faults`), for every policy alike: pose noise, a
   delay on the neighbour part of the observation, computation latency.
 
 Learned policies exchange no messages (each acts on its own observation), so the network and

@@ -8,8 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from formation_env.core.config import FormationConfig
-from formation_env.core.layout import THETA_E, U_R, X_E, Y_E
+from formation_env.core.model.config import FormationConfig
+from formation_env.core.model.layout import THETA_E, U_R, X_E, Y_E
 from formation_env.render import COLORS, RobotArtists, draw_paths, draw_scene, set_view
 from formation_env.rollout import Episode
 

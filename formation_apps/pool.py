@@ -28,7 +28,7 @@ def init_worker() -> None:
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(1)
-    from formation_env.core import threads
+    from formation_env.core.runtime import threads
 
     threads.set_threads(1)  # the core's threads over large batches, as torch's below
     try:
@@ -48,7 +48,7 @@ def _exit_with(parent: int) -> None:
 
 def pool_size(workers: int, tasks: int) -> int:
     """Worker processes for ``tasks`` tasks: at most ``workers``, the tasks and the usable CPUs."""
-    from formation_env.core.threads import usable_cpus
+    from formation_env.core.runtime.threads import usable_cpus
 
     return max(1, min(workers, tasks, usable_cpus()))
 

@@ -16,8 +16,8 @@ from __future__ import annotations
 import gymnasium
 import pettingzoo
 
-from formation_env.core import paths
-from formation_env.core.config import FormationConfig
+from formation_env import paths
+from formation_env.core.model.config import FormationConfig
 from formation_env.families import Scenario, generate
 from formation_env.gym_env import FormationGymEnv
 from formation_env.omni_formation_v1 import env, parallel_env, raw_env

@@ -16,13 +16,21 @@ from typing import Any
 
 import numpy as np
 
-from formation_env.core import checks
-from formation_env.core.actions import N_ACTIONS, discrete_action_table
-from formation_env.core.config import FormationConfig
-from formation_env.core.config_checks import check_reset_options
-from formation_env.core.episodes import INFO_METRICS, INFO_PENALTY, INFO_POSE, INFO_TERMS, INFO_WHEELS, N_INFO, Episodes
-from formation_env.core.faults import FaultModel
-from formation_env.core.layout import METRIC_FIELDS, N_TERM
+from formation_env.core.kernels.episodes import (
+    INFO_METRICS,
+    INFO_PENALTY,
+    INFO_POSE,
+    INFO_TERMS,
+    INFO_WHEELS,
+    N_INFO,
+    Episodes,
+)
+from formation_env.core.model import validators
+from formation_env.core.model.config import FormationConfig
+from formation_env.core.model.config_checks import check_reset_options
+from formation_env.core.model.discrete_actions import N_ACTIONS, discrete_action_table
+from formation_env.core.model.injected_faults import FaultModel
+from formation_env.core.model.layout import METRIC_FIELDS, N_TERM
 from formation_env.core.sim import FormationSim
 from formation_env.parallel import INFO_KEYS, REWARD_KEYS, FormationParallelEnv
 
@@ -39,7 +47,7 @@ class FormationBatch:
     Args:
         config: the episode definition of every copy, or a pool of them (a sequence of configs of one
             team size, observation layout, ``dt`` and faults: a scenario family's training pool; see
-            :mod:`formation_env.core.pool`).
+            :mod:`formation_env.core.kernels.scenario_pool`).
         batch: number of copies ``B``.
         assignment: with a pool, which scenario a copy runs: ``"cycle"``, copy ``b`` always runs
             ``config[b % P]``; ``"sample"``, each reset of a copy draws one uniformly, from a generator
@@ -54,7 +62,7 @@ class FormationBatch:
         steps: ``(B,)`` int64, steps since each copy's reset.
         scenario: ``(B,)`` int64, the pool index each copy runs (zeros without a pool).
         action_tables: with ``action_type="discrete"`` (the same for every pool entry), ``(P, 153, 4)``,
-            each pool entry's table of continuous actions (``formation_env.core.actions``), which
+            each pool entry's table of continuous actions (``formation_env.core.model.discrete_actions``), which
             :meth:`look_up` indexes; None with continuous actions.
     """
 
@@ -62,7 +70,7 @@ class FormationBatch:
         if assignment not in ASSIGNMENTS:
             raise ValueError(f"assignment: expected one of {ASSIGNMENTS}, got {assignment!r}")
         self.assignment = assignment
-        self.batch = batch = checks.integer("batch", batch, 1, MAX_COPIES)
+        self.batch = batch = validators.integer("batch", batch, 1, MAX_COPIES)
         self.sim = FormationSim(config, batch=batch, name="config")
         self.pool = self.sim.configs
         self.scenario = self.sim.scenario  # the simulator's array, shared
@@ -132,7 +140,7 @@ class FormationBatch:
         seeds = [None] * len(idx) if seeds is None else list(seeds)
         if len(seeds) != len(idx):
             raise ValueError(f"seeds: expected one per copy reset ({len(idx)}), got {len(seeds)}")
-        seeds = [checks.seed("seed", s) for s in seeds]
+        seeds = [validators.seed("seed", s) for s in seeds]
         given = check_reset_options(self.config, options, self.sim.geometry)
         fresh = {
             b: (np.random.default_rng(seed), np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1,))))
@@ -214,7 +222,7 @@ class FormationBatch:
 
         Copies whose episode ended are stepped too: reset them first (the vector envs do).
         """
-        actions = checks.action_array("actions", actions)
+        actions = validators.action_array("actions", actions)
         if self._faults is None:
             out = self.sim.step(actions, out=self.out)
         else:
@@ -247,7 +255,7 @@ class FormationBatch:
         ``(B, N, 4)``. ``restart`` is then set where an episode ended, and ``reward_sum`` holds each
         copy's reward summed over its robots. Without faults, and unless restarts draw their scenario
         from a pool (``assignment="sample"``), this is one compiled call over the batch
-        (:mod:`formation_env.core.episodes`); it gives what :meth:`step` then :meth:`reset` of the
+        (:mod:`formation_env.core.kernels.episodes`); it gives what :meth:`step` then :meth:`reset` of the
         restarting copies give.
 
         Args:
@@ -260,7 +268,7 @@ class FormationBatch:
         """
         if not self._ready:
             raise RuntimeError("step_episodes() before every copy was reset")
-        actions = checks.action_array("actions", actions)
+        actions = validators.action_array("actions", actions)
         if actions.shape != (self.batch, self.n, 4):
             raise ValueError(f"actions: expected shape {(self.batch, self.n, 4)}, got {actions.shape}")
         for name, given, dtype in (("obs", obs, np.float32), ("info", info, np.float64)):

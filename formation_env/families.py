@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from formation_env.core.config import FormationConfig
-from formation_env.core.paths import Circle, Ellipse, FigureEight, Line, Path, Waypoints
+from formation_env.core.model.config import FormationConfig
+from formation_env.core.model.reference_paths import Circle, Ellipse, FigureEight, Line, Path, Waypoints
 
 __all__ = ["Scenario", "generate", "FAMILIES", "GRAPHS", "DEGREE", "TEAM_SIZES", "SPEEDS", "OFFSET_MARGIN"]
 

@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from formation_env.core.actions import N_ACTIONS
+from formation_env.core.model.discrete_actions import N_ACTIONS
 from formation_env.parallel import ACTION_DIM, INFO_KEYS, FormationParallelEnv
 
 __all__ = ["FormationGymEnv"]

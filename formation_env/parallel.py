@@ -11,15 +11,15 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from formation_env.core import checks
-from formation_env.core.actions import N_ACTIONS, discrete_action_table
-from formation_env.core.config import FormationConfig
-from formation_env.core.config_checks import check_reset_options
-from formation_env.core.faults import NOISE_TRUNCATION, FaultConfig, FaultModel
-from formation_env.core.layout import METRIC_FIELDS, N_METRIC, N_TERM, STATE_FIELDS, TERM_FIELDS
-from formation_env.core.physics import State
+from formation_env.core.kernels.physics import State
+from formation_env.core.kernels.task import Outputs
+from formation_env.core.model import validators
+from formation_env.core.model.config import FormationConfig
+from formation_env.core.model.config_checks import check_reset_options
+from formation_env.core.model.discrete_actions import N_ACTIONS, discrete_action_table
+from formation_env.core.model.injected_faults import NOISE_TRUNCATION, FaultConfig, FaultModel
+from formation_env.core.model.layout import METRIC_FIELDS, N_METRIC, N_TERM, STATE_FIELDS, TERM_FIELDS
 from formation_env.core.sim import FormationSim
-from formation_env.core.task import Outputs
 from formation_env.scenarios import make_config
 
 __all__ = ["INFO_KEYS", "FormationParallelEnv", "parallel_env"]
@@ -141,7 +141,7 @@ class FormationParallelEnv(ParallelEnv):
 
     The body twist ``(u, v, omega)`` gives the wheel speeds through eq. (6), scaled down uniformly
     where one would pass ``wheel_speed_limit`` (never with the default wheels and speeds);
-    ``formation_env.core.actions`` builds the table.
+    ``formation_env.core.model.discrete_actions`` builds the table.
 
     ## Observation space
     ``Box(float32)`` per robot, of length ``9 + P + 5 D`` (P preview points, D the config's
@@ -202,7 +202,7 @@ class FormationParallelEnv(ParallelEnv):
     | ``pose`` | ``(3,)`` float64 | ``x, y`` [m], ``theta`` [rad] |
 
     ## Global state
-    ``env.state()``: per robot ``formation_env.core.layout.STATE_FIELDS`` (pose, body twist, wheel
+    ``env.state()``: per robot ``formation_env.core.model.layout.STATE_FIELDS`` (pose, body twist, wheel
     speeds, virtual vehicle's ``s`` and ``s_dot``), flattened, in ``env.state_space``, a ``Box`` whose
     finite bounds follow from the config as the observation's (the path's extent, the wheel limit).
 
@@ -219,7 +219,7 @@ class FormationParallelEnv(ParallelEnv):
     from its reference pose.
 
     ## Arguments
-    Any field of :class:`formation_env.core.config.FormationConfig` as a keyword (``n_robots``, ``path``,
+    Any field of :class:`formation_env.core.model.config.FormationConfig` as a keyword (``n_robots``, ``path``,
     ``offsets``, ``edges``, ``speed``, ``dt``, ``max_steps``, ...), ``scenario`` (a name in
     ``formation_env.SCENARIOS``, default ``"paper-triangle"``), ``render_mode``
     (``"rgb_array"`` or ``"human"``), or a ready ``config=``. An unknown keyword raises
@@ -315,7 +315,7 @@ class FormationParallelEnv(ParallelEnv):
         s_dot_max = cfg.virtual_speed_limit
         e_max = self._tracking_bound()
         faults = cfg.faults if cfg.faults is not None else FaultConfig()
-        e_seen = e_max + NOISE_TRUNCATION * faults.pose_noise  # sensing noise is truncated (core/faults.py)
+        e_seen = e_max + NOISE_TRUNCATION * faults.pose_noise  # sensing noise is truncated (injected_faults.py)
         n_seen = NOISE_TRUNCATION * faults.neighbour_noise
         p_max = max((abs(p) for *_, p in cfg.edges), default=0.0)
         e_form = (0.5 * path.length if path.closed else path.length + p_max) + n_seen  # s in [0, L] if open
@@ -401,7 +401,7 @@ class FormationParallelEnv(ParallelEnv):
     # ------------------------------------------------------------------ episode
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
         # both checked before the generator is touched: a rejected call changes nothing
-        seed = checks.seed("seed", seed)
+        seed = validators.seed("seed", seed)
         given = check_reset_options(self.config, options, self.sim.geometry)
         rng = np.random.default_rng(seed) if seed is not None or self._rng is None else self._rng
         out = self._buffers
@@ -473,7 +473,7 @@ class FormationParallelEnv(ParallelEnv):
                 shape = np.shape(actions[a])
                 if shape != (ACTION_DIM,):
                     raise ValueError(f"actions[{a!r}]: expected shape ({ACTION_DIM},), got {shape}")
-                checks.action_array(f"actions[{a!r}]", actions[a])
+                validators.action_array(f"actions[{a!r}]", actions[a])
             raise ValueError("actions: expected numeric arrays of shape (4,)")
         stacked = raw.astype(np.float64)
         # x * 0 is 0 for a finite x and NaN for inf or NaN: one dot product checks them all (and cannot overflow)
@@ -529,7 +529,7 @@ class FormationParallelEnv(ParallelEnv):
         return self._build.infos(c.reward_terms.tolist(), c.metrics.tolist(), c.wheels.copy(), c.pose.copy(), penalty)
 
     def state(self) -> np.ndarray:
-        """Global state, flattened ``(N * N_STATE,)``: per robot ``formation_env.core.layout.STATE_FIELDS``."""
+        """Global state, flattened ``(N * N_STATE,)``: per robot ``formation_env.core.model.layout.STATE_FIELDS``."""
         return self.sim.state()[0].reshape(-1).astype(np.float32)
 
     # ------------------------------------------------------------------ rendering

@@ -6,8 +6,8 @@ from typing import Any
 
 import numpy as np
 
-from formation_env.core.config import FormationConfig
-from formation_env.core.kinematics import reference_pose
+from formation_env.core.model.config import FormationConfig
+from formation_env.core.model.kinematics import reference_pose
 
 __all__ = ["RobotArtists", "Renderer", "draw_paths", "draw_scene", "set_view"]
 

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from formation_env.core.layout import METRIC_FIELDS
+from formation_env.core.model.layout import METRIC_FIELDS
 from formation_env.parallel import FormationParallelEnv
 
 METRICS = METRIC_FIELDS  # the scalar metrics in every robot's info

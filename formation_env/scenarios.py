@@ -1,13 +1,13 @@
-"""Named scenarios: keyword arguments over :class:`formation_env.core.config.FormationConfig`, as plain data."""
+"""Named scenarios: keyword arguments over :class:`formation_env.core.model.config.FormationConfig`, as plain data."""
 
 from __future__ import annotations
 
 import dataclasses
 from typing import Any
 
-from formation_env.core.checks import integer
-from formation_env.core.config import FormationConfig
-from formation_env.core.config_checks import MAX_ROBOTS
+from formation_env.core.model.config import FormationConfig
+from formation_env.core.model.config_checks import MAX_ROBOTS
+from formation_env.core.model.validators import integer
 
 __all__ = ["SCENARIOS", "ConfigKeywordError", "make_config", "default_formation"]
 

@@ -22,9 +22,9 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from formation_env.batch import FormationBatch
-from formation_env.core.actions import N_ACTIONS
-from formation_env.core.config import FormationConfig
-from formation_env.core.pool import check_pool
+from formation_env.core.kernels.scenario_pool import check_pool
+from formation_env.core.model.config import FormationConfig
+from formation_env.core.model.discrete_actions import N_ACTIONS
 from formation_env.parallel import ACTION_DIM, INFO_KEYS, FormationParallelEnv
 
 __all__ = ["GROUP", "FormationTorchRLEnv"]

@@ -21,8 +21,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from formation_env.batch import FormationBatch
-from formation_env.core import checks
-from formation_env.core.episodes import N_INFO
+from formation_env.core.kernels.episodes import N_INFO
+from formation_env.core.model import validators
 from formation_env.gym_env import FormationGymEnv
 from formation_env.parallel import ACTION_DIM
 
@@ -150,7 +150,7 @@ class FormationVectorEnv(VectorEnv):
         if self.batch.action_tables is not None:  # action_type="discrete": indices (num_envs, N) into the table
             a = self.batch.look_up(actions)
         else:
-            a = checks.action_array("actions", actions)
+            a = validators.action_array("actions", actions)
             if a.shape != self.action_space.shape:
                 raise ValueError(f"actions: expected shape {self.action_space.shape}, got {a.shape}")
             if not np.isfinite(a).all():
@@ -227,7 +227,7 @@ class FormationVectorEnv(VectorEnv):
         copies = (
             range(self.num_envs)
             if env_index is None
-            else [checks.integer("env_index", env_index, 0, self.num_envs - 1)]
+            else [validators.integer("env_index", env_index, 0, self.num_envs - 1)]
         )
         if self.render_mode is None:
             return None

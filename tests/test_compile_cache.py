@@ -14,7 +14,7 @@ NOTICE = "formation_env: compiling the simulator"
 # one small compiled function of the core: compiling it is enough to see where numba caches it
 SCRIPT = """
 import formation_env
-from formation_env.core.arith import modulo
+from formation_env.core.model.arith import modulo
 assert formation_env.__file__.startswith({root!r}), formation_env.__file__
 print(modulo(5.0, 3.0))
 """
@@ -83,7 +83,7 @@ TWO_MODULES = """
 import sys
 from pathlib import Path
 sys.path.insert(0, {pkg!r})
-import formation_env.core._jit as jit
+import formation_env.core.runtime.jit as jit
 if {whole_tree}:
     jit.ROOTS.append(Path({pkg!r}).resolve())
 import caller
@@ -96,9 +96,11 @@ def test_a_kernel_is_recompiled_when_a_helper_in_another_file_changes(tmp_path, 
     """numba keys a cached kernel on its own file; the core keys it on every file of its folder."""
     pkg = tmp_path / "pkg"
     pkg.mkdir()
-    (pkg / "callee.py").write_text("from formation_env.core._jit import helper\n\n@helper\ndef h():\n    return 1.0\n")
+    (pkg / "callee.py").write_text(
+        "from formation_env.core.runtime.jit import helper\n\n@helper\ndef h():\n    return 1.0\n"
+    )
     (pkg / "caller.py").write_text(
-        "from formation_env.core._jit import kernel\nfrom callee import h\n\n"
+        "from formation_env.core.runtime.jit import kernel\nfrom callee import h\n\n"
         "@kernel\ndef kernel_calling_a_helper():\n    return h()\n"
     )
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
@@ -118,5 +120,53 @@ def test_a_kernel_is_recompiled_when_a_helper_in_another_file_changes(tmp_path, 
         return done.stdout.strip()
 
     assert run() == "1.0"
-    (pkg / "callee.py").write_text("from formation_env.core._jit import helper\n\n@helper\ndef h():\n    return 2.0\n")
+    (pkg / "callee.py").write_text(
+        "from formation_env.core.runtime.jit import helper\n\n@helper\ndef h():\n    return 2.0\n"
+    )
     assert run() == ("2.0" if whole_tree else "1.0")  # without it, the stale kernel of the cache answers
+
+
+MOVED_TUPLE = """
+import sys
+from pathlib import Path
+sys.path.insert(0, {pkg!r})
+import formation_env.core.runtime.jit as jit
+if {whole_tree}:
+    jit.ROOTS.append(Path({pkg!r}).resolve())
+import caller
+print(caller.first_of(caller.Pair(3.0, 4.0)))
+"""
+CALLER = "from formation_env.core.runtime.jit import kernel\nfrom {module} import Pair\n\n@kernel\ndef first_of(p):\n    return p.a\n"
+
+
+@pytest.mark.parametrize("whole_tree", [True, False], ids=["whole-tree stamp", "numba's own stamp"])
+def test_a_kernel_still_loads_after_the_module_of_its_named_tuple_moved(tmp_path, whole_tree):
+    """numba's index of a cached kernel pickles its argument types by module: after a move it names a module gone.
+
+    The kernel's own file stays (as ``core/sim.py`` did when the core got its subpackages) while the module
+    of the named tuple it takes moves: the core treats the old index as stale and compiles the kernel
+    again; numba alone fails to unpickle the index and raises.
+    """
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "shapes.py").write_text(
+        "from typing import NamedTuple\n\nclass Pair(NamedTuple):\n    a: float\n    b: float\n"
+    )
+    (pkg / "caller.py").write_text(CALLER.format(module="shapes"))
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    env.pop("NUMBA_DISABLE_JIT", None)
+
+    def run() -> subprocess.CompletedProcess:
+        script = MOVED_TUPLE.format(pkg=str(pkg), whole_tree=whole_tree)
+        argv = [sys.executable, "-c", script]
+        return subprocess.run(argv, env=env, capture_output=True, text=True, stdin=subprocess.DEVNULL, timeout=300)
+
+    first = run()
+    assert first.returncode == 0 and first.stdout.strip() == "3.0", first.stderr
+    (pkg / "shapes.py").rename(pkg / "moved_shapes.py")
+    (pkg / "caller.py").write_text(CALLER.format(module="moved_shapes"))
+    second = run()
+    if whole_tree:
+        assert second.returncode == 0 and second.stdout.strip() == "3.0", second.stderr
+    else:  # what every existing cache of the core would have met after the move
+        assert second.returncode != 0 and "No module named 'shapes'" in second.stderr

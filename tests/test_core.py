@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from formation_env import make_config
-from formation_env.core.layout import N_OWN, N_SLOT, OWN_FIELDS, SLOT_FIELDS, ObservationLayout
+from formation_env.core.model.layout import N_OWN, N_SLOT, OWN_FIELDS, SLOT_FIELDS, ObservationLayout
 from formation_env.core.sim import FormationSim
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -10,8 +10,8 @@ from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 import formation_env
 from formation_env import ENV_ID, FormationConfig, make_config, parallel_env
 from formation_env.batch import FormationBatch
-from formation_env.core.actions import N_ACTIONS, discrete_action_table, discrete_commands
-from formation_env.core.kinematics import WheelGeometry
+from formation_env.core.model.discrete_actions import N_ACTIONS, discrete_action_table, discrete_commands
+from formation_env.core.model.kinematics import WheelGeometry
 
 FORWARD = 9 * 1 + 3 * 1 + 1  # motion 1 (straight ahead at 0.5 u_o), no turn, s_dot = u_o
 

@@ -14,8 +14,8 @@ from pettingzoo.test import parallel_api_test, parallel_seed_test, state_test
 import formation_env
 from formation_env import ENV_ID, FormationParallelEnv, parallel_env
 from formation_env.batch import FormationBatch
-from formation_env.core.kinematics import offset_point
-from formation_env.core.layout import PROGRESS, U_R, X_E
+from formation_env.core.model.kinematics import offset_point
+from formation_env.core.model.layout import PROGRESS, U_R, X_E
 
 
 def random_actions(env, rng):
@@ -129,7 +129,7 @@ def test_infos_are_flat_with_the_same_keys_and_shapes_every_step():
 def test_reward_is_the_stage_cost_of_eq_10():
     env = parallel_env(edges=((0, 1, -0.4), (1, 2, -0.4)))
     s = np.array([1.0, 0.5, 0.3])  # e_01 = 0.1, e_12 = -0.2
-    ref = formation_env.core.config.FormationConfig().resolved_path.evaluate(s)
+    ref = formation_env.core.model.config.FormationConfig().resolved_path.evaluate(s)
     q = np.array([-0.4, 0.4, -0.4])
     poses = np.stack([ref[:, 0] - q * np.sin(ref[:, 2]), ref[:, 1] + q * np.cos(ref[:, 2]), ref[:, 2]], axis=1)
     env.reset(options={"poses": poses, "s": s})
@@ -284,7 +284,7 @@ def test_a_reset_farther_than_the_start_error_is_refused_and_changes_nothing(by)
 
 
 def test_a_pool_batch_refusing_a_reset_keeps_its_generators_and_scenarios():
-    from formation_env.core.paths import Circle
+    from formation_env.core.model.reference_paths import Circle
     from formation_env.scenarios import make_config
 
     pool = [make_config(), make_config(path=Circle(1.5))]
@@ -319,7 +319,7 @@ def test_a_step_from_or_to_rest_realises_no_turn_of_the_direction_of_motion():
 
 
 def test_custom_paths_and_sizes():
-    from formation_env.core.paths import Waypoints
+    from formation_env.core.model.reference_paths import Waypoints
 
     square = Waypoints([[0, 0], [4, 0], [4, 4], [0, 4]], closed=True)
     env = parallel_env(path=square, n_robots=5)

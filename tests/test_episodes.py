@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 
 from formation_env.batch import FormationBatch
-from formation_env.core.episodes import N_INFO
-from formation_env.core.faults import FaultConfig
-from formation_env.core.layout import CROSS_TRACK_ERROR
-from formation_env.core.paths import Circle, make_path
-from formation_env.core.physics import RESET_WINDOW
+from formation_env.core.kernels.episodes import N_INFO
+from formation_env.core.kernels.physics import RESET_WINDOW
+from formation_env.core.model.injected_faults import FaultConfig
+from formation_env.core.model.layout import CROSS_TRACK_ERROR
+from formation_env.core.model.reference_paths import Circle, make_path
 from formation_env.core.sim import FormationSim
 from formation_env.scenarios import make_config
 from formation_env.splits import train_pool

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from formation_env import parallel_env
-from formation_env.core.faults import REST_ACTION, FaultConfig
-from formation_env.core.layout import PHI_E, THETA_E, X_E, Y_E
+from formation_env.core.model.injected_faults import REST_ACTION, FaultConfig
+from formation_env.core.model.layout import PHI_E, THETA_E, X_E, Y_E
 
 
 def run(steps=40, seed=0, actions=None, **kwargs):
@@ -87,7 +87,7 @@ def test_observations_under_sensing_noise_stay_in_the_space(faults):
 
 
 def test_the_noise_is_truncated_at_its_bound():
-    from formation_env.core.faults import NOISE_TRUNCATION, FaultModel
+    from formation_env.core.model.injected_faults import NOISE_TRUNCATION, FaultModel
 
     env = parallel_env(faults={"pose_noise": 1.0})
     model = FaultModel(env.config.faults, env.layout, 1, 3, env.config.wheel_speed_limit)

@@ -7,7 +7,7 @@ from PIL import Image, ImageSequence
 
 from formation_apps.figures import animation
 from formation_env import make_config
-from formation_env.core.kinematics import reference_pose
+from formation_env.core.model.kinematics import reference_pose
 from formation_env.render import RobotArtists, draw_paths, draw_scene, set_view
 from formation_env.rollout import Episode
 

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from formation_env.core.formation import FormationGraph, check_offsets, reference_velocities
-from formation_env.core.kinematics import reference_pose
-from formation_env.core.paths import Circle, make_path
+from formation_env.core.model.formation import FormationGraph, check_offsets, reference_velocities
+from formation_env.core.model.kinematics import reference_pose
+from formation_env.core.model.reference_paths import Circle, make_path
 
 PAPER = ((0, 1, -0.4), (1, 2, -0.4))
 

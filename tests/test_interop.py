@@ -14,7 +14,7 @@ from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, render
 
 import formation_env
 from formation_env import ENV_ID, ConfigKeywordError, FormationParallelEnv, omni_formation_v1
-from formation_env.core.layout import STATE_FIELDS
+from formation_env.core.model.layout import STATE_FIELDS
 
 matplotlib.use("Agg")
 

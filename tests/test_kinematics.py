@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from formation_env.core.kinematics import WheelGeometry, error_dynamics, integrate_pose
-from formation_env.core.layout import ERROR_STATE, KAPPA, PHI_E
+from formation_env.core.model.kinematics import WheelGeometry, error_dynamics, integrate_pose
+from formation_env.core.model.layout import ERROR_STATE, KAPPA, PHI_E
 
 
 def test_wheel_matrix_cases():

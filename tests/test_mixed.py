@@ -7,7 +7,7 @@ import pytest
 
 from formation_env import FormationParallelEnv
 from formation_env.batch import FormationBatch
-from formation_env.core.pool import check_pool
+from formation_env.core.kernels.scenario_pool import check_pool
 from formation_env.core.sim import FormationSim
 from formation_env.splits import TEST_SEED_BASE, train_pool
 
@@ -150,7 +150,7 @@ def test_torchrl_env_over_a_pool(pool):
 def test_a_large_pool_batch_on_threads_equals_one_thread(pool, monkeypatch):
     import os
 
-    from formation_env.core import threads
+    from formation_env.core.runtime import threads
 
     monkeypatch.setattr(threads, "_usable", (os.getpid(), 64))  # three threads, whatever the machine's CPUs
 
@@ -194,7 +194,7 @@ def test_scenario_tasks_build_an_env_and_expert_per_scenario():
 
 def test_pool_copies_with_latency_faults_match_single_batches(pool):
     """The latency path (a split step per copy) on a pool: copy b as a one-copy batch of its scenario."""
-    from formation_env.core.faults import FaultConfig
+    from formation_env.core.model.injected_faults import FaultConfig
 
     faults = FaultConfig(latency=0.3, latency_jitter=0.4, pose_noise=0.01)
     configs = [dataclasses.replace(c, faults=faults) for c in pool]

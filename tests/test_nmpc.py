@@ -10,8 +10,8 @@ from controllers import DistributedNMPC, Weights, check_stability_conditions
 from controllers.nmpc.model import Discretisation, rates
 from controllers.nmpc.network import Message, Network, align
 from formation_env import parallel_env
-from formation_env.core.kinematics import error_dynamics
-from formation_env.core.layout import PROGRESS, THETA_E, X_E, Y_E
+from formation_env.core.model.kinematics import error_dynamics
+from formation_env.core.model.layout import PROGRESS, THETA_E, X_E, Y_E
 from formation_env.rollout import run_episode
 
 
@@ -115,7 +115,7 @@ def test_horizons_past_half_a_lap_solve_on_a_small_circle(horizon):
     """On a circle of 3.8 m a horizon of 40 steps reaches past half a lap, one of 100 past a whole lap:
     the trajectories exchanged must stay continuous along the horizon, or the compatibility
     constraint of (11) cannot hold and every solve fails."""
-    from formation_env.core.paths import Circle
+    from formation_env.core.model.reference_paths import Circle
 
     env = parallel_env(path=Circle(0.6), offsets=(-0.1, 0.1, -0.1), max_steps=40)
     policy = DistributedNMPC(env, horizon=horizon)

@@ -9,8 +9,8 @@ from controllers import DistributedNMPC
 from controllers.nmpc import kernels
 from controllers.nmpc.model import NU, NX, TERMINAL, S, terminal_control
 from formation_env import parallel_env
-from formation_env.core.kinematics import WheelGeometry, twist_between
-from formation_env.core.paths import Circle, Line
+from formation_env.core.model.kinematics import WheelGeometry, twist_between
+from formation_env.core.model.reference_paths import Circle, Line
 
 H = 3
 

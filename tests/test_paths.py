@@ -5,8 +5,23 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from formation_env.core.path_tables import CLEARANCE_CAP, REACQUIRE_MARGIN, RESET_WINDOW
-from formation_env.core.paths import Circle, Ellipse, FigureEight, Line, Waypoints, make_path
+import formation_env
+from formation_env.core.model import reference_paths
+from formation_env.core.model.path_tables import CLEARANCE_CAP, REACQUIRE_MARGIN, RESET_WINDOW
+from formation_env.core.model.reference_paths import Circle, Ellipse, FigureEight, Line, Waypoints, make_path
+
+
+def test_formation_env_paths_is_a_module_and_an_attribute():
+    """``from formation_env.paths import Ellipse`` imports (a real module), and ``formation_env.paths.Ellipse`` reads."""
+    from formation_env import paths
+    from formation_env.paths import Circle as PublicCircle
+    from formation_env.paths import Ellipse as PublicEllipse
+
+    assert formation_env.paths is paths and paths.__name__ == "formation_env.paths"
+    assert PublicEllipse is formation_env.paths.Ellipse is Ellipse and PublicCircle is Circle
+    assert set(paths.__all__) == set(reference_paths.__all__)  # every public name of the core's paths, no more
+    assert all(getattr(paths, name) is getattr(reference_paths, name) for name in paths.__all__)
+    assert isinstance(formation_env.make_config(path=paths.Ellipse(2.0, 1.0)).resolved_path, paths.Path)
 
 
 def test_circle_is_exact():
@@ -89,7 +104,7 @@ def test_projection_recovers_arc_length(s, d):
 )
 def test_clearance_bounds_where_another_point_of_the_path_is_nearer(path):
     # the tracking searches for a nearer point of the path only where a robot is farther from its
-    # projection than the clearance of the path there (formation_env.core.physics.project): within it, no
+    # projection than the clearance of the path there (formation_env.core.kernels.physics.project): within it, no
     # point within 2 RESET_WINDOW of arc length may be nearer to the robot by REACQUIRE_MARGIN
     t = path.tables
     count = len(t.search_idx)

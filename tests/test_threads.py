@@ -15,10 +15,10 @@ from test_vector import assert_same, rollout
 
 import formation_env
 from formation_env import make_config
-from formation_env.core import threads
-from formation_env.core.claims import next_range
-from formation_env.core.kinematics import wrap_angle, wrap_angle1
-from formation_env.core.path_tables import wrap_ds, wrap_s
+from formation_env.core.model.kinematics import wrap_angle, wrap_angle1
+from formation_env.core.model.path_tables import wrap_ds, wrap_s
+from formation_env.core.runtime import threads
+from formation_env.core.runtime.claims import next_range
 from formation_env.core.sim import FormationSim
 
 

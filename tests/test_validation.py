@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from controllers import FeedbackPolicy
 from controllers.nmpc import DistributedNMPC, Message, Network, Weights
 from formation_env import FormationConfig, FormationGymEnv, make_config, parallel_env
-from formation_env.core.paths import PATHS, Circle, Ellipse, FigureEight, Line, Waypoints
+from formation_env.core.model.reference_paths import PATHS, Circle, Ellipse, FigureEight, Line, Waypoints
 from formation_env.scenarios import default_formation
 
 ELLIPSE_LENGTH = PATHS["ellipse"]().length

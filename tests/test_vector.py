@@ -16,8 +16,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 
 import formation_env
 from formation_env.batch import FormationBatch
-from formation_env.core.faults import FaultConfig
-from formation_env.core.paths import Line
+from formation_env.core.model.injected_faults import FaultConfig
+from formation_env.core.model.reference_paths import Line
 from formation_env.parallel import INFO_KEYS
 from formation_env.vector import FormationVectorEnv
 

@@ -12,7 +12,7 @@ import numpy as np
 
 from controllers.nmpc.kernels import plan_action
 from controllers.nmpc.problem import Solution
-from formation_env.core.faults import REST_ACTION
+from formation_env.core.model.injected_faults import REST_ACTION
 
 if TYPE_CHECKING:  # the policy module imports this one
     from controllers.nmpc.policy import RobotState
@@ -24,7 +24,7 @@ class PlanActions:
     geometry: Any
     config: Any
     dt: float
-    _tables: tuple  # the path's arc-length tables (formation_env.core.paths.Path.tables)
+    _tables: tuple  # the path's arc-length tables (formation_env.core.model.reference_paths.Path.tables)
     _wheel_matrix: np.ndarray  # the matrix of eq. (6), geometry.matrix
 
     def _action(self, r: RobotState, plan: Solution) -> np.ndarray:
@@ -32,7 +32,7 @@ class PlanActions:
 
         The env holds wheel speeds over the period, i.e. a constant body twist, which moves the
         robot along a circular arc: inverting that arc (the SE(2) logarithm, the exact inverse
-        of :func:`formation_env.core.kinematics.advance_pose`) lands the robot on the plan.
+        of :func:`formation_env.core.model.kinematics.advance_pose`) lands the robot on the plan.
         """
         out = np.empty(4, dtype=np.float32)
         # one compiled pass: the poses of eq. (1) and (7) at nodes 0 and 1 (the robot's own

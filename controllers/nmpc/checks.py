@@ -3,15 +3,15 @@
 Every check raises a ``ValueError`` naming the option and the expected value before anything is
 built (a negative weight used to run and fail every solve; ``rk4_steps=0`` divided by zero).
 Numbers may be numpy scalars; ``bool`` is not a number. The validators are those of the env
-(:mod:`formation_env.core.checks`).
+(:mod:`formation_env.core.model.validators`).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from formation_env.core.checks import integer, real, real_sequence
-from formation_env.core.config_checks import MAX_WEIGHT  # the env's bound on cost weights, the NMPC's too
+from formation_env.core.model.config_checks import MAX_WEIGHT  # the env's bound on cost weights, the NMPC's too
+from formation_env.core.model.validators import integer, real, real_sequence
 
 __all__ = ["check_weights", "check_sqp_options", "check_policy_options", "check_network", "MAX_HORIZON", "MAX_WEIGHT"]
 

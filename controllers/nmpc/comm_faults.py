@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from formation_env.core import checks
+from formation_env.core.model import validators
 
 __all__ = ["BurstChannel", "SwitchingTopology", "UpdateSchedule"]
 
@@ -41,9 +41,9 @@ class BurstChannel:
     """
 
     def __init__(self, burst_loss: Any = 0.0, burst_length: Any = 1.0):
-        self.burst_length = checks.real("burst_length", burst_length, 1.0, 1e6)
+        self.burst_length = validators.real("burst_length", burst_length, 1.0, 1e6)
         hi = self.burst_length / (1.0 + self.burst_length)
-        self.burst_loss = checks.real("burst_loss", burst_loss, 0.0, hi)
+        self.burst_loss = validators.real("burst_loss", burst_loss, 0.0, hi)
         self.p_bg = 1.0 / self.burst_length
         self.p_gb = self.burst_loss / (1.0 - self.burst_loss) / self.burst_length if self.burst_loss else 0.0
         self.reset(np.random.default_rng(0))
@@ -90,8 +90,8 @@ class SwitchingTopology:
     """
 
     def __init__(self, neighbours: list[list[int]], edge_down: Any = 0.0, max_down: Any = 5):
-        self.edge_down = checks.real("edge_down", edge_down, 0.0, 1.0, open="hi")
-        self.max_down = checks.integer("max_down", max_down, 1, MAX_PERIOD)
+        self.edge_down = validators.real("edge_down", edge_down, 0.0, 1.0, open="hi")
+        self.max_down = validators.integer("max_down", max_down, 1, MAX_PERIOD)
         self.edges = sorted({(min(i, j), max(i, j)) for i, n in enumerate(neighbours) for j in n})
         self.tree = self._spanning_tree(neighbours)
         self.reset(np.random.default_rng(0))
@@ -174,16 +174,16 @@ class UpdateSchedule:
     ):
         if isinstance(update_every, (list, tuple, np.ndarray)):
             self.update_every: int | tuple[int, ...] = tuple(
-                checks.integer(f"update_every[{i}]", m, 1, MAX_PERIOD) for i, m in enumerate(update_every)
+                validators.integer(f"update_every[{i}]", m, 1, MAX_PERIOD) for i, m in enumerate(update_every)
             )
         else:
-            self.update_every = checks.integer("update_every", update_every, 1, MAX_PERIOD)
-        self.skip = checks.real("skip", skip, 0.0, 1.0, open="hi")
-        self.jitter = checks.real("jitter", jitter, 0.0, 1.0, open="hi")
+            self.update_every = validators.integer("update_every", update_every, 1, MAX_PERIOD)
+        self.skip = validators.real("skip", skip, 0.0, 1.0, open="hi")
+        self.jitter = validators.real("jitter", jitter, 0.0, 1.0, open="hi")
         if not isinstance(compensate, bool):
             raise ValueError(f"compensate: expected True or False, got {compensate!r}")
         self.compensate = compensate
-        self.seed = checks.seed("seed", seed)
+        self.seed = validators.seed("seed", seed)
         self.reset(None)
 
     def period(self, robot: int) -> int:
@@ -195,7 +195,7 @@ class UpdateSchedule:
         return m
 
     def reset(self, seed: int | None) -> None:
-        seed = self.seed if self.seed is not None else checks.seed("seed", seed)
+        seed = self.seed if self.seed is not None else validators.seed("seed", seed)
         self._rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
         self.skipped = 0  # due updates skipped (overruns)
         self.idle = 0  # periods between a robot's own updates

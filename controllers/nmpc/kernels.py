@@ -4,7 +4,7 @@ inputs and read-back, and the plan's action.
 On the few numbers of problem (11) at horizon 3 (a 46-entry decision vector, a 26-entry parameter
 vector) numpy's per-call overhead (0.3-1 us per slice, fancy index, concatenate or ufunc, dozens
 per robot and update) cost as much as the solve itself. Each function here is one compiled pass
-(``formation_env.core._jit.jit``, numba, cached on disk) with the same arithmetic as the numpy code
+(``formation_env.core.runtime.jit.jit``, numba, cached on disk) with the same arithmetic as the numpy code
 it replaced, in the same order, so the controller's numbers do not change. Shapes are checked
 (a wrong one raises ``ValueError``): the loops index without bounds checks.
 
@@ -20,9 +20,9 @@ import math
 import numpy as np
 
 from controllers.nmpc.model import NU, NX, TERMINAL, THETA_E, X_E, Y_E, S
-from formation_env.core._jit import jit
-from formation_env.core.kinematics import twist_between
-from formation_env.core.path_tables import PathTables, lookup, wrap_ds
+from formation_env.core.model.kinematics import twist_between
+from formation_env.core.model.path_tables import PathTables, lookup, wrap_ds
+from formation_env.core.runtime.jit import jit
 
 CURVATURE_STEP = 1e-3  # [m] central difference of the curvature's slope dk/ds
 EMPTY = np.zeros(0)  # "no multipliers" for write_inputs
@@ -316,7 +316,7 @@ def _pose(x_e: float, y_e: float, theta_e: float, x_p: float, y_p: float, th_p: 
 def compile_kernels(tables: tuple | None = None) -> None:
     """Compile (or load from numba's disk cache) every kernel here for the argument types the
     controller passes; those that read the path only with its ``tables``
-    (:attr:`formation_env.core.paths.Path.tables`), the solver's own (``write_inputs``,
+    (:attr:`formation_env.core.model.reference_paths.Path.tables`), the solver's own (``write_inputs``,
     ``read_solution``: all a worker process needs) always."""
     n1, d = 2, 3  # any sizes (of the types the controller passes)
     z, u = np.zeros((NX, n1)), np.zeros((NU, 1))

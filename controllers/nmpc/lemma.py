@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from controllers.nmpc.model import ERROR_STATE, ETA, PHI_E, THETA_E, X_E, Y_E, S
-from formation_env.core.kinematics import wrap_angle
+from formation_env.core.model.kinematics import wrap_angle
 
 # [same units as J] slack for floating-point rounding in "rise <= -stage + coupling"; the costs
 # checked are 1e-8 to 1e-2, their evaluation exact to ~1e-18

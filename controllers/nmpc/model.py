@@ -1,6 +1,6 @@
 """The robot model inside the NMPC: eq. (9) extended with ``s``, from the env's own kinematics.
 
-The dynamics are :func:`formation_env.core.kinematics.error_dynamics` called on CasADi symbols,
+The dynamics are :func:`formation_env.core.model.kinematics.error_dynamics` called on CasADi symbols,
 so the controller and the environment share one model. Along the short horizon the path
 curvature is linearised about the guessed arc length of each shooting node,
 ``k_p(s) ~ k_bar + dk (s - s_bar)``, which keeps the NLP a pure SX expression graph (the table
@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from formation_env.core.kinematics import error_dynamics
+from formation_env.core.model.kinematics import error_dynamics
 
 NX = 6  # x_e, y_e, phi_e, theta_e, eta, s
 X_E, Y_E, PHI_E, THETA_E, ETA, S = range(NX)  # the layout of the NMPC's state z

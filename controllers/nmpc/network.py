@@ -19,7 +19,7 @@ import numpy as np
 
 from controllers.nmpc.checks import check_network
 from controllers.nmpc.comm_faults import BurstChannel, SwitchingTopology
-from formation_env.core import checks as formation_checks
+from formation_env.core.model import validators
 
 
 @dataclass(frozen=True)
@@ -68,7 +68,7 @@ class Network:
         seed: int | None = None,
     ):
         neighbours, delay, loss = check_network(neighbours, delay, loss)
-        self.seed = formation_checks.seed("seed", seed)
+        self.seed = validators.seed("seed", seed)
         self.neighbours = [list(n) for n in neighbours]
         self.delay, self.loss = delay, loss
         self.bursts_model = BurstChannel(burst_loss, burst_length)
@@ -85,7 +85,7 @@ class Network:
 
     def reset(self, seed: int | None = None) -> None:
         """Empty the network and restart its random processes (from the construction seed if one was given)."""
-        episode = formation_checks.seed("seed", seed)
+        episode = validators.seed("seed", seed)
         seed = self.seed if self.seed is not None else episode
         self._rng = np.random.default_rng(seed)  # independent loss (its stream alone, as before bursts existed)
         burst, topo = np.random.SeedSequence(seed).spawn(2)

@@ -28,10 +28,10 @@ from controllers.nmpc.problem import LocalProblem, Solution
 from controllers.nmpc.stability import check_stability_conditions
 from controllers.nmpc.statistics import PolicyStatistics
 from controllers.nmpc.workers import SolverPool
-from formation_env.core import checks as formation_checks
-from formation_env.core.faults import REST_ACTION
-from formation_env.core.kinematics import WheelGeometry, wrap_angle
-from formation_env.core.layout import ERROR_STATE, PROGRESS
+from formation_env.core.model import validators
+from formation_env.core.model.injected_faults import REST_ACTION
+from formation_env.core.model.kinematics import WheelGeometry, wrap_angle
+from formation_env.core.model.layout import ERROR_STATE, PROGRESS
 
 
 @dataclass
@@ -137,7 +137,7 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
         if sqp is not None and not isinstance(sqp, SqpOptions):
             raise ValueError(f"sqp: expected a controllers.nmpc.options.SqpOptions or None, got {type(sqp).__name__}")
         solver = "gauss-newton" if solver == "auto" else solver
-        self.deadline = formation_checks.real("deadline", deadline, 0.0, 3600.0, open="lo", unit="s")
+        self.deadline = validators.real("deadline", deadline, 0.0, 3600.0, open="lo", unit="s")
         if schedule is not None and not isinstance(schedule, UpdateSchedule):
             raise ValueError(
                 f"schedule: expected a controllers.nmpc.comm_faults.UpdateSchedule or None, got {type(schedule).__name__}"

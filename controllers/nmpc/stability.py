@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from controllers.nmpc.options import Weights
-from formation_env.core.config import FormationConfig
-from formation_env.core.formation import FormationGraph
+from formation_env.core.model.config import FormationConfig
+from formation_env.core.model.formation import FormationGraph
 
 PAPER_GRAPH = FormationGraph(3, ((0, 1, -0.4), (1, 2, -0.4)))
 

@@ -1,15 +1,15 @@
 """Batched simulator of the formation task: arrays shaped ``(batch, n_robots, ...)``.
 
 This is the whole environment minus the PettingZoo/Gymnasium plumbing: physics
-(:mod:`formation_env.core.physics`: eq. (5)-(6), virtual vehicles, projection) and task
-(:mod:`formation_env.core.task`: eq. (7)-(10), observation, metrics, termination), in the layouts
-of :mod:`formation_env.core.layout`. The adapters in :mod:`formation_env.parallel` and
+(:mod:`formation_env.core.kernels.physics`: eq. (5)-(6), virtual vehicles, projection) and task
+(:mod:`formation_env.core.kernels.task`: eq. (7)-(10), observation, metrics, termination), in the layouts
+of :mod:`formation_env.core.model.layout`. The adapters in :mod:`formation_env.parallel` and
 :mod:`formation_env.gym_env` only translate dicts and spaces.
 
-A simulator runs one config or a pool of them (:mod:`formation_env.core.pool`; one config is a pool
+A simulator runs one config or a pool of them (:mod:`formation_env.core.kernels.scenario_pool`; one config is a pool
 of one). Every reset, step and episode step of every copy is one per-copy function,
 :func:`run_copy`, and one kernel runs it over the copies a call names, on the threads of
-:mod:`formation_env.core.threads`: the first ``reset()`` compiles that kernel once, and every later
+:mod:`formation_env.core.runtime.threads`: the first ``reset()`` compiles that kernel once, and every later
 call, a vector env's included, reuses it.
 """
 
@@ -24,21 +24,15 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from formation_env.core import threads
-from formation_env.core._jit import inline, kernel
-from formation_env.core.claims import END, NEXT, claims_for, next_range
-from formation_env.core.config import FormationConfig
-from formation_env.core.episodes import (
+from formation_env.core.kernels.episodes import (
     NEXT_DOUBLE,
     Episodes,
     draw_start,
     finish_copy,
     idle_episodes,
 )
-from formation_env.core.kinematics import WheelGeometry, offset_point, reference_pose, wrap_angle
-from formation_env.core.layout import N_METRIC, N_STATE, N_TERM, ObservationLayout
-from formation_env.core.physics import Actuation, State, advance_copy
-from formation_env.core.pool import (
+from formation_env.core.kernels.physics import Actuation, State, advance_copy
+from formation_env.core.kernels.scenario_pool import (
     ScenarioConstants,
     actuation_of,
     check_pool,
@@ -48,15 +42,21 @@ from formation_env.core.pool import (
     start_of,
     task_of,
 )
-from formation_env.core.start import Start, draws, restart_copy, start_copy
-from formation_env.core.task import Outputs, Task, observe_copy
+from formation_env.core.kernels.start import Start, draws, restart_copy, start_copy
+from formation_env.core.kernels.task import Outputs, Task, observe_copy
+from formation_env.core.model.config import FormationConfig
+from formation_env.core.model.kinematics import WheelGeometry, offset_point, reference_pose, wrap_angle
+from formation_env.core.model.layout import N_METRIC, N_STATE, N_TERM, ObservationLayout
+from formation_env.core.runtime import threads
+from formation_env.core.runtime.claims import END, NEXT, claims_for, next_range
+from formation_env.core.runtime.jit import inline, kernel
 
 FloatArray = NDArray[np.float64]
 StepOutput = Outputs  # what :meth:`FormationSim.step` and :meth:`FormationSim.reset` return
 
 # what run_copy does with a copy: step it; observe a state set from Python (a reset to given poses);
 # start it from a row of draws; or an episode step (restart it from its generator if its episode
-# ended, else step it, then book-keep: :mod:`formation_env.core.episodes`)
+# ended, else step it, then book-keep: :mod:`formation_env.core.kernels.episodes`)
 STEP, OBSERVE, START, EPISODE = range(4)
 
 
@@ -87,7 +87,7 @@ def run_copy(mode, k, b, ep, next_double, start, state, act, path, task, out, ac
 
 @kernel
 def _run(claims, mode, copies, actions, first, fractions, u, next_double, ep, starts, state, acts, paths, tasks, out):
-    """:func:`run_copy` of the copies ``copies[k]``, ``k`` claimed from ``claims`` (:mod:`formation_env.core.claims`).
+    """:func:`run_copy` of the copies ``copies[k]``, ``k`` claimed from ``claims`` (:mod:`formation_env.core.runtime.claims`).
 
     ``ep``, ``starts``, ``state``, ``acts``, ``paths``, ``tasks`` and ``out`` are the named tuples
     :class:`Episodes`, and the pool's :class:`Start`, :class:`State`, :class:`Actuation`,
@@ -132,7 +132,7 @@ class FormationSim:
     Args:
         config: the episode definition, or a pool of them (a sequence of configs of one team size,
             observation layout, ``dt``, faults and wheels, checked by
-            :func:`formation_env.core.pool.check_pool`; its errors name the argument ``name``).
+            :func:`formation_env.core.kernels.scenario_pool.check_pool`; its errors name the argument ``name``).
         batch: number of independent copies simulated together.
         scenario: with a pool, each copy's initial scenario (default ``b % len(pool)``); change it
             with :meth:`assign`, then reset the copies moved.
@@ -225,7 +225,7 @@ class FormationSim:
         """:meth:`initial_states` as arrays: poses ``(K, N, 3)`` and virtual vehicles ``s`` ``(K, N)``.
 
         Each generator draws exactly what it draws for a single copy (``4 N`` uniforms: the spread of
-        the virtual vehicles, then of the poses; :mod:`formation_env.core.start`), and the compiled
+        the virtual vehicles, then of the poses; :mod:`formation_env.core.kernels.start`), and the compiled
         start turns them into states on each copy's scenario, as :meth:`start` does inside the batch.
         ``copies`` (default ``0 .. K-1``) names the copies the states are for (with a pool: whose
         scenarios they start).
@@ -356,7 +356,7 @@ class FormationSim:
         return out
 
     def step_episodes(self, actions: FloatArray, episodes: Episodes, out: Outputs) -> None:
-        """One vector step of every copy (:mod:`formation_env.core.episodes`): restart or step, then book-keep.
+        """One vector step of every copy (:mod:`formation_env.core.kernels.episodes`): restart or step, then book-keep.
 
         ``episodes.rng_state`` holds the addresses of the copies' PCG64 states; the restarting copies
         draw their starts from them.
@@ -375,7 +375,7 @@ class FormationSim:
         u: FloatArray | None = None,
         episodes: Episodes | None = None,
     ) -> None:
-        """The kernel over ``copies``, on the threads :func:`formation_env.core.threads.threads_for` gives.
+        """The kernel over ``copies``, on the threads :func:`formation_env.core.runtime.threads.threads_for` gives.
 
         One call at a time: a second thread calling while one is inside gets a ``RuntimeError`` (two
         kernels writing one batch's arrays at once corrupt its state and can crash the interpreter).
@@ -467,7 +467,7 @@ class FormationSim:
         )
 
     def state(self) -> FloatArray:
-        """Global state ``(B, N, N_STATE)`` in the order of :data:`formation_env.core.layout.STATE_FIELDS`."""
+        """Global state ``(B, N, N_STATE)`` in the order of :data:`formation_env.core.model.layout.STATE_FIELDS`."""
         out = np.concatenate([self.pose, self.twist, self.wheels, self.s[..., None], self.s_dot[..., None]], axis=-1)
         assert out.shape[-1] == N_STATE
         return out
@@ -499,8 +499,8 @@ def compile_kernels() -> None:
     controllers call on scalars and arrays (path evaluation and projection, eq. (1), the SE(2)
     logarithm, angle wrapping).
     """
-    from formation_env.core.kinematics import offset_point, twist_between
-    from formation_env.core.paths import Circle
+    from formation_env.core.model.kinematics import offset_point, twist_between
+    from formation_env.core.model.reference_paths import Circle
 
     path = Circle(1.0)
     sim = FormationSim(FormationConfig(n_robots=1, path=path, offsets=(0.0,), edges=()))

@@ -1,6 +1,6 @@
 """A path's arc-length tables and their compiled look-ups (position, tangent, curvature, projection).
 
-:class:`PathTables` is built once by :class:`formation_env.core.paths.Path`; the kernels here read
+:class:`PathTables` is built once by :class:`formation_env.core.model.reference_paths.Path`; the kernels here read
 it inside compiled code. Entry points called from Python (``evaluate_many``, ``project_many``) take
 the tables unpacked (``*tables``) and rebuild the named tuple inside: numba types a tuple argument
 field by field on every call, which costs microseconds, while plain arrays and scalars are typed in
@@ -14,12 +14,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from formation_env.core._jit import helper, inline, kernel
-from formation_env.core.arith import modulo
+from formation_env.core.model.arith import modulo
+from formation_env.core.runtime.jit import helper, inline, kernel
 
 
 class PathTables(NamedTuple):
-    """A path resampled uniformly in arc length (see :meth:`formation_env.core.paths.Path._build`)."""
+    """A path resampled uniformly in arc length (see :meth:`formation_env.core.model.reference_paths.Path._build`)."""
 
     table: np.ndarray  # (n + 1, 4): x, y [m], theta (unwrapped) [rad], kappa [1/m] at s = k h
     delta: np.ndarray  # (n, 4): table[k + 1] - table[k], for the linear blend
@@ -84,7 +84,7 @@ def clearance_table(
     the path within that arc length nearer by the margin wherever ``|kappa l| < 10``.
 
     The arc length is what a re-acquisition searches, ``RESET_WINDOW`` about a virtual vehicle within
-    ``RESET_WINDOW`` of the projection (:func:`formation_env.core.physics.project` searches whenever
+    ``RESET_WINDOW`` of the projection (:func:`formation_env.core.kernels.physics.project` searches whenever
     the projection is farther): the other branch of a figure eight's crossing, half a lap away,
     raises no search. The cost is in proportion to the path's length.
     """

@@ -21,8 +21,8 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from formation_env.core._jit import helper
-from formation_env.core.layout import N_METRIC, N_TERM
+from formation_env.core.model.layout import N_METRIC, N_TERM
+from formation_env.core.runtime.jit import helper
 
 # rows of the info block an episode step writes, ``(N_INFO, B, N)``: the reward terms, the termination
 # penalty, the metrics, then the wheel speeds and the pose (3 rows each)

@@ -3,7 +3,7 @@
 A compiled kernel releases the GIL (``nogil``) and each copy of a batch reads and writes only its
 own rows, so the calling thread and a small pool of worker threads (made on first use) run the same
 serial kernel side by side, each claiming ``CHUNK`` copies at a time until none is left
-(:mod:`formation_env.core.claims`): the results are those of one call over the whole batch, bit for
+(:mod:`formation_env.core.runtime.claims`): the results are those of one call over the whole batch, bit for
 bit, whichever thread steps which copy. The calling thread starts at once and a worker joins when
 the operating system wakes it (tens of microseconds); a worker that starts late, or a core that is
 busy with another process for a while, only means fewer chunks for that thread. Batches below
@@ -34,8 +34,8 @@ from typing import Any
 
 import numba
 
-from formation_env.core import checks
-from formation_env.core.claims import claims_for, close, finished
+from formation_env.core.model import validators
+from formation_env.core.runtime.claims import claims_for, close, finished
 
 __all__ = ["CHUNK", "MIN_COPIES_PER_THREAD", "run_on_ranges", "set_threads", "threads_for", "usable_cpus"]
 
@@ -52,7 +52,7 @@ def set_threads(n: int | None) -> None:
     """Use at most ``n`` threads per batch (1: no worker threads); ``None``: ``NUMBA_NUM_THREADS`` again."""
     global _threads
     if n is not None:
-        n = checks.integer("threads", n, lo=1)
+        n = validators.integer("threads", n, lo=1)
     _threads = n
 
 
@@ -164,8 +164,8 @@ def _spin(claims) -> bool:
 def run_on_ranges(kernel: Callable[..., None], batch: int, *args: Any) -> None:
     """``kernel(claims, *args)`` over the copies ``[0, batch)``, on as many threads as :func:`threads_for` gives.
 
-    ``claims`` is a :func:`formation_env.core.claims.claims_for` array: the kernel steps the copies it
-    claims from it with :func:`formation_env.core.claims.next_range`. On one thread the first claim
+    ``claims`` is a :func:`formation_env.core.runtime.claims.claims_for` array: the kernel steps the copies it
+    claims from it with :func:`formation_env.core.runtime.claims.next_range`. On one thread the first claim
     is the whole batch. The call returns when every copy is finished; if a thread raised, once
     every thread has stopped, with the first error.
     """

@@ -39,10 +39,12 @@ __all__ = ["compiled", "helper", "inline", "jit", "kernel"]
 
 
 # numba's disk cache keys a compiled function on its own source file only: a kernel in sim.py that
-# inlines or calls a helper of task.py would load stale machine code after task.py alone changed (a
-# `git pull` into an editable install does that), silently running the old physics. Every function
-# compiled from the folders below is keyed on all their sources instead.
-ROOTS = [Path(__file__).resolve().parent, Path(__file__).resolve().parents[2] / "controllers" / "nmpc"]
+# inlines or calls a helper of kernels/task.py would load stale machine code after task.py alone
+# changed (a `git pull` into an editable install does that), silently running the old physics. Every
+# function compiled from the folders below is keyed on all their sources instead: the whole core tree
+# (formation_env/core and its subpackages, this file's grandparent) and the NMPC's kernels.
+_CORE = Path(__file__).resolve().parents[1]
+ROOTS = [_CORE, _CORE.parents[1] / "controllers" / "nmpc"]
 _stamps: dict[tuple[str, ...], bytes] = {}
 
 
@@ -78,6 +80,34 @@ def _numba(name: str) -> type:  # numba 0.68 dropped the underscore of the locat
     return getattr(caching, name, None) or getattr(caching, "_" + name)
 
 
+def _whole_tree(stamp: object) -> bool:
+    """Whether ``stamp`` is one :meth:`_WholeTreeStamp.get_source_stamp` made."""
+    return isinstance(stamp, tuple) and len(stamp) == 2 and stamp[1] in _stamps.values()
+
+
+_numba_load_index = caching.IndexDataCacheFile._load_index
+
+
+def _load_index(self):
+    """numba's index of a function's cached overloads, empty (stale) where it names a module or class now gone.
+
+    An index pickles its overloads' argument types together with the source stamp, so numba unpickles it
+    before it can see that the stamp is stale, and the named tuples among those types are pickled by their
+    module: after a module of the core moved or a class was renamed (a ``git pull`` into an editable
+    install does that), the index of a kernel whose own file stayed (``sim.py``'s, or the NMPC's, which
+    take ``PathTables``) names what no longer imports, and numba raises instead of compiling anew. For the
+    functions under ``ROOTS`` such an index is stale, as it is when the stamp differs: the function is
+    compiled again and the index rewritten.
+    """
+    try:
+        return _numba_load_index(self)
+    except (ImportError, AttributeError):
+        if not _whole_tree(self._source_stamp):
+            raise
+        return {}
+
+
+caching.IndexDataCacheFile._load_index = _load_index
 caching.CacheImpl._locator_classes[:0] = [
     type(f"WholeTree{base.__name__}", (_WholeTreeStamp, base), {})
     for base in map(_numba, ("UserProvidedCacheLocator", "InTreeCacheLocator", "UserWideCacheLocator"))

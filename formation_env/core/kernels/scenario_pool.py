@@ -15,13 +15,13 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from formation_env.core._jit import helper, inline
-from formation_env.core.config import FormationConfig
-from formation_env.core.kinematics import WheelGeometry
-from formation_env.core.path_tables import PathTables
-from formation_env.core.physics import Actuation
-from formation_env.core.start import Start
-from formation_env.core.task import Task
+from formation_env.core.kernels.physics import Actuation
+from formation_env.core.kernels.start import Start
+from formation_env.core.kernels.task import Task
+from formation_env.core.model.config import FormationConfig
+from formation_env.core.model.kinematics import WheelGeometry
+from formation_env.core.model.path_tables import PathTables
+from formation_env.core.runtime.jit import helper, inline
 
 __all__ = [
     "PathStack",

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from formation_env.core._jit import helper
+from formation_env.core.runtime.jit import helper
 
 
 @helper

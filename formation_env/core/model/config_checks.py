@@ -1,4 +1,4 @@
-"""The ranges of :class:`formation_env.core.config.FormationConfig` (checked at construction) and of reset options.
+"""The ranges of :class:`formation_env.core.model.config.FormationConfig` (checked at construction) and of reset options.
 
 The ranges keep the physics finite and the numbers meaningful; each has its reason beside it.
 :func:`check_config` runs first in ``FormationConfig.__post_init__``: it raises a ``ValueError``
@@ -15,8 +15,15 @@ from typing import Any
 
 import numpy as np
 
-from formation_env.core.checks import MAX_COORDINATE, MAX_PATH_LENGTH, integer, real, real_array, real_sequence
-from formation_env.core.kinematics import WheelGeometry
+from formation_env.core.model.kinematics import WheelGeometry
+from formation_env.core.model.validators import (
+    MAX_COORDINATE,
+    MAX_PATH_LENGTH,
+    integer,
+    real,
+    real_array,
+    real_sequence,
+)
 
 __all__ = [
     "ACTION_TYPES",
@@ -74,7 +81,7 @@ def check_config(cfg: Any) -> None:
     put("input_weights", real_sequence("input_weights", cfg.input_weights, 4, 0.0, MAX_WEIGHT))
     put("preview", real_sequence("preview", cfg.preview, None, 0.0, MAX_PATH_LENGTH, unit="m", max_length=MAX_PREVIEW))
     if isinstance(cfg.faults, Mapping):  # faults={"pose_noise": 0.02, ...}
-        from formation_env.core.faults import FaultConfig
+        from formation_env.core.model.injected_faults import FaultConfig
 
         known = set(FaultConfig.__dataclass_fields__)
         unknown = sorted(set(cfg.faults) - known, key=repr)

@@ -13,10 +13,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from formation_env.core._jit import helper
-from formation_env.core.kinematics import offset_point, wrap_angle1
-from formation_env.core.path_tables import PathTables, lookup, wrap_s
-from formation_env.core.physics import State, at_rest
+from formation_env.core.kernels.physics import State, at_rest
+from formation_env.core.model.kinematics import offset_point, wrap_angle1
+from formation_env.core.model.path_tables import PathTables, lookup, wrap_s
+from formation_env.core.runtime.jit import helper
 
 DRAWS_PER_ROBOT = 4  # uniforms a robot's start takes: its virtual vehicle, then x, y, theta
 

@@ -14,8 +14,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from formation_env.core._jit import helper, jit, kernel
-from formation_env.core.arith import modulo
+from formation_env.core.model.arith import modulo
+from formation_env.core.runtime.jit import helper, jit, kernel
 
 FloatArray = NDArray[np.float64]
 
@@ -44,7 +44,7 @@ def wrap_angle(a: Any) -> Any:
 def wrap_angle1(a: float) -> float:
     """:func:`wrap_angle` of one float, bit for bit, for compiled kernels.
 
-    The modulo is :func:`formation_env.core.arith.modulo`, which skips the float modulo's ``fmod``
+    The modulo is :func:`formation_env.core.model.arith.modulo`, which skips the float modulo's ``fmod``
     call for angles within a turn of the range (every angle a step wraps).
     """
     return modulo(a + np.pi, TWO_PI) - np.pi
@@ -60,7 +60,7 @@ def reference_pose(path_row: FloatArray, q: Any) -> FloatArray:
     """Eq. (1): reference pose with offset ``q`` from the path state ``(x_p, y_p, theta_p, ...)``.
 
     Args:
-        path_row: ``(..., >=3)`` rows from :meth:`formation_env.core.paths.Path.evaluate`.
+        path_row: ``(..., >=3)`` rows from :meth:`formation_env.core.model.reference_paths.Path.evaluate`.
         q: offsets broadcastable to ``path_row.shape[:-1]`` [m].
 
     Returns:

@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from formation_env.core.checks import edge_triples, integer
-from formation_env.core.paths import Path
+from formation_env.core.model.reference_paths import Path
+from formation_env.core.model.validators import edge_triples, integer
 
 FloatArray = NDArray[np.float64]
 

@@ -1,6 +1,6 @@
 """Copies of a batch claimed in chunks from a shared counter, by whichever thread is free.
 
-A threaded kernel (:mod:`formation_env.core.threads`) does not get a fixed range of copies: every
+A threaded kernel (:mod:`formation_env.core.runtime.threads`) does not get a fixed range of copies: every
 thread runs the same kernel on the same ``claims`` array and takes ``CHUNK`` copies at a time with
 an atomic add, until none is left. A thread that the operating system starts late, or that shares
 its core with another process for a while, simply takes fewer chunks; the others never wait for
@@ -25,7 +25,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from formation_env.core._jit import helper, kernel
+from formation_env.core.runtime.jit import helper, kernel
 
 # the claims array: next unclaimed copy, copies finished, chunk, batch size
 NEXT, DONE, CHUNK, END = range(4)

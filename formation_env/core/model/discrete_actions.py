@@ -11,7 +11,7 @@ virtual-vehicle speed ``c``: ``k = 9 m + 3 r + c``.
 | virtual speed ``c`` (3) | 0, 1, 2 | ``s_dot = (0.5, 1, 1.5)[c] u_o``, at most ``s_dot_max`` |
 
 ``u_o`` is the config's ``speed``, ``L_w`` its ``wheel_base``. The body twist ``(u, v, omega)``
-becomes wheel speeds through eq. (6) (:attr:`formation_env.core.kinematics.WheelGeometry.matrix`),
+becomes wheel speeds through eq. (6) (:attr:`formation_env.core.model.kinematics.WheelGeometry.matrix`),
 scaled down uniformly where one would pass ``wheel_speed_limit`` (the motion keeps its direction;
 never at the defaults, whose fastest entry needs 0.8 m/s of the 1.9 m/s limit); the table holds the
 continuous action of that command: ``(nu_1, nu_2, nu_3) / wheel_speed_limit`` and
@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from formation_env.core.kinematics import WheelGeometry
+from formation_env.core.model.kinematics import WheelGeometry
 
 __all__ = [
     "DIRECTIONS",

@@ -1,6 +1,6 @@
 """Compiled physics of the batch: wheels and robot motion (eq. (5)-(6)), virtual vehicles, projection.
 
-Nothing here knows the task (errors, costs, termination): that is :mod:`formation_env.core.task`.
+Nothing here knows the task (errors, costs, termination): that is :mod:`formation_env.core.kernels.task`.
 """
 
 from __future__ import annotations
@@ -9,9 +9,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from formation_env.core._jit import helper, inline
-from formation_env.core.kinematics import advance_pose, wrap_angle1
-from formation_env.core.path_tables import (
+from formation_env.core.model.kinematics import advance_pose, wrap_angle1
+from formation_env.core.model.path_tables import (
     REACQUIRE_MARGIN,
     RESET_WINDOW,
     PathTables,
@@ -21,6 +20,7 @@ from formation_env.core.path_tables import (
     track,
     wrap_s,
 )
+from formation_env.core.runtime.jit import helper, inline
 
 PROJECTION_WINDOW = 1.0  # [m] arc length searched around the last projection (a step moves < 0.3 m)
 
@@ -88,11 +88,11 @@ def at_rest(state: State, b: int) -> None:
 def project(state: State, path: PathTables, b: int, first: bool) -> None:
     """Each robot of copy ``b`` projected onto the path, tracked from the last step.
 
-    Newton's method from the last projection (:func:`formation_env.core.path_tables.track`): the
+    Newton's method from the last projection (:func:`formation_env.core.model.path_tables.track`): the
     local closest point it reaches, which keeps the projection continuous (inside a tight turn it
     can differ from the closest point of the whole window). Where Newton gives up (near a centre of
     curvature, a root beyond the window, no convergence), a scan of ``PROJECTION_WINDOW`` around the
-    last projection, refined by Newton (:func:`formation_env.core.path_tables.search`). Only the
+    last projection, refined by Newton (:func:`formation_env.core.model.path_tables.search`). Only the
     metrics read the projection. At a reset (``first``) the search starts from the robot's own
     virtual vehicle and stays within ``RESET_WINDOW``: a robot starts near its reference, and where a
     path crosses itself a global search could pick the other branch, half a lap away (the refinement
@@ -105,7 +105,7 @@ def project(state: State, path: PathTables, b: int, first: bool) -> None:
     projection is searched again as at a reset, around the virtual vehicle (:func:`reacquire`), and
     moves to the point that search finds where that is nearer to the robot by ``REACQUIRE_MARGIN``:
     where the path's clearance says that a point within two windows of arc length may be
-    (:func:`formation_env.core.path_tables.may_be_nearer`: no look-up while the robot is nearer its
+    (:func:`formation_env.core.model.path_tables.may_be_nearer`: no look-up while the robot is nearer its
     projection than the least clearance, as on most steps), and after a scan that Newton did not
     refine (its point need not be a local closest point, on whose normal the robot lies). The margin
     keeps the projection continuous where two points of the robot's stretch of path are about as

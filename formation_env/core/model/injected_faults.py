@@ -31,9 +31,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from formation_env.core import checks
-from formation_env.core.kinematics import wrap_angle
-from formation_env.core.layout import PHI_E, SLOT_FIELDS, THETA_E, X_E, Y_E, ObservationLayout
+from formation_env.core.model.kinematics import wrap_angle
+from formation_env.core.model.layout import PHI_E, SLOT_FIELDS, THETA_E, X_E, Y_E, ObservationLayout
+from formation_env.core.model.validators import integer, real
 
 __all__ = ["NOISE_TRUNCATION", "FaultConfig", "FaultModel", "REST_ACTION"]
 
@@ -60,13 +60,13 @@ class FaultConfig:
 
     def __post_init__(self) -> None:
         put = object.__setattr__
-        put(self, "pose_noise", checks.real("faults.pose_noise", self.pose_noise, 0.0, 10.0, unit="m"))
-        put(self, "heading_noise", checks.real("faults.heading_noise", self.heading_noise, 0.0, math.pi, unit="rad"))
-        put(self, "neighbour_noise", checks.real("faults.neighbour_noise", self.neighbour_noise, 0.0, 10.0, unit="m"))
-        put(self, "neighbour_delay", checks.integer("faults.neighbour_delay", self.neighbour_delay, 0, MAX_DELAY))
-        put(self, "wheel_noise", checks.real("faults.wheel_noise", self.wheel_noise, 0.0, 10.0, unit="m/s"))
-        put(self, "latency", checks.real("faults.latency", self.latency, 0.0, float(MAX_DELAY)))
-        put(self, "latency_jitter", checks.real("faults.latency_jitter", self.latency_jitter, 0.0, 1.0, open="hi"))
+        put(self, "pose_noise", real("faults.pose_noise", self.pose_noise, 0.0, 10.0, unit="m"))
+        put(self, "heading_noise", real("faults.heading_noise", self.heading_noise, 0.0, math.pi, unit="rad"))
+        put(self, "neighbour_noise", real("faults.neighbour_noise", self.neighbour_noise, 0.0, 10.0, unit="m"))
+        put(self, "neighbour_delay", integer("faults.neighbour_delay", self.neighbour_delay, 0, MAX_DELAY))
+        put(self, "wheel_noise", real("faults.wheel_noise", self.wheel_noise, 0.0, 10.0, unit="m/s"))
+        put(self, "latency", real("faults.latency", self.latency, 0.0, float(MAX_DELAY)))
+        put(self, "latency_jitter", real("faults.latency_jitter", self.latency_jitter, 0.0, 1.0, open="hi"))
         if self.latency % 1.0 + self.latency_jitter >= 1.0:
             raise ValueError(
                 f"faults.latency_jitter: expected the fraction of latency ({self.latency % 1.0:g}) plus the jitter "

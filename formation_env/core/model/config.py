@@ -5,10 +5,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from formation_env.core.config_checks import check_config
-from formation_env.core.faults import FaultConfig
-from formation_env.core.formation import FormationGraph, check_offsets
-from formation_env.core.paths import Path, make_path
+from formation_env.core.model.config_checks import check_config
+from formation_env.core.model.formation import FormationGraph, check_offsets
+from formation_env.core.model.injected_faults import FaultConfig
+from formation_env.core.model.reference_paths import Path, make_path
 
 __all__ = ["FormationConfig"]
 
@@ -20,7 +20,7 @@ PAPER_R = (1e-5, 1e-5, 1e-5, 5e-6)  # Sec. IV: input weights of eq. (10)
 class FormationConfig:
     """Everything that defines an episode. Field names are the env's keyword arguments.
 
-    Every field is checked at construction (``formation_env/core/config_checks.py``): a wrong type, NaN,
+    Every field is checked at construction (``formation_env/core/model/config_checks.py``): a wrong type, NaN,
     infinity or a value outside the range in its comment raises a ``ValueError`` naming the field.
     Numbers may be numpy scalars (stored as Python numbers); ``bool`` is not a number, and a string
     or a dict is not a sequence. Beyond the per-field ranges: ``s_dot_max * dt`` is at most a tenth
@@ -52,14 +52,14 @@ class FormationConfig:
     # neighbour slots D of the observation, in [the graph's max degree, 16], padded with zero slots (mask 0), so that
     # teams of different sizes share one layout; None: the graph's maximum degree
     max_degree: int | None = None
-    faults: FaultConfig | None = None  # sensing, actuation and timing faults (formation_env.core.faults); None: none
+    faults: FaultConfig | None = None  # sensing, actuation and timing faults (core.model.injected_faults); None: none
     # "continuous": Box(-1, 1, (4,)) per robot; "discrete": Discrete(153), a grid of body-frame motions, turns and
-    # virtual-vehicle speeds (formation_env.core.actions), looked up into the continuous actions
+    # virtual-vehicle speeds (formation_env.core.model.discrete_actions), looked up into the continuous actions
     action_type: str = "continuous"
     scenario: str | None = field(default=None, compare=False)  # name of the preset it came from
 
     def __post_init__(self) -> None:
-        check_config(self)  # types and ranges first (formation_env/core/config_checks.py), numbers normalised
+        check_config(self)  # types and ranges first (formation_env/core/model/config_checks.py), numbers normalised
         object.__setattr__(self, "edges", self.graph.edges)  # validates the graph, normalises types
         check_offsets(self.resolved_path, self.offsets)
 

@@ -1,8 +1,8 @@
 """Compiled task of the batch: error states (eq. (7)-(9)), stage cost (eq. (10)), observation, metrics.
 
 One small function per equation; :func:`observe_copy` writes every output of a copy's step in place, in the
-layout of :mod:`formation_env.core.layout`. Physics (motion, projection) is in
-:mod:`formation_env.core.physics`.
+layout of :mod:`formation_env.core.model.layout`. Physics (motion, projection) is in
+:mod:`formation_env.core.kernels.physics`.
 """
 
 from __future__ import annotations
@@ -11,9 +11,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from formation_env.core._jit import helper, inline
-from formation_env.core.kinematics import offset_point, wrap_angle1
-from formation_env.core.layout import (
+from formation_env.core.kernels.physics import State, project
+from formation_env.core.model.kinematics import offset_point, wrap_angle1
+from formation_env.core.model.layout import (
     CROSS_TRACK_ERROR,
     ETA,
     FORMATION_ERROR,
@@ -39,8 +39,8 @@ from formation_env.core.layout import (
     X_E,
     Y_E,
 )
-from formation_env.core.path_tables import PathTables, lookup, wrap_ds, wrap_s
-from formation_env.core.physics import State, project
+from formation_env.core.model.path_tables import PathTables, lookup, wrap_ds, wrap_s
+from formation_env.core.runtime.jit import helper, inline
 
 
 class Task(NamedTuple):
@@ -60,7 +60,7 @@ class Task(NamedTuple):
 
 
 class Outputs(NamedTuple):
-    """What a step produces, arrays shaped ``(B, N, ...)`` written in place (layouts in :mod:`.layout`)."""
+    """What a step produces, arrays shaped ``(B, N, ...)`` written in place (layouts in :mod:`formation_env.core.model.layout`)."""
 
     obs: np.ndarray  # (B, N, obs_dim)
     reward_terms: np.ndarray  # (B, N, N_TERM): state, input, formation parts of L_i dt (>= 0)
@@ -150,7 +150,7 @@ def neighbour_slots(state: State, path: PathTables, task: Task, b: int, i: int, 
 def geometric_metrics(state: State, path: PathTables, task: Task, b: int, i: int, u_f: float, m: np.ndarray):
     """Cross-track, heading and speed errors of robot ``i`` from its projection onto the path, into ``m[b, i]``.
 
-    The path at the projection is the tracker's (``state.proj_frame``, :func:`.physics.project`).
+    The path at the projection is the tracker's (``state.proj_frame``, :func:`formation_env.core.kernels.physics.project`).
     """
     x, y, th = state.pose[b, i, 0], state.pose[b, i, 1], state.pose[b, i, 2]
     pf = state.proj_frame

@@ -17,8 +17,8 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from formation_env.core import checks
-from formation_env.core.path_tables import PathTables, evaluate_many, project_many, search_tables
+from formation_env.core.model import validators
+from formation_env.core.model.path_tables import PathTables, evaluate_many, project_many, search_tables
 
 __all__ = [
     "Path",
@@ -65,7 +65,7 @@ class Path(ABC):
         seg = 0.5 * (speed[1:] + speed[:-1]) * np.diff(fine)  # trapezoid rule
         s_fine = np.concatenate([[0.0], np.cumsum(seg)])
         self.length = float(s_fine[-1])
-        checks.path_length(type(self).__name__, self.length)
+        validators.path_length(type(self).__name__, self.length)
         n = max(int(np.ceil(self.length / _TABLE_SPACING)), 64)
         s = np.linspace(0.0, self.length, n + 1)
         t = np.interp(s, s_fine, fine)
@@ -185,9 +185,9 @@ class Ellipse(Path):
     """
 
     def __init__(self, a: float, b: float, rotation: float = 0.0, center: Sequence[float] = (0.0, 0.0)):
-        a = checks.real("Ellipse: semi-axes a", a, 0.0, checks.MAX_COORDINATE, open="lo", unit="m")
-        b = checks.real("Ellipse: semi-axes b", b, 0.0, checks.MAX_COORDINATE, open="lo", unit="m")
-        rotation, center = checks.real("Ellipse: rotation", rotation), checks.point("Ellipse: center", center)
+        a = validators.real("Ellipse: semi-axes a", a, 0.0, validators.MAX_COORDINATE, open="lo", unit="m")
+        b = validators.real("Ellipse: semi-axes b", b, 0.0, validators.MAX_COORDINATE, open="lo", unit="m")
+        rotation, center = validators.real("Ellipse: rotation", rotation), validators.point("Ellipse: center", center)
         if not (a > 0 and b > 0):
             raise ValueError(f"Ellipse: semi-axes a and b must be positive, got a={a}, b={b}")
         self.a, self.b, self.rotation = float(a), float(b), float(rotation)
@@ -208,8 +208,8 @@ class Circle(Ellipse):
     """Circle of ``radius`` about ``center``, counter-clockwise, starting at angle 0."""
 
     def __init__(self, radius: float, center: Sequence[float] = (0.0, 0.0)):
-        radius = checks.real("Circle: radius", radius, 0.0, checks.MAX_COORDINATE, open="lo", unit="m")
-        center = checks.point("Circle: center", center)
+        radius = validators.real("Circle: radius", radius, 0.0, validators.MAX_COORDINATE, open="lo", unit="m")
+        center = validators.point("Circle: center", center)
         if not radius > 0:
             raise ValueError(f"Circle: radius must be positive, got {radius}")
         self.radius = float(radius)
@@ -226,8 +226,8 @@ class Line(Path):
     t_end = 1.0
 
     def __init__(self, length: float = 30.0, start: Sequence[float] = (0.0, 0.0), heading: float = 0.0):
-        length = checks.real("Line: length", length, 0.0, checks.MAX_PATH_LENGTH, open="lo", unit="m")
-        start, heading = checks.point("Line: start", start), checks.real("Line: heading", heading, unit="rad")
+        length = validators.real("Line: length", length, 0.0, validators.MAX_PATH_LENGTH, open="lo", unit="m")
+        start, heading = validators.point("Line: start", start), validators.real("Line: heading", heading, unit="rad")
         if not length > 0:
             raise ValueError(f"Line: length must be positive, got {length}")
         self.start = np.asarray(start, dtype=np.float64)
@@ -251,9 +251,9 @@ class FigureEight(Path):
     """Lemniscate of Gerono ``x = a sin t, y = b sin t cos t``, a closed self-crossing loop."""
 
     def __init__(self, a: float = 2.5, b: float = 3.0, rotation: float = 0.0):
-        a = checks.real("FigureEight: a", a, 0.0, checks.MAX_COORDINATE, open="lo", unit="m")
-        b = checks.real("FigureEight: b", b, 0.0, checks.MAX_COORDINATE, open="lo", unit="m")
-        rotation = checks.real("FigureEight: rotation", rotation, unit="rad")
+        a = validators.real("FigureEight: a", a, 0.0, validators.MAX_COORDINATE, open="lo", unit="m")
+        b = validators.real("FigureEight: b", b, 0.0, validators.MAX_COORDINATE, open="lo", unit="m")
+        rotation = validators.real("FigureEight: rotation", rotation, unit="rad")
         if not (a > 0 and b > 0):
             raise ValueError(f"FigureEight: a and b must be positive, got a={a}, b={b}")
         self.a, self.b, self.rotation = float(a), float(b), float(rotation)
@@ -283,8 +283,8 @@ class Waypoints(Path):
         # scipy's CubicSpline gives the periodic and natural boundary conditions we need.
         from scipy.interpolate import CubicSpline
 
-        closed = checks.flag("Waypoints: closed", closed)  # "False" is not False
-        pts = checks.waypoint_array("Waypoints", points)
+        closed = validators.flag("Waypoints: closed", closed)  # "False" is not False
+        pts = validators.waypoint_array("Waypoints", points)
         if pts.ndim != 2 or pts.shape[1] != 2:
             raise ValueError(f"Waypoints: points must be shaped (k, 2), got {pts.shape}")
         if not np.all(np.isfinite(pts)):
