@@ -118,3 +118,42 @@ def test_imports_only_point_down(layer):
             }
             outside = {m for m in modules if m and m.split(".")[0] in ("gymnasium", "pettingzoo", "formation_env")}
             assert all(m.startswith("formation_env.core") for m in outside), (f, outside)
+
+
+# what each folder of the core may import of the core (a prefix names a module or a package)
+CORE_LAYERS = {
+    "runtime": ("formation_env.core.runtime", "formation_env.core.model.validators"),  # set_threads checks its n
+    "model": ("formation_env.core.model", "formation_env.core.runtime.jit"),
+    "kernels": ("formation_env.core.kernels", "formation_env.core.model", "formation_env.core.runtime"),
+}
+
+
+def core_imports(path: Path) -> set[str]:
+    """The modules (or names in them) of ``formation_env.core`` that the file imports."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names |= {f"{node.module}.{a.name}" for a in node.names}
+    return {n for n in names if n.startswith("formation_env.core.")}
+
+
+@pytest.mark.parametrize("folder", sorted(CORE_LAYERS))
+def test_the_core_folders_import_down(folder):
+    """``sim`` -> ``kernels`` -> ``model`` -> ``runtime.jit``: no folder imports ``sim`` or a folder above it."""
+    files = sorted((ROOT / "formation_env" / "core" / folder).glob("*.py"))
+    assert len(files) > 3
+    allowed = CORE_LAYERS[folder]
+    up = {
+        f.name: sorted(m for m in core_imports(f) if not any(m == a or m.startswith(a + ".") for a in allowed))
+        for f in files
+    }
+    assert {f: m for f, m in up.items() if m} == {}
+
+
+def test_the_core_has_no_loose_modules():
+    """The core's files are in its folders, but for the simulator on top of them."""
+    core = ROOT / "formation_env" / "core"
+    assert sorted(f.name for f in core.glob("*.py")) == ["__init__.py", "sim.py"]
+    assert {d.name for d in core.iterdir() if (d / "__init__.py").exists()} == set(CORE_LAYERS)

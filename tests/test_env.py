@@ -414,10 +414,11 @@ def test_metrics_at_a_reset_on_the_crossing_of_a_figure_eight():
 
 def test_compile_kernels_leaves_nothing_for_the_env_to_compile_in_a_timed_loop():
     """The experiment calls ``compile_kernels`` before its clock: an env's resets and steps add no signature."""
-    from formation_env.core import sim as sim_module
+    from formation_env.core.kernels import step
+    from formation_env.core.sim import compile_kernels
 
-    sim_module.compile_kernels()
-    dispatchers = [sim_module._run, sim_module._initial_states]
+    compile_kernels()
+    dispatchers = [step.run_copies, step.starts_from_draws]
     before = {d: len(d.signatures) for d in dispatchers}
     env = formation_env.parallel_env()
     env.reset(seed=0)

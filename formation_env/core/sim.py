@@ -1,16 +1,18 @@
 """Batched simulator of the formation task: arrays shaped ``(batch, n_robots, ...)``.
 
-This is the whole environment minus the PettingZoo/Gymnasium plumbing: physics
-(:mod:`formation_env.core.kernels.physics`: eq. (5)-(6), virtual vehicles, projection) and task
-(:mod:`formation_env.core.kernels.task`: eq. (7)-(10), observation, metrics, termination), in the layouts
-of :mod:`formation_env.core.model.layout`. The adapters in :mod:`formation_env.parallel` and
-:mod:`formation_env.gym_env` only translate dicts and spaces.
+This is the whole environment minus the PettingZoo/Gymnasium plumbing, over the compiled kernels of
+:mod:`formation_env.core.kernels`: physics (:mod:`~formation_env.core.kernels.physics`: eq. (5)-(6),
+virtual vehicles, projection), error states (:mod:`~formation_env.core.kernels.error_state`:
+eq. (7)-(9)), observation (:mod:`~formation_env.core.kernels.observation`), reward
+(:mod:`~formation_env.core.kernels.reward`: eq. (10)), metrics (:mod:`~formation_env.core.kernels.metrics`)
+and termination, in the layouts of :mod:`formation_env.core.model.layout`. The adapters in
+:mod:`formation_env.parallel` and :mod:`formation_env.gym_env` only translate dicts and spaces.
 
-A simulator runs one config or a pool of them (:mod:`formation_env.core.kernels.scenario_pool`; one config is a pool
-of one). Every reset, step and episode step of every copy is one per-copy function,
-:func:`run_copy`, and one kernel runs it over the copies a call names, on the threads of
-:mod:`formation_env.core.runtime.threads`: the first ``reset()`` compiles that kernel once, and every later
-call, a vector env's included, reuses it.
+A simulator runs one config or a pool of them (:mod:`formation_env.core.kernels.scenario_pool`; one
+config is a pool of one). Every reset, step and episode step of every copy is one per-copy function,
+:func:`formation_env.core.kernels.step.run_copy`, and one kernel runs it over the copies a call names,
+on the threads of :mod:`formation_env.core.runtime.threads`: the first ``reset()`` compiles that kernel
+once, and every later call, a vector env's included, reuses it.
 """
 
 from __future__ import annotations
@@ -20,110 +22,31 @@ import threading
 from collections.abc import Sequence
 from typing import Any
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from formation_env.core.kernels.episodes import (
-    NEXT_DOUBLE,
-    Episodes,
-    draw_start,
-    finish_copy,
-    idle_episodes,
+from formation_env.core.kernels.episodes import NEXT_DOUBLE, Episodes, idle_episodes
+from formation_env.core.kernels.physics import Actuation, State
+from formation_env.core.kernels.scenario_pool import ScenarioConstants, check_pool, stack_paths, stack_tuples
+from formation_env.core.kernels.start import Start, draws
+from formation_env.core.kernels.step import (
+    EPISODE,
+    NO_ACTIONS,
+    OBSERVE,
+    START,
+    STEP,
+    entry_point,
+    starts_from_draws,
 )
-from formation_env.core.kernels.physics import Actuation, State, advance_copy
-from formation_env.core.kernels.scenario_pool import (
-    ScenarioConstants,
-    actuation_of,
-    check_pool,
-    path_of,
-    stack_paths,
-    stack_tuples,
-    start_of,
-    task_of,
-)
-from formation_env.core.kernels.start import Start, draws, restart_copy, start_copy
-from formation_env.core.kernels.task import Outputs, Task, observe_copy
+from formation_env.core.kernels.task import Outputs, Task
 from formation_env.core.model.config import FormationConfig
 from formation_env.core.model.kinematics import WheelGeometry, offset_point, reference_pose, wrap_angle
 from formation_env.core.model.layout import N_METRIC, N_STATE, N_TERM, ObservationLayout
 from formation_env.core.runtime import threads
-from formation_env.core.runtime.claims import END, NEXT, claims_for, next_range
-from formation_env.core.runtime.jit import inline, kernel
+from formation_env.core.runtime.claims import END, NEXT, claims_for
 
 FloatArray = NDArray[np.float64]
 StepOutput = Outputs  # what :meth:`FormationSim.step` and :meth:`FormationSim.reset` return
-
-# what run_copy does with a copy: step it; observe a state set from Python (a reset to given poses);
-# start it from a row of draws; or an episode step (restart it from its generator if its episode
-# ended, else step it, then book-keep: :mod:`formation_env.core.kernels.episodes`)
-STEP, OBSERVE, START, EPISODE = range(4)
-
-
-@inline
-def run_copy(mode, k, b, ep, next_double, start, state, act, path, task, out, actions, first, fractions, u) -> None:
-    """Copy ``b`` (the ``k``-th named by the call) on its scenario's constants, as ``mode`` says.
-
-    A step applies ``first`` for ``fractions[b] dt`` (computation latency), then ``actions`` for
-    the rest of the period.
-    """
-    restarted = mode != STEP
-    if mode == EPISODE:
-        restarted = ep.restart[b]
-        if restarted:
-            draw_start(ep, next_double, b)
-            restart_copy(start, path, ep.draws, b, state, b)
-    elif mode == START:
-        restart_copy(start, path, u, k, state, b)
-    if not restarted:
-        f = fractions[b]
-        if f > 0.0:
-            advance_copy(state, act, path, first, b, f * act.dt)
-        advance_copy(state, act, path, actions, b, (1.0 - f) * act.dt)
-    observe_copy(state, path, task, out, restarted, b)
-    if mode == EPISODE:
-        finish_copy(ep, state, out, b, restarted)
-
-
-@kernel
-def _run(claims, mode, copies, actions, first, fractions, u, next_double, ep, starts, state, acts, paths, tasks, out):
-    """:func:`run_copy` of the copies ``copies[k]``, ``k`` claimed from ``claims`` (:mod:`formation_env.core.runtime.claims`).
-
-    ``ep``, ``starts``, ``state``, ``acts``, ``paths``, ``tasks`` and ``out`` are the named tuples
-    :class:`Episodes`, and the pool's :class:`Start`, :class:`State`, :class:`Actuation`,
-    :class:`PathStack`, :class:`Task` and :class:`Outputs`.
-    """
-    lo, hi = next_range(claims, 0, 0)
-    while lo < hi:
-        for k in range(lo, hi):
-            b = copies[k]
-            c = ep.scenario[b]
-            run_copy(
-                mode,
-                k,
-                b,
-                ep,
-                next_double,
-                start_of(starts, c),
-                state,
-                actuation_of(acts, c),
-                path_of(paths, c),
-                task_of(tasks, c),
-                out,
-                actions,
-                first,
-                fractions,
-                u,
-            )
-        lo, hi = next_range(claims, lo, hi)
-
-
-@kernel
-def _initial_states(u, s, pose, scenario, starts, stack):
-    """``s[k]`` and ``pose[k]`` from the draws ``u[k]`` on scenario ``scenario[k]``, for every row ``k``."""
-    for k in range(u.shape[0]):
-        c = scenario[k]
-        start_copy(start_of(starts, c), path_of(stack, c), u, k, s, pose, k)
 
 
 class FormationSim:
@@ -240,7 +163,7 @@ class FormationSim:
         u = draws(rngs, self.n)
         s = np.empty((k, self.n))
         poses = np.empty((k, self.n, 3))
-        _initial_states(u, s, poses, rows, self._starts, self._paths)
+        starts_from_draws(u, s, poses, rows, self._starts, self._paths)
         return poses, s
 
     def check_start(self, poses: FloatArray, s: FloatArray, copies: Any, given: dict[str, Any]) -> None:
@@ -397,7 +320,7 @@ class FormationSim:
 
     def _call_kernel(self, mode, copies, out, actions, first, fractions, u, episodes) -> None:
         if actions is None:
-            actions = _NO_ACTIONS
+            actions = NO_ACTIONS
         elif actions.shape != self._action_shape:
             raise ValueError(f"actions: expected shape {self._action_shape}, got {actions.shape}")
         if first is None:
@@ -433,7 +356,7 @@ class FormationSim:
                 self._entries = {}
             key = episodes is None
             if key not in self._entries:
-                self._entries[key] = _entry_point(tuples)
+                self._entries[key] = entry_point(tuples)
             self._args = (out, episodes, self._entries[key], tuples)
         return self._args[2], self._args[3]
 
@@ -473,25 +396,6 @@ class FormationSim:
         return out
 
 
-_NO_ACTIONS = np.zeros((0, 0, 4))  # the actions of calls that step no copy (typed as a step's)
-
-
-def _entry_point(tuples: tuple) -> Any:
-    """``_run``'s compiled function for the named tuples ``tuples`` and the per-call arguments' types.
-
-    Compiled (or loaded from the disk cache) on first use; a callable taking ``_run``'s arguments.
-    Plain Python with ``NUMBA_DISABLE_JIT=1``.
-    """
-    if numba.config.DISABLE_JIT:
-        return _run
-    claims = claims_for(0, 1)
-    fixed = (claims, STEP, np.zeros(0, dtype=np.int64), _NO_ACTIONS, _NO_ACTIONS, np.zeros(0), np.zeros((0, 1)), 0)
-    signature = tuple(_run.typeof_pyval(a) for a in (*fixed, *tuples))
-    if signature not in _run.overloads:
-        _run.compile(signature)
-    return _run.overloads[signature].entry_point
-
-
 def compile_kernels() -> None:
     """Compile (or load from numba's disk cache) the core's compiled functions, e.g. before a timed loop.
 
@@ -517,4 +421,4 @@ def compile_kernels() -> None:
     wrap_angle(np.zeros((2, 3, 2))[..., 0])
 
 
-__all__ = ["EPISODE", "OBSERVE", "START", "STEP", "FormationSim", "StepOutput", "compile_kernels"]
+__all__ = ["FormationSim", "StepOutput", "compile_kernels"]

@@ -1,6 +1,9 @@
 """Compiled physics of the batch: wheels and robot motion (eq. (5)-(6)), virtual vehicles, projection.
 
-Nothing here knows the task (errors, costs, termination): that is :mod:`formation_env.core.kernels.task`.
+Nothing here knows the task: its errors, observation, costs, metrics and termination are in
+:mod:`~formation_env.core.kernels.error_state`, :mod:`~formation_env.core.kernels.observation`,
+:mod:`~formation_env.core.kernels.reward`, :mod:`~formation_env.core.kernels.metrics` and
+:mod:`~formation_env.core.kernels.step`.
 """
 
 from __future__ import annotations

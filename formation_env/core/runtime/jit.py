@@ -31,15 +31,16 @@ jit = njit(cache=True, nogil=True)
 # by the caller.
 kernel = njit(cache=True, nogil=True, _nrt=False)
 helper = kernel
-# the per-copy step's big pieces (a copy's observation, projection and tracking): inlined into the
-# one kernel that calls them, which then passes no named tuples of arrays across calls per copy
+# the per-copy step's big pieces (a robot's observation, reward and metrics writers, a copy's
+# projection and tracking): inlined into the one kernel that calls them, which then passes no named
+# tuples of arrays across calls per copy
 inline = njit(cache=True, nogil=True, _nrt=False, inline="always")
 
 __all__ = ["compiled", "helper", "inline", "jit", "kernel"]
 
 
-# numba's disk cache keys a compiled function on its own source file only: a kernel in sim.py that
-# inlines or calls a helper of kernels/task.py would load stale machine code after task.py alone
+# numba's disk cache keys a compiled function on its own source file only: a kernel in kernels/step.py
+# that inlines or calls a helper of kernels/reward.py would load stale machine code after reward.py alone
 # changed (a `git pull` into an editable install does that), silently running the old physics. Every
 # function compiled from the folders below is keyed on all their sources instead: the whole core tree
 # (formation_env/core and its subpackages, this file's grandparent) and the NMPC's kernels.
@@ -94,8 +95,8 @@ def _load_index(self):
     An index pickles its overloads' argument types together with the source stamp, so numba unpickles it
     before it can see that the stamp is stale, and the named tuples among those types are pickled by their
     module: after a module of the core moved or a class was renamed (a ``git pull`` into an editable
-    install does that), the index of a kernel whose own file stayed (``sim.py``'s, or the NMPC's, which
-    take ``PathTables``) names what no longer imports, and numba raises instead of compiling anew. For the
+    install does that), the index of a kernel whose own file stayed (the NMPC's, which take
+    ``PathTables``) names what no longer imports, and numba raises instead of compiling anew. For the
     functions under ``ROOTS`` such an index is stale, as it is when the stamp differs: the function is
     compiled again and the index rewritten.
     """
