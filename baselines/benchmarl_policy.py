@@ -38,7 +38,6 @@ from typing import Any
 
 import numpy as np
 
-from formation_env.core.model.layout import ObservationLayout
 from formation_env.parallel import ACTION_DIM
 
 __all__ = [
@@ -304,22 +303,8 @@ class BenchmarlPolicy:
         """
         layout = env.layout
         other = self.for_agents(env.possible_agents)
-        other._widen = None
         other.actor()
-        size, theirs = layout.dim, ObservationLayout.of_size(self.observation_size, layout.n_preview)
-        if theirs is None:
-            raise ValueError(
-                f"{self._where()}: the actors take observations of size {self.observation_size}; the env's robots "
-                f"observe {size} entries"
-            )
-        if theirs.n_slots < layout.n_slots:
-            raise ValueError(
-                f"{self._where()}: the actors read {theirs.n_slots} neighbour slots (observations of size "
-                f"{self.observation_size}), the env gives {layout.n_slots} (size {size}); make the env with "
-                f"max_degree={theirs.n_slots} if its graph allows"
-            )
-        if theirs.n_slots > layout.n_slots:
-            other._widen = lambda obs: layout.widen(obs, theirs.n_slots)
+        other._widen = layout.reader_of(self.observation_size, self._where())
         return other
 
     def fits(self, env: Any) -> bool:

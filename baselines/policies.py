@@ -21,7 +21,6 @@ import numpy as np
 from baselines.benchmarl_policy import ALGOS as BENCHMARL_ALGOS
 from baselines.benchmarl_policy import BenchmarlPolicy, check_benchmarl_folder
 from baselines.numpy_actor import numpy_actor
-from formation_env.core.model.layout import ObservationLayout
 from formation_env.parallel import ACTION_DIM
 
 NORMALIZATION = "normalization.npz"
@@ -249,20 +248,12 @@ class LearnedPolicy:
                     f"{len(env.possible_agents)} robots give {size * len(env.possible_agents)}"
                 )
             return other
-        theirs = ObservationLayout.of_size(model, layout.n_preview)
-        if self.action_size != ACTION_DIM or theirs is None:
+        if self.action_size != ACTION_DIM:
             raise ValueError(
-                f"{self.source or 'model'}: takes observations of size {model} and gives actions of size "
-                f"{self.action_size}; the env's robots observe {size} entries and act with {ACTION_DIM}"
+                f"{self.source or 'model'}: gives actions of size {self.action_size}; the env's robots act with "
+                f"{ACTION_DIM}"
             )
-        if theirs.n_slots < layout.n_slots:
-            raise ValueError(
-                f"{self.source or 'model'}: reads {theirs.n_slots} neighbour slots (observations of size {model}), "
-                f"the env gives {layout.n_slots} (size {size}); make the env with max_degree={theirs.n_slots} "
-                f"if its graph allows, or train the model with max_degree={layout.n_slots}"
-            )
-        if theirs.n_slots > layout.n_slots:
-            other._widen = lambda obs: layout.widen(obs, theirs.n_slots)
+        other._widen = layout.reader_of(model, str(self.source or "model"))
         if self.prior is not None:
             other._prior = self.prior_controller(self.prior, env)
         return other

@@ -507,7 +507,7 @@ def test_a_model_with_fewer_neighbour_slots_than_the_env_is_refused_naming_max_d
         r"\(size 32\); make the env with max_degree=2",
     ):
         policy.for_env(parallel_env(max_degree=4))
-    with pytest.raises(ValueError, match="takes observations of size 22 .* the env's robots observe 20 entries"):
+    with pytest.raises(ValueError, match="takes observations of size 22; the env's robots observe 20 entries"):
         policy.for_env(parallel_env(preview=(0.5,)))  # one preview point fewer: no layout of size 22
 
 

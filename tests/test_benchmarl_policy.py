@@ -123,7 +123,7 @@ def test_narrower_observations_are_padded_exactly_as_the_env_with_max_degree_4_g
     arrays = known_actor(3)
     arrays["weights"][0] = np.zeros((22, 4), np.float32)  # 2 slots
     save_actor(small / actor_file(3), **arrays)
-    with pytest.raises(ValueError, match=r"read 2 neighbour slots .* the env gives 4 .* max_degree=2"):
+    with pytest.raises(ValueError, match=r"reads 2 neighbour slots .* the env gives 4 .* max_degree=2"):
         BenchmarlPolicy.load(small, wide.possible_agents).for_env(wide)
 
 

@@ -12,6 +12,8 @@ config's ``max_degree`` or else the maximum degree of the formation graph)::
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -94,6 +96,30 @@ class ObservationLayout:
             raise ValueError(f"n_slots: expected at least this layout's {self.n_slots}, got {n_slots}")
         extra = np.zeros((*obs.shape[:-1], N_SLOT * (n_slots - self.n_slots)), dtype=obs.dtype)
         return np.concatenate([obs, extra], axis=-1)
+
+    def reader_of(self, size: int, who: str) -> Callable[[np.ndarray], np.ndarray] | None:
+        """How a reader of observations of ``size`` entries (a learned model) reads this layout's.
+
+        Returns:
+            None when ``size`` is this layout's; else the function padding this layout's
+            observations with empty neighbour slots up to the reader's (:meth:`widen`).
+
+        Raises:
+            ValueError: naming ``who``: no layout with this preview has ``size`` entries, or the
+                reader reads fewer neighbour slots than this layout has (then naming ``max_degree``).
+        """
+        theirs = ObservationLayout.of_size(size, self.n_preview)
+        if theirs is None:
+            raise ValueError(f"{who}: takes observations of size {size}; the env's robots observe {self.dim} entries")
+        if theirs.n_slots < self.n_slots:
+            raise ValueError(
+                f"{who}: reads {theirs.n_slots} neighbour slots (observations of size {size}), the env gives "
+                f"{self.n_slots} (size {self.dim}); make the env with max_degree={theirs.n_slots} if its graph "
+                f"allows, or train the model with max_degree={self.n_slots}"
+            )
+        if theirs.n_slots == self.n_slots:
+            return None
+        return functools.partial(self.widen, n_slots=theirs.n_slots)
 
     def labels(self, preview: tuple[float, ...] | None = None) -> list[str]:
         """Name of every entry, in order (``preview`` distances name the look-ahead entries)."""
