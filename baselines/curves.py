@@ -83,6 +83,14 @@ class CurveRecorder:
             self._spent[1] + time.process_time() - began[1],
         )
 
+    def last_score(self) -> tuple[float, float]:
+        """The last point's ``(success rate, mean return)`` over the scenarios: larger is better, in that order."""
+        steps = self.last_steps
+        if steps is None:
+            raise RuntimeError("no point recorded yet")
+        rows = [row for row in self.rows if row["steps"] == steps]
+        return sum(row["success"] for row in rows) / len(rows), sum(row["return"] for row in rows) / len(rows)
+
     @property
     def last_steps(self) -> int | None:
         return self.rows[-1]["steps"] if self.rows else None

@@ -7,6 +7,7 @@ policy of an SB3 ``PPO`` model, so it saves, loads and can be fine-tuned with PP
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -146,14 +147,25 @@ def dagger(
     """DAgger: BC on expert episodes, then rounds in which the learner drives and the NMPC labels.
 
     The episodes go round ``tasks`` in order across the expert episodes and the rounds, so a
-    family's scenarios are each visited before any is visited twice.
+    family's scenarios are each visited before any is visited twice. With a ``curve`` (a
+    :class:`~baselines.curves.CurveRecorder` on the validation suite) the model ends with the
+    weights of the fit that scored best there (success rate, then mean return), as SB3's
+    ``EvalCallback`` keeps its best model: a round's fit can be worse than the one before it.
     """
     rng = np.random.default_rng(seed)
     episodes, prior = cfg["expert_episodes"], cfg.get("prior")
     obs, act = collect(tasks, episodes, seed, prior=prior)
     losses = fit(model.policy, obs, act, cfg["epochs"], cfg["batch_size"], cfg["learning_rate"], seed)
-    if curve is not None:  # environment steps: the robot-steps labelled so far
-        curve.record(len(obs), LearnedPolicy(model, [], prior=prior))
+    best: tuple[tuple[float, float], int, Any] | None = None  # (score, round, weights) of the best fit so far
+
+    def score(r: int) -> None:
+        nonlocal best
+        curve.record(len(obs), LearnedPolicy(model, [], prior=prior))  # environment steps: robot-steps labelled
+        if best is None or curve.last_score() > best[0]:
+            best = (curve.last_score(), r, copy.deepcopy(model.policy.state_dict()))
+
+    if curve is not None:
+        score(0)
     for r in range(1, cfg["rounds"] + 1):
         beta = 0.5**r
         o, a = collect(tasks, cfg["episodes_per_round"], seed + 1000 * r, model, beta, rng, first=episodes, prior=prior)
@@ -164,5 +176,10 @@ def dagger(
             f"dagger round {r}/{cfg['rounds']}: beta {beta:.3f}, {len(obs)} labelled robot-steps, loss {losses[-1]:.4g}"
         )
         if curve is not None:
-            curve.record(len(obs), LearnedPolicy(model, [], prior=prior))
-    return {"samples": len(obs), "loss_last": losses[-1], "rounds": cfg["rounds"]}
+            score(r)
+    result = {"samples": len(obs), "loss_last": losses[-1], "rounds": cfg["rounds"]}
+    if best is not None:
+        model.policy.load_state_dict(best[2])
+        result["kept_round"] = best[1]
+        log(f"dagger: kept round {best[1]}'s fit, the best on the validation curve (success {best[0][0]:.0%})")
+    return result

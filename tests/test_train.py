@@ -258,3 +258,33 @@ def test_a_residual_dagger_run_saves_its_prior_and_reloads_acting_through_it(tmp
     correction = LearnedPolicy(policy.model, env.possible_agents).act(obs)
     for a in env.possible_agents:
         np.testing.assert_allclose(acted[a], np.clip(base[a] + correction[a], -1, 1), atol=1e-6)
+
+
+def test_dagger_keeps_the_fit_that_scored_best_on_the_validation_curve():
+    """A round's fit can be worse than the one before: the model ends with the best-scoring round's weights."""
+    from baselines import imitation
+    from controllers import DistributedNMPC
+
+    class ScriptedCurve:  # the validation scores of rounds 0, 1, 2: round 1 is the best
+        scores = [(0.5, -3.0), (0.9, -2.0), (0.9, -2.5)]
+
+        def __init__(self):
+            self.weights = []
+
+        def record(self, steps, policy):
+            self.weights.append({k: v.clone() for k, v in policy.model.policy.state_dict().items()})
+
+        def last_score(self):
+            return self.scores[len(self.weights) - 1]
+
+    env = parallel_env(max_steps=20)
+    model = PPO("MlpPolicy", imitation_env(), seed=0, device="cpu")
+    cfg = {**load_config(TrainArgs(algo="dagger")), "expert_episodes": 1, "rounds": 2, "episodes_per_round": 1}
+    cfg["epochs"] = 2
+    curve = ScriptedCurve()
+    result = imitation.dagger(model, [(env, DistributedNMPC(env))], cfg, seed=0, log=lambda _: None, curve=curve)
+    assert result["kept_round"] == 1 and len(curve.weights) == 3
+    final = model.policy.state_dict()
+    for key, value in curve.weights[1].items():
+        assert final[key].equal(value)
+    assert any(not final[k].equal(v) for k, v in curve.weights[2].items())  # the last fit differed

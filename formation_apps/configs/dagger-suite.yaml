@@ -13,6 +13,6 @@ epochs: 30
 batch_size: 1024
 learning_rate: 1.0e-3
 n_eval_episodes: 3
-curve_freq: 1          # a learning-curve point after every fit (curve.csv, the validation suite)
+curve_freq: 1          # a learning-curve point after every fit; the model keeps the fit best on it (validation)
 hyperparams:
   policy_kwargs: {net_arch: [256, 256], log_std_init: -2.0}
