@@ -1,8 +1,9 @@
 algo: dagger
 scenario: paper-triangle
 suite: train
-seed: 0
+seed: 2
 env: shared
+prior: feedback
 pool_size: 48
 validation_per_size: 10
 expert_episodes: 72
@@ -12,6 +13,7 @@ epochs: 30
 batch_size: 1024
 learning_rate: 0.001
 n_eval_episodes: 3
+curve_freq: 1
 hyperparams:
   policy_kwargs:
     net_arch:
