@@ -172,9 +172,12 @@ def load_config(args: TrainArgs) -> dict[str, Any]:
             if not isinstance(target, dict):
                 raise in_set(key)(f"{'.'.join(parents[: i + 1])} is not a mapping in the config")
         scheduled = leaf in SCHEDULED and isinstance(value, str) and value.startswith("lin_")  # checked below
+        if not parents and leaf == PRIOR_KEY:  # a name, or null for none; checked below
+            target[leaf] = value
+            continue
         if leaf in target and target[leaf] is not None and not scheduled:
             value = _typed(value, type(target[leaf]), in_set(key))
-        elif not parents and leaf not in CURVE_KEYS and leaf != PRIOR_KEY:
+        elif not parents and leaf not in CURVE_KEYS:
             raise in_set(key)(f"not an entry of the config (entries: {', '.join(cfg)})")
         elif parents == ["hyperparams"]:
             _check_hyperparam(leaf, cfg, in_set(key))

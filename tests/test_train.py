@@ -238,6 +238,9 @@ def imitation_env():
 def test_a_prior_is_checked_with_the_config():
     cfg = load_config(TrainArgs(algo="dagger", overrides={"prior": "feedback"}))
     assert cfg["prior"] == "feedback"
+    assert load_config(TrainArgs(algo="dagger", suite="train"))["prior"] == "feedback"  # the shipped suite config
+    plain = load_config(TrainArgs(algo="dagger", suite="train", overrides=parse_overrides(["prior=null"])))
+    assert plain["prior"] is None  # the plain student
     with pytest.raises(ValueError, match="--set prior: expected one of \\('feedback',\\), got 'nmpc'"):
         load_config(TrainArgs(algo="dagger", overrides={"prior": "nmpc"}))
     with pytest.raises(ValueError, match="--set prior: a prior is for the imitation students"):
