@@ -7,12 +7,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from formation_env.core.kernels.physics import State
 from formation_env.core.kernels.task import Task
 from formation_env.core.model.kinematics import offset_point, wrap_angle1
 from formation_env.core.model.path_tables import PathTables, wrap_ds
-from formation_env.core.runtime.jit import helper, inline
+from formation_env.core.runtime.jit import helper
 
-__all__ = ["error_state", "realised_inputs", "spacing_error"]
+__all__ = ["error_state", "realised_inputs", "spacing_error", "spacing_errors"]
 
 
 @helper
@@ -55,12 +56,26 @@ def realised_inputs(u_f, phi_e, phi, phi_prev, omega, eta, eta_prev, kp, scale, 
     return u1, u2, u3, u4
 
 
-@inline  # takes the path's and the task's named tuples, once per neighbour slot: no call per slot
-def spacing_error(path: PathTables, task: Task, s: np.ndarray, b: int, i: int, k: int) -> float:
-    """``e_ij = s_i - s_j + p_ij`` (eq. (10)) of robot ``i`` towards its neighbour in slot ``k``, on the arc lengths ``s`` ``(B, N)``.
+@helper
+def spacing_error(length: float, closed: bool, s_i: float, s_j: float, p_ij: float) -> float:
+    """``e_ij = s_i - s_j + p_ij`` (eq. (10)) between robots at arc lengths ``s_i`` and ``s_j``, wrapped on a closed path."""
+    return wrap_ds(length, closed, s_i - s_j + p_ij)
 
-    Wrapped on a closed path. On the virtual vehicles (``state.s``) for the observation and the
-    cost; on the robots' projections onto the path (``state.s_proj``) for the metric.
+
+@helper
+def spacing_errors(state: State, path: PathTables, task: Task, b: int, i: int):
+    """Robot ``i``'s spacing errors to its neighbours, reduced: ``(sum_j e_ij^2, max_j |e_ij|)`` (zeros without neighbours).
+
+    The sum is over ``e_ij`` on the virtual vehicles (``state.s``), for the cost of eq. (10); the
+    maximum over ``e_ij`` on the robots' projections onto the path (``state.s_proj``), for the metric.
+    One loop over the slots serves both: each extra helper taking the named tuples costs the first
+    ``reset()`` about half a second of compilation.
     """
-    j = task.nbr_idx[i, k]
-    return wrap_ds(path.length, path.closed, s[b, i] - s[b, j] + task.nbr_p[i, k])
+    total, worst = 0.0, 0.0
+    for k in range(task.nbr_idx.shape[1]):
+        if task.nbr_mask[i, k] != 0.0:
+            j, p = task.nbr_idx[i, k], task.nbr_p[i, k]
+            e = spacing_error(path.length, path.closed, state.s[b, i], state.s[b, j], p)
+            total += e * e
+            worst = max(worst, abs(spacing_error(path.length, path.closed, state.s_proj[b, i], state.s_proj[b, j], p)))
+    return total, worst

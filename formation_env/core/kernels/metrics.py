@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from formation_env.core.kernels.error_state import spacing_error
 from formation_env.core.kernels.physics import State
 from formation_env.core.kernels.task import Task
 from formation_env.core.model.kinematics import wrap_angle1
@@ -19,17 +18,7 @@ from formation_env.core.model.layout import CROSS_TRACK_ERROR, FORMATION_ERROR, 
 from formation_env.core.model.path_tables import PathTables
 from formation_env.core.runtime.jit import helper, inline
 
-__all__ = ["formation_metric", "geometric_metrics", "write_metrics"]
-
-
-@helper
-def formation_metric(state: State, path: PathTables, task: Task, b: int, i: int) -> float:
-    """``max_j |e_ij|`` over robot ``i``'s neighbours, ``e_ij`` of eq. (10) on the robots' projections (0 without neighbours)."""
-    metric = 0.0
-    for k in range(task.nbr_idx.shape[1]):
-        if task.nbr_mask[i, k] != 0.0:
-            metric = max(metric, abs(spacing_error(path, task, state.s_proj, b, i, k)))
-    return metric
+__all__ = ["geometric_metrics", "write_metrics"]
 
 
 @helper
@@ -49,7 +38,12 @@ def geometric_metrics(state: State, path: PathTables, task: Task, b: int, i: int
 
 
 @inline  # into observe_copy, its one caller (see step.py)
-def write_metrics(state: State, path: PathTables, task: Task, b: int, i: int, u_f: float, m: np.ndarray) -> None:
-    """Every metric of robot ``i``, moving at ``u_f``, into ``m[b, i]``."""
-    m[b, i, FORMATION_ERROR] = formation_metric(state, path, task, b, i)
+def write_metrics(
+    state: State, path: PathTables, task: Task, b: int, i: int, u_f: float, spacing_max: float, m: np.ndarray
+) -> None:
+    """Every metric of robot ``i``, moving at ``u_f``, into ``m[b, i]``.
+
+    ``spacing_max``: ``max_j |e_ij|`` on the projections (:func:`~formation_env.core.kernels.error_state.spacing_errors`).
+    """
+    m[b, i, FORMATION_ERROR] = spacing_max
     geometric_metrics(state, path, task, b, i, u_f, m)

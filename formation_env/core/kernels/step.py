@@ -17,7 +17,7 @@ import numba
 import numpy as np
 
 from formation_env.core.kernels.episodes import draw_start, finish_copy
-from formation_env.core.kernels.error_state import error_state, realised_inputs
+from formation_env.core.kernels.error_state import error_state, realised_inputs, spacing_errors
 from formation_env.core.kernels.metrics import write_metrics
 from formation_env.core.kernels.observation import write_observation
 from formation_env.core.kernels.physics import State, advance_copy, project
@@ -79,10 +79,9 @@ def observe_copy(state: State, path: PathTables, task: Task, out: Outputs, first
             u1, u2, u3, u4 = realised_inputs(
                 u_f, phi_e, phi, state.phi[b, i], omega, eta, state.eta[b, i], kp, scale, state.s_dot[b, i], task.dt
             )
-        write_reward(
-            state, path, task, b, i, out.reward_terms, out.reward, x_e, y_e, phi_e, theta_e, eta, u1, u2, u3, u4
-        )
-        write_metrics(state, path, task, b, i, u_f, out.metrics)
+        spacing_sq, spacing_max = spacing_errors(state, path, task, b, i)
+        write_reward(task, b, i, out.reward_terms, out.reward, x_e, y_e, phi_e, theta_e, eta, u1, u2, u3, u4, spacing_sq)
+        write_metrics(state, path, task, b, i, u_f, spacing_max, out.metrics)
         state.phi[b, i] = phi
         state.eta[b, i] = eta
         if dx * dx + dy * dy > task.max_error * task.max_error:  # termination: strayed from the reference point
