@@ -4,6 +4,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -81,6 +82,7 @@ def test_a_read_only_install_caches_in_the_user_wide_folder(tmp_path):
 
 TWO_MODULES = """
 import sys
+import time
 from pathlib import Path
 sys.path.insert(0, {pkg!r})
 import formation_env.core.runtime.jit as jit
@@ -128,6 +130,7 @@ def test_a_kernel_is_recompiled_when_a_helper_in_another_file_changes(tmp_path, 
 
 MOVED_TUPLE = """
 import sys
+import time
 from pathlib import Path
 sys.path.insert(0, {pkg!r})
 import formation_env.core.runtime.jit as jit
@@ -170,3 +173,73 @@ def test_a_kernel_still_loads_after_the_module_of_its_named_tuple_moved(tmp_path
         assert second.returncode == 0 and second.stdout.strip() == "3.0", second.stderr
     else:  # what every existing cache of the core would have met after the move
         assert second.returncode != 0 and "No module named 'shapes'" in second.stderr
+
+
+HOLD = """
+import fcntl, sys, time
+with open(sys.argv[1], "a") as f:
+    fcntl.flock(f, fcntl.LOCK_EX)
+    print("held", flush=True)
+    time.sleep(float(sys.argv[2]))
+"""
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="no advisory file locks")
+def test_a_compilation_of_the_core_waits_for_the_compile_lock_of_another_process(tmp_path, monkeypatch):
+    import numba
+
+    import formation_env.core.runtime.jit as jit
+
+    monkeypatch.setattr(numba.config, "CACHE_DIR", str(tmp_path))
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLD, str(jit.lock_path()), "2.0"], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert holder.stdout.readline().strip() == "held"
+
+        def probe(x):
+            return x + 1.0
+
+        def timed(module: str) -> float:
+            probe.__module__ = module
+            start = time.perf_counter()
+            numba.njit(probe)(1.0)  # not cached: compiled here
+            return time.perf_counter() - start
+
+        assert timed("elsewhere") < 1.5  # not the core's: no lock taken
+        assert timed("formation_env.core.probe") > 1.5  # the core's: waited for the other process
+    finally:
+        holder.wait(timeout=10)
+
+
+TWO = """
+from numba.core import event
+compiled = []
+class Seen(event.Listener):
+    def on_start(self, ev): compiled.append(ev.data["dispatcher"].py_func.__qualname__)
+    def on_end(self, ev): pass
+event.register("numba:compile", Seen())
+import formation_env
+assert formation_env.__file__.startswith({root!r}), formation_env.__file__
+env = formation_env.parallel_env()
+env.reset(seed=0)
+env.step({{a: env.action_space(a).sample() for a in env.agents}})
+print(compiled.count("run_copies"))
+"""
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="no advisory file locks")
+def test_two_processes_starting_on_one_empty_cache_compile_the_simulator_once(tmp_path):
+    """Two cold processes at once (a sweep's workers): one compiles, the other waits and loads its result."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    env.pop("NUMBA_DISABLE_JIT", None)
+    root = str(Path(formation_env.__file__).parent)
+    argv = [sys.executable, "-c", TWO.format(root=root)]
+    runs = [
+        subprocess.Popen(argv, env=env, cwd=str(tmp_path), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for _ in range(2)
+    ]
+    outs = [run.communicate(timeout=600) for run in runs]
+    for run, (out, err) in zip(runs, outs, strict=True):
+        assert run.returncode == 0, err
+    assert sorted(int(out.strip()) for out, _ in outs) == [0, 1]

@@ -27,7 +27,7 @@ from formation_env.core.kernels.start import restart_copy, start_copy
 from formation_env.core.kernels.task import Outputs, Task
 from formation_env.core.model.path_tables import PathTables, lookup
 from formation_env.core.runtime.claims import claims_for, next_range
-from formation_env.core.runtime.jit import inline, kernel
+from formation_env.core.runtime.jit import compile_lock, inline, kernel
 
 __all__ = [
     "EPISODE",
@@ -168,5 +168,6 @@ def entry_point(tuples: tuple) -> Any:
     fixed = (claims, STEP, np.zeros(0, dtype=np.int64), NO_ACTIONS, NO_ACTIONS, np.zeros(0), np.zeros((0, 1)), 0)
     signature = tuple(run_copies.typeof_pyval(a) for a in (*fixed, *tuples))
     if signature not in run_copies.overloads:
-        run_copies.compile(signature)
+        with compile_lock():  # another process compiling it: wait, then load its result (see runtime.jit)
+            run_copies.compile(signature)
     return run_copies.overloads[signature].entry_point

@@ -15,12 +15,22 @@ for ~70 s instead of ~14 s, while inlining none made a copy's step ~25% slower.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import os
 import sys
+import tempfile
 from pathlib import Path
 
+import numba
 from numba import njit
 from numba.core import caching, event
+from numba.core.compiler_lock import global_compiler_lock
+
+try:
+    import fcntl
+except ImportError:  # Windows: no advisory file locks; processes compile side by side as before
+    fcntl = None
 
 # functions called from Python that may allocate (numba's runtime counts the references of their arrays)
 jit = njit(cache=True, nogil=True)
@@ -36,7 +46,7 @@ helper = kernel
 # tuples of arrays across calls per copy
 inline = njit(cache=True, nogil=True, _nrt=False, inline="always")
 
-__all__ = ["compiled", "helper", "inline", "jit", "kernel"]
+__all__ = ["compile_lock", "compiled", "helper", "inline", "jit", "kernel", "lock_path"]
 
 
 # numba's disk cache keys a compiled function on its own source file only: a kernel in kernels/step.py
@@ -124,6 +134,65 @@ _GROUPS = {  # module prefix: what is compiled, and roughly how long it takes on
 }
 _announced: set[str] = set()
 _depth = [0]
+_held = [False]  # whether the outermost compilation in progress took the compile lock
+
+
+# Processes compiling the same kernels into one cache at once (the workers of a sweep, Ray workers,
+# parallel CI jobs on a fresh machine) race on numba's cache files: numba writes each function's
+# index without any lock between processes, and one such race left a process with only a literal-typed
+# overload of a helper and a TypingError at its first reset(). The compilations of the core and of the
+# NMPC's kernels therefore take an advisory file lock (one per cache: NUMBA_CACHE_DIR, else per source
+# tree), so that processes compile one after another; the simulator's entry point holds it across
+# numba's cache look-up too (formation_env.core.kernels.step.entry_point), so that a process that
+# waited loads what the first one compiled instead of compiling it again.
+def lock_path() -> Path:
+    """The compile lock's file: in ``NUMBA_CACHE_DIR`` if set, else in the temporary folder, keyed by the source tree."""
+    if numba.config.CACHE_DIR:
+        return Path(numba.config.CACHE_DIR) / "formation_env.compile.lock"
+    user = os.getuid() if hasattr(os, "getuid") else 0
+    tree = hashlib.sha256(str(_CORE).encode()).hexdigest()[:16]
+    return Path(tempfile.gettempdir()) / f"formation_env-{user}-{tree}.compile.lock"
+
+
+class _FileLock:
+    """The compile lock: reentrant in a process (under numba's compiler lock), exclusive across processes."""
+
+    def __init__(self) -> None:
+        self._count, self._file = 0, None
+
+    def acquire(self) -> None:
+        self._count += 1
+        if self._count > 1 or fcntl is None:
+            return
+        try:
+            path = lock_path()
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = open(path, "a")  # noqa: SIM115 (held until release)
+        except OSError:  # an unwritable folder: compile without the lock, as numba alone would
+            self._file = None
+            return
+        fcntl.flock(self._file, fcntl.LOCK_EX)
+
+    def release(self) -> None:
+        self._count -= 1
+        if self._count == 0 and self._file is not None:
+            fcntl.flock(self._file, fcntl.LOCK_UN)
+            self._file.close()
+            self._file = None
+
+
+_lock = _FileLock()
+
+
+@contextlib.contextmanager
+def compile_lock():
+    """Hold the compile lock (and numba's compiler lock, always taken first) for the block."""
+    with global_compiler_lock:
+        _lock.acquire()
+        try:
+            yield
+        finally:
+            _lock.release()
 
 
 class _FirstCompile(event.Listener):
@@ -133,14 +202,23 @@ class _FirstCompile(event.Listener):
             return
         module = getattr(ev.data["dispatcher"].py_func, "__module__", "") or ""
         for prefix, (what, seconds) in _GROUPS.items():
-            if module.startswith(prefix) and prefix not in _announced:
-                _announced.add(prefix)
-                print(
-                    f"formation_env: compiling {what} (first run only, about {seconds} s)", file=sys.stderr, flush=True
-                )
+            if module.startswith(prefix):
+                _lock.acquire()
+                _held[0] = True
+                if prefix not in _announced:
+                    _announced.add(prefix)
+                    print(
+                        f"formation_env: compiling {what} (first run only, about {seconds} s)",
+                        file=sys.stderr,
+                        flush=True,
+                    )
+                break
 
     def on_end(self, ev: event.Event) -> None:
         _depth[0] -= 1
+        if _depth[0] == 0 and _held[0]:
+            _held[0] = False
+            _lock.release()
 
 
 event.register("numba:compile", _FirstCompile())
