@@ -134,12 +134,17 @@ def family_scenarios(per_size: int, first_seed: int = 0, team_sizes: Sequence[in
 
 
 def family_vec_env(
-    copies_per_size: int, pool_size: int, first_seed: int = 0, team_sizes: Sequence[int] = TEAM_RANGE
+    copies_per_size: int,
+    pool_size: int,
+    first_seed: int = 0,
+    team_sizes: Sequence[int] = TEAM_RANGE,
+    step_infos: bool = True,
 ) -> ConcatVecEnv:
     """The family's training VecEnv: ``copies_per_size`` copies per team size, each drawing from a pool.
 
     Team size ``n`` draws from ``train_pool(n, pool_size, first_seed)``: the training split only,
-    never the test suite. Seed it with :meth:`ConcatVecEnv.seed` before the first reset.
+    never the test suite. Seed it with :meth:`ConcatVecEnv.seed` before the first reset. ``step_infos``:
+    as :class:`~baselines.vec_env.SharedPolicyVecEnv`'s.
     """
     if not (isinstance(copies_per_size, int) and copies_per_size >= 1):
         raise ValueError(f"copies_per_size: expected a positive integer, got {copies_per_size!r}")
@@ -148,5 +153,5 @@ def family_vec_env(
     envs = []
     for n in team_sizes:
         pool = [s.config() for s in train_pool(n, pool_size, first_seed)]
-        envs.append(SharedPolicyVecEnv(None, copies_per_size, pool=pool))
+        envs.append(SharedPolicyVecEnv(None, copies_per_size, pool=pool, step_infos=step_infos))
     return ConcatVecEnv(envs)

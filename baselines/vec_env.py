@@ -51,6 +51,11 @@ class SharedPolicyVecEnv(VecEnv):
             ``pool`` it may be None (an env of ``pool[0]``).
         n_envs: number of copies.
         pool: configs the copies draw their scenario from (default: ``env_fn()``'s only).
+        step_infos: each slot's info of a step carries the env's info keys (``formation_env.parallel.INFO_KEYS``);
+            with False a step's infos are empty dicts but for the keys of an episode's end
+            (``terminal_observation``, ``TimeLimit.truncated``), which is all SB3's algorithms and
+            ``VecMonitor`` read: training uses it, where building a thousand dicts per step took about
+            a tenth of a PPO iteration. Reset infos keep every key.
     """
 
     def __init__(
@@ -58,6 +63,7 @@ class SharedPolicyVecEnv(VecEnv):
         env_fn: Callable[[], FormationParallelEnv] | None,
         n_envs: int = 1,
         pool: Sequence[FormationConfig] | None = None,
+        step_infos: bool = True,
     ):
         if not (isinstance(n_envs, int) and n_envs >= 1):
             raise ValueError(f"n_envs: expected a positive integer, got {n_envs!r}")
@@ -81,6 +87,7 @@ class SharedPolicyVecEnv(VecEnv):
         super().__init__(n_envs * self.n_agents, space, self.env.action_space(first))
         self._actions: np.ndarray | None = None
         self._renderer: Any = None
+        self.step_infos = bool(step_infos)
 
     def seed(self, seed: int | None = None) -> list[int | None]:
         """Seed copy ``e`` with ``seed + e`` at the next reset; returns each slot's seed (its copy's).
@@ -122,7 +129,7 @@ class SharedPolicyVecEnv(VecEnv):
         done = batch.terminated | batch.truncated
         rewards = batch.reward.reshape(-1).astype(np.float32)
         dones = np.repeat(done, self.n_agents)
-        infos = self._infos()
+        infos = self._infos() if self.step_infos else [{} for _ in range(self.num_envs)]
         ended = np.flatnonzero(done)
         if len(ended):
             limit = (batch.truncated & ~batch.terminated).tolist()

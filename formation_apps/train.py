@@ -35,6 +35,8 @@ _RL = {
 }
 MAX_ENVS = 100_000  # copies of a training VecEnv: far beyond what trains on one machine
 # SB3's numeric hyperparameters and their ranges, checked before any work (SB3 asserts some, deep inside)
+# policy_kwargs.activation_fn in a config: its name, for the torch module SB3 takes (YAML holds no classes)
+ACTIVATIONS = {"tanh": "Tanh", "relu": "ReLU"}
 _HYPER_RANGES: dict[str, tuple[Any, str]] = {
     "n_steps": (lambda v: float(v).is_integer() and v >= 1, "a positive integer"),
     "batch_size": (lambda v: float(v).is_integer() and v >= 2, "an integer >= 2"),
@@ -204,6 +206,10 @@ def load_config(args: TrainArgs) -> dict[str, Any]:
             isinstance(value, (int, float)) and not isinstance(value, bool) and check[0](value)
         ):
             raise of(key)(f"expected {check[1]}, got {value!r}")
+    policy = (cfg.get("hyperparams") or {}).get("policy_kwargs")
+    if isinstance(policy, dict) and "activation_fn" in policy and policy["activation_fn"] not in ACTIVATIONS:
+        key = "hyperparams.policy_kwargs.activation_fn"
+        raise of(key)(f"expected one of {sorted(ACTIVATIONS)}, got {policy['activation_fn']!r}")
     if cfg["env"] not in ("shared", "central"):
         raise of("env")(f"expected 'shared' or 'central', got {cfg['env']!r}")
     if cfg.get(PRIOR_KEY) is not None:
@@ -269,7 +275,8 @@ def _number(text: str) -> float | None:
 
 
 def schedules(hyper: dict[str, Any]) -> dict[str, Any]:
-    """``hyper`` with every ``"lin_<start>"`` entry as SB3's linear schedule from ``start`` down to 0."""
+    """``hyper`` as SB3's keyword arguments: every ``"lin_<start>"`` entry as SB3's linear schedule from
+    ``start`` down to 0, ``policy_kwargs.activation_fn`` from its name (:data:`ACTIVATIONS`) to the torch module."""
     from stable_baselines3.common.utils import LinearSchedule
 
     out = dict(hyper)
@@ -277,6 +284,11 @@ def schedules(hyper: dict[str, Any]) -> dict[str, Any]:
         value = out.get(key)
         if isinstance(value, str) and value.startswith("lin_"):
             out[key] = LinearSchedule(float(value.removeprefix("lin_")), 0.0, 1.0)
+    policy = out.get("policy_kwargs")
+    if isinstance(policy, dict) and isinstance(policy.get("activation_fn"), str):
+        import torch
+
+        out["policy_kwargs"] = {**policy, "activation_fn": getattr(torch.nn, ACTIVATIONS[policy["activation_fn"]])}
     return out
 
 
@@ -296,7 +308,8 @@ def make_vec(cfg: dict[str, Any], args: TrainArgs, n_envs: int, seed: int, first
     """The training VecEnv: ``n_envs`` copies of the scenario, or per team size across the families.
 
     Across the families each copy draws its scenario from ``train_pool(n, cfg["pool_size"],
-    first_seed)`` at every reset (``baselines.family``).
+    first_seed)`` at every reset (``baselines.family``). A shared env's step infos carry only the keys
+    of an episode's end (``step_infos=False``): the learners and ``VecMonitor`` read no others.
     """
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecMonitor
@@ -310,9 +323,9 @@ def make_vec(cfg: dict[str, Any], args: TrainArgs, n_envs: int, seed: int, first
     if cfg["env"] != "shared":
         raise ValueError(f"env: expected 'shared' or 'central' in the config, got {cfg['env']!r}")
     if args.suite:
-        venv = family_vec_env(n_envs, cfg["pool_size"], first_seed)
+        venv = family_vec_env(n_envs, cfg["pool_size"], first_seed, step_infos=False)
     else:
-        venv = SharedPolicyVecEnv(lambda: parallel_env(scenario=args.scenario), n_envs=n_envs)
+        venv = SharedPolicyVecEnv(lambda: parallel_env(scenario=args.scenario), n_envs=n_envs, step_infos=False)
     venv.seed(seed)
     return VecMonitor(venv)
 

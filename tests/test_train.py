@@ -100,6 +100,20 @@ def test_a_linear_schedule_decays_from_its_start_to_zero():
             load_config(TrainArgs(algo="ppo", overrides={"hyperparams.learning_rate": bad}))
 
 
+def test_the_activation_is_named_in_the_config_and_reaches_sb3_as_its_torch_module():
+    import torch
+
+    from formation_apps.train import schedules
+
+    key = "hyperparams.policy_kwargs.activation_fn"
+    cfg = load_config(TrainArgs(algo="ppo", suite="train", overrides=parse_overrides([f"{key}=relu"])))
+    policy = schedules(cfg["hyperparams"])["policy_kwargs"]
+    assert policy["activation_fn"] is torch.nn.ReLU and policy["net_arch"] == [64, 64]
+    assert cfg["hyperparams"]["policy_kwargs"]["activation_fn"] == "relu"  # the config keeps the name (config.yaml)
+    with pytest.raises(ValueError, match=rf"--set {key}: expected one of \['relu', 'tanh'\], got 'gelu'"):
+        load_config(TrainArgs(algo="ppo", overrides={key: "gelu"}))
+
+
 TINY_SUITE = {
     "ppo": {**TINY["ppo"], "pool_size": 1, "validation_per_size": 1, "hyperparams.batch_size": 704},
     "dagger": {**TINY["dagger"], "pool_size": 1, "validation_per_size": 1},

@@ -58,6 +58,26 @@ def test_time_limit_and_terminal_observation():
     assert not np.array_equal(obs[0], infos[0]["terminal_observation"])  # the copy was reset
 
 
+def test_without_step_infos_a_step_carries_only_the_keys_of_an_episode_end():
+    full = make(n_envs=2, max_steps=3)
+    lean = SharedPolicyVecEnv(lambda: parallel_env(max_steps=3), n_envs=2, step_infos=False)
+    for venv in (full, lean):
+        venv.seed(1)
+        venv.reset()
+    actions = np.random.default_rng(0).uniform(-1, 1, (3, 6, 4)).astype(np.float32)
+    for t in range(3):
+        a, b = full.step(actions[t]), lean.step(actions[t])
+        for x, y in zip(a[:3], b[:3], strict=True):
+            assert np.array_equal(x, y)  # the same observations, rewards and dones
+        if t < 2:
+            assert b[3] == [{}] * 6
+    for info_full, info_lean in zip(a[3], b[3], strict=True):
+        assert set(info_lean) == {"TimeLimit.truncated", "terminal_observation"}
+        assert info_lean["TimeLimit.truncated"] is info_full["TimeLimit.truncated"] is True
+        assert np.array_equal(info_lean["terminal_observation"], info_full["terminal_observation"])
+    assert set(lean.reset_infos[0]) == set(full.reset_infos[0])  # reset infos keep every key
+
+
 def test_termination_is_not_a_time_limit():
     venv = make(n_envs=1, max_tracking_error=0.01)
     venv.reset()
