@@ -1,7 +1,8 @@
 # PPO with parameter sharing across the scenario families (formation-env train --algo ppo --suite train):
 # per team size 3..8, n_envs copies, each drawing a new training scenario from a pool at every reset.
-# Hundreds of copies with a small network: 4.7x the slot steps/s of the small-batch configuration (132 slots,
-# 256 x 256), measured side by side by benchmarks/bench_train.py; the update is still two thirds of the time.
+# Hundreds of copies with a small ReLU network, measured side by side with the small-batch configuration (132 slots,
+# 256 x 256) by benchmarks/bench_train.py; ReLU instead of SB3's tanh: 93-95% validation success in each of three
+# seeds where tanh gave 78-95%, and a fifth less wall time (docs/training.md).
 algo: ppo
 env: shared
 n_envs: 32             # copies per team size (32 x (3+4+...+8) = 1056 robot slots)
@@ -22,4 +23,4 @@ hyperparams:
   gae_lambda: 0.95
   clip_range: 0.2
   ent_coef: 0.0
-  policy_kwargs: {net_arch: [64, 64], log_std_init: -1.5}
+  policy_kwargs: {net_arch: [64, 64], log_std_init: -1.5, activation_fn: relu}
