@@ -78,6 +78,17 @@ def test_without_step_infos_a_step_carries_only_the_keys_of_an_episode_end():
     assert set(lean.reset_infos[0]) == set(full.reset_infos[0])  # reset infos keep every key
 
 
+def test_ppo_learns_the_same_with_and_without_step_infos():
+    import torch
+
+    params = []
+    for step_infos in (True, False):
+        venv = VecMonitor(SharedPolicyVecEnv(lambda: parallel_env(max_steps=20), n_envs=2, step_infos=step_infos))
+        model = PPO("MlpPolicy", venv, n_steps=32, batch_size=64, n_epochs=2, seed=3, device="cpu").learn(128)
+        params.append(torch.nn.utils.parameters_to_vector(model.policy.parameters()).detach())
+    assert torch.equal(params[0], params[1])
+
+
 def test_termination_is_not_a_time_limit():
     venv = make(n_envs=1, max_tracking_error=0.01)
     venv.reset()
