@@ -55,7 +55,7 @@ class SharedPolicyVecEnv(VecEnv):
             with False a step's infos are empty dicts but for the keys of an episode's end
             (``terminal_observation``, ``TimeLimit.truncated``), which is all SB3's algorithms and
             ``VecMonitor`` read: training uses it, where building a thousand dicts per step took about
-            a quarter of a PPO iteration (half of its rollout). Reset infos keep every key.
+            half of a PPO rollout's time. Reset infos keep every key.
     """
 
     def __init__(

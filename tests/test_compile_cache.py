@@ -4,7 +4,6 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -82,7 +81,6 @@ def test_a_read_only_install_caches_in_the_user_wide_folder(tmp_path):
 
 TWO_MODULES = """
 import sys
-import time
 from pathlib import Path
 sys.path.insert(0, {pkg!r})
 import formation_env.core.runtime.jit as jit
@@ -130,7 +128,6 @@ def test_a_kernel_is_recompiled_when_a_helper_in_another_file_changes(tmp_path, 
 
 MOVED_TUPLE = """
 import sys
-import time
 from pathlib import Path
 sys.path.insert(0, {pkg!r})
 import formation_env.core.runtime.jit as jit
@@ -176,40 +173,94 @@ def test_a_kernel_still_loads_after_the_module_of_its_named_tuple_moved(tmp_path
 
 
 HOLD = """
-import fcntl, sys, time
-with open(sys.argv[1], "a") as f:
-    fcntl.flock(f, fcntl.LOCK_EX)
-    print("held", flush=True)
-    time.sleep(float(sys.argv[2]))
+import fcntl, os, sys
+fd = os.open(sys.argv[1], os.O_RDONLY | os.O_CREAT, 0o644)
+fcntl.flock(fd, fcntl.LOCK_EX)
+print("held", flush=True)
+sys.stdin.readline()
 """
 
 
+def _probe_core(x):
+    return x + 1.0
+
+
+def _probe_other(x):
+    return x + 2.0
+
+
+def _cached(py_func, module: str):
+    """``py_func`` compiled with numba's disk cache as if it were a function of ``module``."""
+    import numba
+
+    py_func.__module__ = module
+    return numba.njit(py_func, cache=True)
+
+
 @pytest.mark.skipif(sys.platform == "win32", reason="no advisory file locks")
-def test_a_compilation_of_the_core_waits_for_the_compile_lock_of_another_process(tmp_path, monkeypatch):
+def test_a_compilation_of_the_core_waits_for_the_compile_lock_of_its_cache_folder(tmp_path, monkeypatch):
+    import threading
+
     import numba
 
     import formation_env.core.runtime.jit as jit
 
     monkeypatch.setattr(numba.config, "CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(jit, "_announced", set(jit._announced))  # the probe's notice stays in this test
+    core, other = _cached(_probe_core, "formation_env.core.probe"), _cached(_probe_other, "elsewhere")
+    path = jit.lock_path(core)
+    assert path is not None and path.is_relative_to(tmp_path) and jit.lock_path(other) is None
+    threads = {f: threading.Thread(target=f, args=(1.0,)) for f in (core, other)}  # compiled at the first call
     holder = subprocess.Popen(
-        [sys.executable, "-c", HOLD, str(jit.lock_path()), "2.0"], stdout=subprocess.PIPE, text=True
+        [sys.executable, "-c", HOLD, str(path)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
     )
     try:
         assert holder.stdout.readline().strip() == "held"
-
-        def probe(x):
-            return x + 1.0
-
-        def timed(module: str) -> float:
-            probe.__module__ = module
-            start = time.perf_counter()
-            numba.njit(probe)(1.0)  # not cached: compiled here
-            return time.perf_counter() - start
-
-        assert timed("elsewhere") < 1.5  # not the core's: no lock taken
-        assert timed("formation_env.core.probe") > 1.5  # the core's: waited for the other process
+        threads[other].start()
+        threads[other].join(60)
+        assert not threads[other].is_alive()  # not the core's: no lock taken
+        threads[core].start()
+        threads[core].join(1.0)
+        assert threads[core].is_alive() and not core.overloads  # waits for the other process
+        holder.stdin.write("\n")
+        holder.stdin.flush()
+        threads[core].join(60)
+        assert not threads[core].is_alive() and core.overloads  # compiled once the lock was free
     finally:
+        holder.kill()
         holder.wait(timeout=10)
+    assert jit._locks.held() == []
+
+
+def test_a_compile_lock_that_cannot_be_taken_or_is_interrupted_is_left_free(tmp_path, monkeypatch):
+    import errno
+
+    import numba
+
+    import formation_env.core.runtime.jit as jit
+
+    monkeypatch.setattr(numba.config, "CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(jit, "_announced", set(jit._announced))
+    flock = jit.fcntl.flock
+
+    def no_locks(fd, op):  # a file system without flock (Lustre without -o flock)
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(jit.fcntl, "flock", no_locks)
+    assert _cached(_probe_core, "formation_env.core.probe")(1.0) == 2.0  # compiled without the lock
+    assert jit._locks.held() == []
+
+    def interrupted(fd, op):  # Ctrl-C while waiting for another process
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(jit.fcntl, "flock", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        _cached(_probe_other, "formation_env.core.probe")(1.0)
+    assert jit._locks.held() == []  # nothing left held: the next compilation locks again
+    calls = []
+    monkeypatch.setattr(jit.fcntl, "flock", lambda fd, op: calls.append(op) or flock(fd, op))
+    assert _cached(_probe_other, "formation_env.core.probe")(1.0) == 3.0
+    assert calls == [jit.fcntl.LOCK_EX, jit.fcntl.LOCK_UN]
 
 
 TWO = """
@@ -228,6 +279,7 @@ print(compiled.count("run_copies"))
 """
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(sys.platform == "win32", reason="no advisory file locks")
 def test_two_processes_starting_on_one_empty_cache_compile_the_simulator_once(tmp_path):
     """Two cold processes at once (a sweep's workers): one compiles, the other waits and loads its result."""

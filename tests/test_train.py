@@ -106,12 +106,15 @@ def test_the_activation_is_named_in_the_config_and_reaches_sb3_as_its_torch_modu
     from formation_apps.train import schedules
 
     key = "hyperparams.policy_kwargs.activation_fn"
-    cfg = load_config(TrainArgs(algo="ppo", suite="train", overrides=parse_overrides([f"{key}=relu"])))
+    shipped = load_config(TrainArgs(algo="ppo", suite="train"))
+    assert schedules(shipped["hyperparams"])["policy_kwargs"]["activation_fn"] is torch.nn.ReLU
+    cfg = load_config(TrainArgs(algo="ppo", suite="train", overrides=parse_overrides([f"{key}=tanh"])))
     policy = schedules(cfg["hyperparams"])["policy_kwargs"]
-    assert policy["activation_fn"] is torch.nn.ReLU and policy["net_arch"] == [64, 64]
-    assert cfg["hyperparams"]["policy_kwargs"]["activation_fn"] == "relu"  # the config keeps the name (config.yaml)
-    with pytest.raises(ValueError, match=rf"--set {key}: expected one of \['relu', 'tanh'\], got 'gelu'"):
-        load_config(TrainArgs(algo="ppo", overrides={key: "gelu"}))
+    assert policy["activation_fn"] is torch.nn.Tanh and policy["net_arch"] == [64, 64]
+    assert cfg["hyperparams"]["policy_kwargs"]["activation_fn"] == "tanh"  # the config keeps the name (config.yaml)
+    for bad in ("gelu", ["relu"]):
+        with pytest.raises(ValueError, match=rf"--set {key}: expected one of \['relu', 'tanh'\], got"):
+            load_config(TrainArgs(algo="ppo", overrides={key: bad}))
 
 
 TINY_SUITE = {

@@ -2,7 +2,7 @@
 # per team size 3..8, n_envs copies, each drawing a new training scenario from a pool at every reset.
 # Hundreds of copies with a small ReLU network, measured side by side with the small-batch configuration (132 slots,
 # 256 x 256) by benchmarks/bench_train.py; ReLU instead of SB3's tanh: 93-95% validation success in each of three
-# seeds where tanh gave 78-95%, and a fifth less wall time (docs/training.md).
+# seeds where tanh gave 78-95% (docs/training.md).
 algo: ppo
 env: shared
 n_envs: 32             # copies per team size (32 x (3+4+...+8) = 1056 robot slots)

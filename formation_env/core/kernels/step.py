@@ -27,7 +27,7 @@ from formation_env.core.kernels.start import restart_copy, start_copy
 from formation_env.core.kernels.task import Outputs, Task
 from formation_env.core.model.path_tables import PathTables, lookup
 from formation_env.core.runtime.claims import claims_for, next_range
-from formation_env.core.runtime.jit import compile_lock, inline, kernel
+from formation_env.core.runtime.jit import inline, kernel
 
 __all__ = [
     "EPISODE",
@@ -57,9 +57,10 @@ def observe_copy(state: State, path: PathTables, task: Task, out: Outputs, first
     ``first``: a reset (no previous step: no realised inputs, and the projection searched from the
     virtual vehicle). Each robot's previous ``phi`` and ``eta`` are read before they are overwritten.
 
-    The writers of the observation, reward and metrics are inlined here (``inline``): called as helpers
-    (``spacing_error`` too), passing the state's, path's and task's named tuples per robot and slot, they
-    made a step of 64 copies take about 5x as long (measured: ~320-400 us against ~60 us on 2 cores).
+    The writers of the observation, reward and metrics are inlined here (``inline``): called as helpers,
+    passing the state's, path's and task's named tuples per robot (and a spacing error's per slot),
+    they made a step of 64 copies take about 5x as long (measured: ~320-400 us against ~60 us on 2
+    cores).
     """
     out.terminated[b] = False
     project(state, path, b, first)
@@ -168,6 +169,5 @@ def entry_point(tuples: tuple) -> Any:
     fixed = (claims, STEP, np.zeros(0, dtype=np.int64), NO_ACTIONS, NO_ACTIONS, np.zeros(0), np.zeros((0, 1)), 0)
     signature = tuple(run_copies.typeof_pyval(a) for a in (*fixed, *tuples))
     if signature not in run_copies.overloads:
-        with compile_lock():  # another process compiling it: wait, then load its result (see runtime.jit)
-            run_copies.compile(signature)
+        run_copies.compile(signature)
     return run_copies.overloads[signature].entry_point

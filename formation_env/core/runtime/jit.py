@@ -15,17 +15,16 @@ for ~70 s instead of ~14 s, while inlining none made a copy's step ~25% slower.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import os
 import sys
-import tempfile
 from pathlib import Path
+from typing import Any
 
-import numba
 from numba import njit
-from numba.core import caching, event
+from numba.core import caching, event, sigutils
 from numba.core.compiler_lock import global_compiler_lock
+from numba.core.dispatcher import Dispatcher
 
 try:
     import fcntl
@@ -46,7 +45,7 @@ helper = kernel
 # tuples of arrays across calls per copy
 inline = njit(cache=True, nogil=True, _nrt=False, inline="always")
 
-__all__ = ["compile_lock", "compiled", "helper", "inline", "jit", "kernel", "lock_path"]
+__all__ = ["compiled", "helper", "inline", "jit", "kernel", "lock_path"]
 
 
 # numba's disk cache keys a compiled function on its own source file only: a kernel in kernels/step.py
@@ -134,65 +133,91 @@ _GROUPS = {  # module prefix: what is compiled, and roughly how long it takes on
 }
 _announced: set[str] = set()
 _depth = [0]
-_held = [False]  # whether the outermost compilation in progress took the compile lock
 
 
 # Processes compiling the same kernels into one cache at once (the workers of a sweep, Ray workers,
 # parallel CI jobs on a fresh machine) race on numba's cache files: numba writes each function's
 # index without any lock between processes, and one such race left a process with only a literal-typed
-# overload of a helper and a TypingError at its first reset(). The compilations of the core and of the
-# NMPC's kernels therefore take an advisory file lock (one per cache: NUMBA_CACHE_DIR, else per source
-# tree), so that processes compile one after another; the simulator's entry point holds it across
-# numba's cache look-up too (formation_env.core.kernels.step.entry_point), so that a process that
-# waited loads what the first one compiled instead of compiling it again.
-def lock_path() -> Path:
-    """The compile lock's file: in ``NUMBA_CACHE_DIR`` if set, else in the temporary folder, keyed by the source tree."""
-    if numba.config.CACHE_DIR:
-        return Path(numba.config.CACHE_DIR) / "formation_env.compile.lock"
-    user = os.getuid() if hasattr(os, "getuid") else 0
-    tree = hashlib.sha256(str(_CORE).encode()).hexdigest()[:16]
-    return Path(tempfile.gettempdir()) / f"formation_env-{user}-{tree}.compile.lock"
+# overload of a helper and a TypingError at its first reset(). numba offers no lock of its own, so
+# every compilation of a function of the core or of the NMPC (its cache look-up, compilation and
+# save, ``Dispatcher.compile``) holds an advisory file lock in the folder numba caches that function
+# in: a process that waited finds what the first one compiled and loads it. Calls between the folders
+# only point down (kernels -> model, controllers -> core), so nested compilations take the locks in
+# one order and cannot deadlock; processes compiling in different folders (the experiment's
+# controller warm-up beside the simulator's kernel) still overlap.
+LOCK_NAME = "formation_env.compile.lock"
 
 
-class _FileLock:
-    """The compile lock: reentrant in a process (under numba's compiler lock), exclusive across processes."""
+def lock_path(dispatcher: Any) -> Path | None:
+    """The compile lock of a compiled function of the core or the NMPC: in its cache folder (None otherwise, or uncached)."""
+    module = getattr(dispatcher.py_func, "__module__", "") or ""
+    folder = getattr(getattr(dispatcher, "_cache", None), "_cache_path", None)
+    if folder is None or not module.startswith(tuple(_GROUPS)):
+        return None
+    return Path(folder) / LOCK_NAME
+
+
+class _FileLocks:
+    """Compile locks by path: reentrant in a process (taken under numba's compiler lock), exclusive across processes."""
 
     def __init__(self) -> None:
-        self._count, self._file = 0, None
+        self._held: dict[Path, list] = {}  # path -> [count, file descriptor or None]
 
-    def acquire(self) -> None:
-        self._count += 1
-        if self._count > 1 or fcntl is None:
+    def acquire(self, path: Path) -> None:
+        entry = self._held.get(path)
+        if entry is not None:
+            entry[0] += 1
             return
+        fd = None
+        if fcntl is not None:
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                fd = os.open(path, os.O_RDONLY | os.O_CREAT, 0o644)  # flock needs no write access
+            except OSError:  # an unwritable folder: compile without the lock, as numba alone would
+                fd = None
+            if fd is not None:
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX)
+                except OSError:  # a file system without locks (Lustre without -o flock): no lock
+                    os.close(fd)
+                    fd = None
+                except BaseException:  # Ctrl-C while waiting: nothing held
+                    os.close(fd)
+                    raise
+        self._held[path] = [1, fd]
+
+    def release(self, path: Path) -> None:
+        entry = self._held[path]
+        entry[0] -= 1
+        if entry[0] == 0:
+            del self._held[path]
+            if entry[1] is not None:
+                fcntl.flock(entry[1], fcntl.LOCK_UN)
+                os.close(entry[1])
+
+    def held(self) -> list[Path]:
+        """The paths this process holds (for tests)."""
+        return list(self._held)
+
+
+_locks = _FileLocks()
+_numba_compile = Dispatcher.compile
+
+
+def _compile(self, sig):
+    """numba's ``Dispatcher.compile``, under the function's compile lock (see ``lock_path``) unless already compiled."""
+    path = lock_path(self)
+    if path is None or tuple(sigutils.normalize_signature(sig)[0]) in self.overloads:
+        return _numba_compile(self, sig)
+    with global_compiler_lock:  # numba's first, then the file lock: one order in every thread
+        _locks.acquire(path)
         try:
-            path = lock_path()
-            path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = open(path, "a")  # noqa: SIM115 (held until release)
-        except OSError:  # an unwritable folder: compile without the lock, as numba alone would
-            self._file = None
-            return
-        fcntl.flock(self._file, fcntl.LOCK_EX)
-
-    def release(self) -> None:
-        self._count -= 1
-        if self._count == 0 and self._file is not None:
-            fcntl.flock(self._file, fcntl.LOCK_UN)
-            self._file.close()
-            self._file = None
-
-
-_lock = _FileLock()
-
-
-@contextlib.contextmanager
-def compile_lock():
-    """Hold the compile lock (and numba's compiler lock, always taken first) for the block."""
-    with global_compiler_lock:
-        _lock.acquire()
-        try:
-            yield
+            return _numba_compile(self, sig)
         finally:
-            _lock.release()
+            _locks.release(path)
+
+
+Dispatcher.compile = _compile
 
 
 class _FirstCompile(event.Listener):
@@ -202,23 +227,14 @@ class _FirstCompile(event.Listener):
             return
         module = getattr(ev.data["dispatcher"].py_func, "__module__", "") or ""
         for prefix, (what, seconds) in _GROUPS.items():
-            if module.startswith(prefix):
-                _lock.acquire()
-                _held[0] = True
-                if prefix not in _announced:
-                    _announced.add(prefix)
-                    print(
-                        f"formation_env: compiling {what} (first run only, about {seconds} s)",
-                        file=sys.stderr,
-                        flush=True,
-                    )
-                break
+            if module.startswith(prefix) and prefix not in _announced:
+                _announced.add(prefix)
+                print(
+                    f"formation_env: compiling {what} (first run only, about {seconds} s)", file=sys.stderr, flush=True
+                )
 
     def on_end(self, ev: event.Event) -> None:
         _depth[0] -= 1
-        if _depth[0] == 0 and _held[0]:
-            _held[0] = False
-            _lock.release()
 
 
 event.register("numba:compile", _FirstCompile())
