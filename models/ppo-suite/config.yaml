@@ -1,17 +1,17 @@
 algo: ppo
 scenario: paper-triangle
 suite: train
-seed: 1
+seed: 0
 env: shared
 n_envs: 32
 pool_size: 64
 validation_per_size: 10
 normalize: true
-total_timesteps: 24000000
+total_timesteps: 48000000
 eval_freq: 8000000
 n_eval_episodes: 33
 checkpoint_freq: 8000000
-curve_freq: 3000000
+curve_freq: 6000000
 hyperparams:
   n_steps: 64
   batch_size: 4224
@@ -26,3 +26,4 @@ hyperparams:
     - 64
     - 64
     log_std_init: -1.5
+    activation_fn: relu
