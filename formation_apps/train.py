@@ -207,8 +207,10 @@ def load_config(args: TrainArgs) -> dict[str, Any]:
         ):
             raise of(key)(f"expected {check[1]}, got {value!r}")
     policy = (cfg.get("hyperparams") or {}).get("policy_kwargs")
-    if isinstance(policy, dict) and "activation_fn" in policy and not (
-        isinstance(policy["activation_fn"], str) and policy["activation_fn"] in ACTIVATIONS
+    if (
+        isinstance(policy, dict)
+        and "activation_fn" in policy
+        and not (isinstance(policy["activation_fn"], str) and policy["activation_fn"] in ACTIVATIONS)
     ):
         key = "hyperparams.policy_kwargs.activation_fn"
         raise of(key)(f"expected one of {sorted(ACTIVATIONS)}, got {policy['activation_fn']!r}")

@@ -292,6 +292,6 @@ def test_two_processes_starting_on_one_empty_cache_compile_the_simulator_once(tm
         for _ in range(2)
     ]
     outs = [run.communicate(timeout=600) for run in runs]
-    for run, (out, err) in zip(runs, outs, strict=True):
+    for run, (_, err) in zip(runs, outs, strict=True):
         assert run.returncode == 0, err
     assert sorted(int(out.strip()) for out, _ in outs) == [0, 1]

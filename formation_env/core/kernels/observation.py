@@ -72,7 +72,9 @@ def neighbour_slots(state: State, path: PathTables, task: Task, b: int, i: int, 
         j = task.nbr_idx[i, k]
         rx, ry = pose[b, j, 0] - pose[b, i, 0], pose[b, j, 1] - pose[b, i, 1]
         obs[b, i, at + SLOT_MASK] = 1.0
-        obs[b, i, at + SLOT_ERROR] = spacing_error(path.length, path.closed, state.s[b, i], state.s[b, j], task.nbr_p[i, k])
+        obs[b, i, at + SLOT_ERROR] = spacing_error(
+            path.length, path.closed, state.s[b, i], state.s[b, j], task.nbr_p[i, k]
+        )
         obs[b, i, at + SLOT_S_DOT] = state.s_dot[b, j]
         obs[b, i, at + SLOT_REL_X] = ct * rx + st * ry  # in robot i's body frame
         obs[b, i, at + SLOT_REL_Y] = -st * rx + ct * ry

@@ -81,7 +81,9 @@ def observe_copy(state: State, path: PathTables, task: Task, out: Outputs, first
                 u_f, phi_e, phi, state.phi[b, i], omega, eta, state.eta[b, i], kp, scale, state.s_dot[b, i], task.dt
             )
         spacing_sq, spacing_max = spacing_errors(state, path, task, b, i)
-        write_reward(task, b, i, out.reward_terms, out.reward, x_e, y_e, phi_e, theta_e, eta, u1, u2, u3, u4, spacing_sq)
+        write_reward(
+            task, b, i, out.reward_terms, out.reward, x_e, y_e, phi_e, theta_e, eta, u1, u2, u3, u4, spacing_sq
+        )
         write_metrics(state, path, task, b, i, u_f, spacing_max, out.metrics)
         state.phi[b, i] = phi
         state.eta[b, i] = eta
