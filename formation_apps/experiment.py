@@ -230,7 +230,7 @@ def _print_summary(record: dict[str, Any], settle: float) -> None:
     print(f"{'time outside the solvers':38s} {100 * s['outside_solvers']:9.1f} %")
     print(f"after {settle:g} s: {'RMS':>26s} {'max':>10s}")
     for name in ("formation_error", "cross_track_error", "heading_error", "speed_error"):
-        print(f"  {name:30s} {s[name + '_rms']:10.4f} {s[name + '_max']:10.4f}")
+        print(f"  {name:30s} {s[name + '_rms']:10.3g} {s[name + '_max']:10.3g}")
     print(f"mean speed per robot [m/s]: {s['mean_speed_per_robot']} (inner robot slowest: {s['inner_robot_slowest']})")
     print(
         f"solves the fast solver left to IPOPT: {s['solver_rescues']}; "

@@ -143,7 +143,7 @@ def lemma1_figure(config: FormationConfig, ep: Episode, lemma: Any, path: Path) 
     ax_d.plot(tk, lemma.suboptimality + lemma.mismatch, "-", lw=0.8, label="suboptimality + mismatch")
     out = lemma.outside
     ax_d.plot(tk[out], lemma.rise[out], "rx", ms=3, label=f"outside: {int(out.sum())} of {len(out)}")
-    ax_d.set_yscale("symlog", linthresh=1e-8)
+    ax_d.set_yscale("symlog", linthresh=1e-12)  # the check's tolerance (controllers.nmpc.lemma.TOLERANCE)
     ax_d.set(xlabel="t_k [s]", title="Lemma 1, measured terms")
     ax_d.legend(fontsize=6)
     fig.savefig(path)

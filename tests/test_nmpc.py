@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 from controllers import DistributedNMPC, Weights, check_stability_conditions
+from controllers.nmpc.lemma import TOLERANCE
 from controllers.nmpc.model import Discretisation, rates
 from controllers.nmpc.network import Message, Network, align
-from formation_env import parallel_env
+from formation_env import FormationParallelEnv, parallel_env
 from formation_env.core.model.kinematics import error_dynamics
 from formation_env.core.model.layout import PROGRESS, THETA_E, X_E, Y_E
 from formation_env.rollout import run_episode
@@ -264,10 +265,13 @@ def test_j_sigma_is_recorded_finite_and_the_lemma_1_check_splits_each_rise_into_
     np.testing.assert_allclose(chain, lemma.rise, rtol=0, atol=1e-16)
     assert np.abs(lemma.residual).max() < 1e-16
     # signs known on the nominal loop: a stage cost is positive; re-optimising from the measured state
-    # beats the feasible shifted candidate (the solver is optimal); the candidate satisfies (11)'s constraints
-    assert np.all(lemma.stage > 0) and np.all(lemma.suboptimality <= 0) and lemma.candidate_feasible.all()
-    # the applied action lands on the plan's pose (float32 actions), not on its phi_e and eta
+    # beats the feasible shifted candidate (the solver is optimal, up to rounding at costs of ~1e-11);
+    # the candidate satisfies (11)'s constraints
+    assert np.all(lemma.stage > 0) and np.all(lemma.suboptimality <= TOLERANCE) and lemma.candidate_feasible.all()
+    # the applied action lands on the plan's pose (float32 actions), not on its phi_e and eta (the env's
+    # held wheel speeds); the update continues from the commanded ones, so the candidate is the plan's
     assert lemma.pose_error.max() < 1e-6 and lemma.phi_error.max() > 1e-3 and lemma.eta_error.max() > 1e-3
+    assert np.abs(lemma.mismatch).max() < 1e-7
     s = lemma.summary()
     assert s["bound"] == pytest.approx(env.config.dt**2 * policy.xi)
     # xi from the recorded trajectories, its bound holding on the realised coupling change
@@ -300,9 +304,11 @@ def test_the_lemma_1_terms_have_the_proofs_signs_where_they_are_known():
     assert same["coupling"] == pytest.approx(0.0, abs=1e-18)
     # R2 sends the formation with R1's plan: the change is minus the old coupling cost
     formed = robot_terms(policy, r, a, with_neighbour(np.r_[a.z[5, 1:] + p, 0.0]))
-    assert formed["coupling"] == pytest.approx(-old, rel=1e-9) and formed["coupling"] < 0
+    # ... and the terminal penalty's formation part at node H (its weight c/2) falls to 0 with it
+    end = 0.5 * policy.terminal.formation_weight * (a.z[5, H] - P0["s_nb"][H, 0] + p) ** 2
+    assert formed["coupling"] == pytest.approx(-old - end, rel=1e-9) and formed["coupling"] < 0
     # the robot measured exactly where its plan put it: no mismatch (up to the curvature's linearisation points)
-    on_plan = robot_terms(policy, r, a, dataclasses.replace(b, z0=a.z[:, 1].copy()))
+    on_plan = robot_terms(policy, r, a, dataclasses.replace(b, z0=a.z[:, 1].copy(), measured=a.z[:, 1].copy()))
     assert abs(on_plan["mismatch"]) < 1e-3 * on_plan["stage"] and on_plan["pose_error"] == 0.0
     # ... and moved away from it: the candidate costs more from there
     shoved = a.z[:, 1].copy()
@@ -317,24 +323,47 @@ def test_a_robot_shoved_mid_run_is_reported_by_the_lemma_1_check():
     np.testing.assert_allclose(lemma.slack[:18], ref.slack[:18], rtol=1e-9, atol=1e-18)  # the same loop until then
     k = int(np.flatnonzero(lemma.steps == 20)[0])  # the pair (t_20, t_21): the shove happened in between
     assert lemma.outside[k] and lemma.pose_error[k] == pytest.approx(0.3, rel=1e-2)  # y_e, in the path's frame
-    # it stands out from the nominal loop's same update (whose slack the terminal term makes < 0 too),
-    # through the mismatch between the measured state and the plan
-    assert lemma.slack[k] < 100 * ref.slack[k] < 0 and lemma.mismatch[k] > 100 * abs(ref.mismatch[k])
+    # the nominal loop's same update is inside; the shoved one is outside through the mismatch between
+    # the measured state and the plan, and it is the only update outside
+    assert not ref.outside.any() and np.flatnonzero(lemma.outside).tolist() == [k]
+    assert lemma.slack[k] < -1e-3 and lemma.mismatch[k] > 1e-3 > 1e5 * abs(ref.mismatch[k])
     # the former check, rise against delta^2 xi with the illustrative rho_max = 1, misses it
     assert lemma.rise[k] < lemma.bound
 
 
-def test_the_nominal_loop_leaves_the_proofs_inequality_through_the_terminal_term_as_documented():
-    """docs/nmpc.md, "Lemma 1 and Theorem 1, measured": with the paper's decoupled terminal ingredients
-    the nominal loop is outside the proof's inequality in most updates (the target, at most 1%, needs
-    a terminal ingredient that contracts the formation error), and the terminal term is what puts it
-    there: without it, and without the plan-to-action mismatch, every update would be inside."""
-    _, policy = _paper_loop(84)
+class MeasuredVelocity(DistributedNMPC):
+    """Each update from the env's measured phi_e and eta, not the commanded ones."""
+
+    def _commanded(self, r, z, k):
+        return z
+
+
+@pytest.mark.parametrize(
+    "terminal, policy_class, outside",
+    [("lqr", DistributedNMPC, "none"), ("paper", DistributedNMPC, "terminal"), ("lqr", MeasuredVelocity, "mismatch")],
+)
+def test_the_nominal_loop_keeps_the_proofs_inequality_with_the_lqr_terminal_ingredient(terminal, policy_class, outside):
+    """docs/nmpc.md, "Lemma 1 and Theorem 1, measured": the default controller keeps the proof's
+    inequality in every nominal update; the paper's terminal ingredient leaves it through the terminal
+    term (it does not pay for the tail's formation error), and updates from the measured direction of
+    motion and speed leave it through the mismatch (the env's held wheel speeds cannot follow the plan's
+    continuous phi_e and eta)."""
+    env = FormationParallelEnv(max_steps=84)
+    policy = policy_class(env, horizon=3, weights=Weights(terminal=terminal))
+    run_episode(env, policy, seed=0)
     lemma = policy.lemma1()
     s = lemma.summary()
-    assert s["outside_share"] > 0.9 and s["terminal_positive"] == s["updates_checked"]
-    assert s["suboptimality_positive"] == 0 and s["candidate_infeasible"] == 0
-    assert np.all(lemma.rise - lemma.terminal - lemma.mismatch <= -lemma.stage + lemma.coupling + 1e-12)
+    assert s["updates_checked"] == 82 and s["candidate_infeasible"] == 0
+    if outside == "none":
+        assert s["outside"] == 0 and s["terminal_positive"] == 0 and s["suboptimality_positive"] == 0
+        assert s["mismatch_max"] < 1e-7
+    elif outside == "terminal":
+        assert s["outside_share"] > 0.9 and s["terminal_positive"] == s["updates_checked"]
+        # without the terminal term every update would be inside
+        assert np.all(lemma.rise - lemma.terminal <= -lemma.stage + lemma.coupling + TOLERANCE)
+    else:
+        assert s["outside_share"] > 0.5 and s["terminal_positive"] == 0
+        assert np.all((lemma.suboptimality + lemma.mismatch)[lemma.outside] > TOLERANCE)
 
 
 def test_stats_report_the_tail_and_the_loop():

@@ -7,7 +7,7 @@ import pytest
 
 from controllers import DistributedNMPC
 from controllers.nmpc import kernels
-from controllers.nmpc.model import NU, NX, TERMINAL, S, terminal_control
+from controllers.nmpc.model import NU, NX, S
 from formation_env import parallel_env
 from formation_env.core.model.kinematics import WheelGeometry, twist_between
 from formation_env.core.model.reference_paths import Circle, Line
@@ -138,19 +138,19 @@ def test_solver_inputs_and_read_back_go_through_the_stage_wise_decision_vector()
     with pytest.raises(ValueError, match="write_inputs"):
         kernels.write_inputs(z0, params[:-1], guess_z, guess_u, 0.1, *lam, problem._compat, *inputs)
 
-    z_beyond, gains = rng.normal(size=NX), np.asarray(problem.weights.K)
+    z_beyond, u_beyond = rng.normal(size=NX), rng.normal(size=NU)
     w, z, u = np.empty_like(w0), np.empty((NX, H + 1)), np.empty((NU, H))
     lx, lg, tail_z, tail_u = np.empty_like(lam_x0), np.empty_like(lam_g0), np.empty((NX, 2)), np.empty((NU, 1))
     out = (w, z, u, lx, lg, tail_z, tail_u)
-    assert kernels.read_solution(w0, lam[0], lam[1], z_beyond, gains, np.array(TERMINAL), *out)
+    assert kernels.read_solution(w0, lam[0], lam[1], z_beyond, u_beyond, *out)
     np.testing.assert_array_equal(w, w0)
     np.testing.assert_array_equal(z, np.column_stack([w0[k * stride : k * stride + NX] for k in range(H + 1)]))
     np.testing.assert_array_equal(u, np.column_stack([w0[k * stride + NX : (k + 1) * stride] for k in range(H)]))
     np.testing.assert_array_equal(tail_z, np.column_stack([z[:, -1], z_beyond]))
-    np.testing.assert_array_equal(tail_u[:, 0], terminal_control(z[:, -1], gains))
+    np.testing.assert_array_equal(tail_u[:, 0], u_beyond)
     np.testing.assert_array_equal(lx, lam[0])
     lam[1][3] = np.nan
-    assert not kernels.read_solution(w0, lam[0], lam[1], z_beyond, gains, np.array(TERMINAL), *out)
+    assert not kernels.read_solution(w0, lam[0], lam[1], z_beyond, u_beyond, *out)
 
 
 def ref_action(path, geometry, z, q, dt, limit, s_dot_max):

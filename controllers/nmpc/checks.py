@@ -23,6 +23,7 @@ MAX_RK4_STEPS = 100
 MAX_WORKERS = 256
 MAX_DELAY = 10_000  # control periods
 SOLVER_NAMES = ("auto", "gauss-newton", "ipopt")
+TERMINALS = ("lqr", "paper")  # the terminal ingredients of controllers.nmpc.terminal
 
 
 def check_weights(w: Any) -> None:
@@ -31,7 +32,7 @@ def check_weights(w: Any) -> None:
     Ranges: ``Q`` (5) and ``P`` (5) in ``[0, 1e6]``; ``R`` (4) in ``(0, 1e6]`` (``Q``, ``R``, ``W`` may be ``None``: the env's) (positive definite, as
     in the paper, so every problem is strictly convex in the inputs); ``K`` (4) in ``(0, 1e3]`` (the
     terminal controller ``u = -K x_e`` must be stabilising); ``W`` and ``terminal_region_weight``
-    in ``[0, 1e6]``; ``kappa`` in ``(0, 1e6]``.
+    in ``[0, 1e6]``; ``kappa`` in ``(0, 1e6]``; ``terminal`` one of ``TERMINALS``.
     """
 
     def put(name: str, value: Any) -> None:
@@ -47,6 +48,8 @@ def check_weights(w: Any) -> None:
         put("W", real("W", w.W, 0.0, MAX_WEIGHT))
     put("kappa", real("kappa", w.kappa, 0.0, MAX_WEIGHT, open="lo"))
     put("terminal_region_weight", real("terminal_region_weight", w.terminal_region_weight, 0.0, MAX_WEIGHT))
+    if w.terminal not in TERMINALS:
+        raise ValueError(f"terminal: expected one of {TERMINALS}, got {w.terminal!r}")
 
 
 def check_sqp_options(o: Any, qp_solvers: tuple[str, ...]) -> None:

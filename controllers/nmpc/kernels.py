@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from controllers.nmpc.model import NU, NX, TERMINAL, THETA_E, X_E, Y_E, S
+from controllers.nmpc.model import NU, NX, THETA_E, X_E, Y_E, S
 from formation_env.core.model.kinematics import twist_between
 from formation_env.core.model.path_tables import PathTables, lookup, wrap_ds
 from formation_env.core.runtime.jit import jit
@@ -213,8 +213,7 @@ def read_solution(
     lam_x: np.ndarray,
     lam_g: np.ndarray,
     z_beyond: np.ndarray,
-    gains: np.ndarray,
-    terminal: np.ndarray,
+    u_beyond: np.ndarray,
     w: np.ndarray,
     z: np.ndarray,
     u: np.ndarray,
@@ -225,7 +224,7 @@ def read_solution(
 ) -> bool:
     """Copy the solver's outputs (the next solve overwrites them) into ``w``, ``lx``, ``lg``, read
     ``z`` (NX, H+1) and ``u`` (NU, H) stage-wise from ``w``, and the tail: the terminal controller's
-    step ``u^L = -K x`` from node H (``tail_u`` (NU, 1)) to ``z_beyond`` (``tail_z`` (NX, 2)). Returns
+    step ``u_beyond`` from node H (``tail_u`` (NU, 1)) to ``z_beyond`` (``tail_z`` (NX, 2)). Returns
     whether every entry of ``w`` and the multipliers is finite."""
     stride = NX + NU
     n1 = z.shape[1]
@@ -233,8 +232,8 @@ def read_solution(
         raise ValueError("read_solution: shapes of the decision vector and the plan do not fit")
     if lx.shape != lam_x.shape or lg.shape != lam_g.shape or tail_z.shape != (NX, 2) or tail_u.shape != (NU, 1):
         raise ValueError("read_solution: shapes of the multipliers or the tail do not fit")
-    if z_beyond.shape[0] != NX or gains.shape != terminal.shape or terminal.shape[0] != NU:
-        raise ValueError("read_solution: shapes of the terminal controller do not fit")
+    if z_beyond.shape[0] != NX or u_beyond.shape[0] != NU:
+        raise ValueError("read_solution: shapes of the terminal controller's step do not fit")
     finite = True
     for i in range(x.shape[0]):
         w[i] = x[i]
@@ -255,7 +254,7 @@ def read_solution(
         tail_z[i, 0] = z[i, n1 - 1]
         tail_z[i, 1] = z_beyond[i]
     for j in range(NU):
-        tail_u[j, 0] = -gains[j] * z[terminal[j], n1 - 1]
+        tail_u[j, 0] = u_beyond[j]
     return finite
 
 
@@ -326,7 +325,7 @@ def compile_kernels(tables: tuple | None = None) -> None:
     args = (np.zeros(NX), out, z, np.zeros((NU, 1)), 0.0, EMPTY, EMPTY, rows, w, out.copy(), w.copy(), w.copy())
     write_inputs(*args, g, g.copy(), w.copy(), g.copy())
     outputs = (w.copy(), z.copy(), u.copy(), w.copy(), g.copy(), np.zeros((NX, 2)), np.zeros((NU, 1)))
-    read_solution(w, w, g, np.zeros(NX), np.ones(len(TERMINAL)), np.array(TERMINAL), *outputs)
+    read_solution(w, w, g, np.zeros(NX), np.zeros(NU), *outputs)
     if tables is None:
         return
     measure(np.zeros(9, dtype=np.float32), 7, 1.0, np.zeros(NX))

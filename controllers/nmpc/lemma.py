@@ -6,8 +6,8 @@ every robot, the rise of its optimal cost telescopes exactly into the proof's te
 ``J_i*(t_{k+1}) - J_i*(t_k) = suboptimality + mismatch - stage + coupling + terminal``
 
 - ``suboptimality = J_i*(t_{k+1}) - J_i(candidate from the measured state)``: the proof's feasible
-  candidate, the shifted plan ``u_i*(.; t_k)`` on ``[t_{k+1}, t_k + Tp]`` followed by the terminal
-  controller ``u^L = -K x_e``, rolled out from the state measured at ``t_{k+1}`` through the
+  candidate, the shifted plan ``u_i*(.; t_k)`` on ``[t_{k+1}, t_k + Tp]`` followed by one step of
+  the terminal controller (:mod:`controllers.nmpc.terminal`), rolled out from the state measured at ``t_{k+1}`` through the
   prediction model of the update at ``t_{k+1}``. ``<= 0`` if the solver is optimal and the candidate
   feasible (its feasibility is checked against every constraint of (11) and recorded);
 - ``mismatch = J_i(candidate from the measured state) - J_i(candidate from the planned state
@@ -16,10 +16,12 @@ every robot, the rise of its optimal cost telescopes exactly into the proof's te
   integral;
 - ``coupling``: ``sum_j W [(s_i* - s_j* + p_ij)^2 - (s_i* - s_hat_j + p_ij)^2]`` over the nodes in
   ``[t_{k+1}, t_k + Tp]``, ``s_j*`` being what neighbour ``j`` sent at ``t_{k+1}`` and ``s_hat_j``
-  what it had sent at ``t_k`` (the trajectories actually exchanged): the term the proof bounds by
-  ``delta^2 xi``;
-- ``terminal = V(x_i(t_{k+1} + Tp)) - V(x_i*(t_k + Tp)) + dt L_i`` on the tail interval, the three
-  terms that (12) and (13) make non-positive inside the terminal region.
+  what it had sent at ``t_k`` (the trajectories actually exchanged), plus the same change of the
+  terminal penalty's formation part ``c/2 sum_j e_ij^2`` at ``t_k + Tp``
+  (:mod:`controllers.nmpc.terminal`): the term the proof bounds by ``delta^2 xi``;
+- ``terminal = V(x_i(t_{k+1} + Tp)) - V(x_i*(t_k + Tp)) + dt L_i`` on the tail interval (both ``V``
+  over the neighbours' trajectories sent at ``t_{k+1}``), the three terms that (12) and (13) make
+  non-positive inside the terminal region.
 
 The proof's inequality is ``rise <= -stage + coupling`` for ``J_Sigma*`` of eq. (16) (the sums over
 the robots), i.e. ``suboptimality + mismatch + terminal <= 0``. ``residual`` is the difference
@@ -29,7 +31,14 @@ J*(t_k)`` (floating-point rounding only: it checks the decomposition).
 ``xi`` of eq. (17) is evaluated twice: with the illustrative ``rho_max = 1`` of
 :func:`~controllers.nmpc.stability.check_stability_conditions`, and with the smallest ``rho_max`` for
 which the proof's step ``|-2 (s_i* + p_ij) + s_j* + s_hat_j| <= 4 rho_max`` holds on the recorded
-trajectories (``kappa`` the compatibility constraint's).
+trajectories (``kappa`` the compatibility constraint's, ``W Tp`` of (17) extended by ``c/2`` for the
+terminal penalty's formation part).
+
+The applied action against the plan (``pose_error``, ``phi_error``, ``eta_error``) compares the
+env's measurement at ``t_{k+1}`` with the plan's node 1; the update itself starts from the commanded
+``phi_e`` and ``eta`` where the robot arrived on the plan's pose
+(:meth:`~controllers.nmpc.policy.DistributedNMPC._commanded`), so ``mismatch`` is then 0 up to the
+curvature's linearisation.
 """
 
 from __future__ import annotations
@@ -65,6 +74,7 @@ class UpdateRecord:
     stage: float  # dt L_i of the first interval
     success: bool
     compatibility: float  # the compatibility constraint's bound dt^2 kappa (inf on the first update)
+    measured: np.ndarray  # the env's measurement at t_k (z0 differs in phi_e, eta where they are the commanded ones)
 
 
 @dataclass
@@ -91,7 +101,6 @@ class Lemma1Check:
     eta_error: np.ndarray  # [m/s] of the speed error eta
     # the terminal region (15) at each robot-update of the check (plans at t_k)
     g15: np.ndarray  # left-hand side of (15) at the plan's node H, (updates, robots); (15) asks < 0
-    penalty: np.ndarray  # its soft penalty rho_T max(0, g_15)^2, summed over the robots
     dt: float
     kappa: float  # of the compatibility constraint |s - s_hat| <= dt^2 kappa
     xi: float  # eq. (17) with the illustrative rho_max = 1
@@ -144,7 +153,6 @@ class Lemma1Check:
             "eta_error_max": float(self.eta_error.max()) if n else 0.0,
             "terminal_region_outside": int(np.sum(g15 >= 0.0)),
             "robot_updates": int(g15.size),
-            "penalty_max_of_j_sigma": float((self.penalty / np.maximum(self.j_sigma, 1e-300)).max()) if n else 0.0,
             "xi": self.xi,
             "bound": self.bound,
             "beyond_bound": int(np.sum(self.rise > self.bound)),
@@ -185,7 +193,7 @@ def robot_terms(policy: Any, r: Any, a: UpdateRecord, b: UpdateRecord) -> dict[s
     prob, dt, w = r.problem, policy.dt, policy.weights
     H = prob.horizon
     P0, P1 = _unpack(prob.layout, a.params), _unpack(prob.layout, b.params)
-    Q, R, Pm = (np.asarray(v, dtype=np.float64) for v in (w.Q, w.R, w.P))
+    Q, R = (np.asarray(v, dtype=np.float64) for v in (w.Q, w.R))
     # the candidate of the proof from the planned state: the plan from node 1 on, its terminal step
     zc = np.concatenate([a.z[:, 1:], a.tail[0][:, 1:]], axis=1)
     uc = np.concatenate([a.u[:, 1:], a.tail[1]], axis=1)
@@ -214,12 +222,19 @@ def robot_terms(policy: Any, r: Any, a: UpdateRecord, b: UpdateRecord) -> dict[s
     s_star, s_hat = P1["s_nb"][1:H] - (zc[S, 1:H, None] - s_i[:, None]), P0["s_nb"][2:]  # s_j* in t_k's frame
     diff = (s_star - s_hat)[:, both]
     spread = (-2.0 * (s_i[:, None] + p0) + s_star + s_hat)[:, both]
-    # the tail interval and the terminal penalty (12)
+    # the terminal penalty's formation part at the old end (node H): over what the neighbours sent at
+    # t_k (in J*(t_k)) and at t_{k+1} (their plans' ends); its change is a realised coupling change
+    V = policy.terminal.penalty
+    e_old = m0 * (a.z[S, H] - P0["s_nb"][H] + p0)
+    e_new = m1 * (zc[S, H - 1] - P1["s_nb"][H - 1] + p1)
+    e_tail = m1 * (zc[S, H] - P1["s_nb"][H] + p1)
     x_tail, x_end = zc[ERROR_STATE, H], a.z[ERROR_STATE, H]
-    tail_coupling = float(np.sum(m1 * (zc[S, H] - P1["s_nb"][H] + p1) ** 2))
-    terminal = dt * float(R @ uc[:, H - 1] ** 2 + Q @ x_tail**2 + w.W * tail_coupling)
-    terminal += 0.5 * float(Pm @ x_tail**2 - Pm @ x_end**2)
-    g15, penalty = (float(v) for v in prob.terminal_region(prob.decision_vector(a.z, a.u), a.params))
+    coupling += V(x_end, e_new) - V(x_end, e_old)
+    # the tail interval and the terminal penalty V
+    terminal = dt * float(R @ uc[:, H - 1] ** 2 + Q @ x_tail**2 + w.W * e_tail @ e_tail)
+    terminal += V(x_tail, e_tail) - V(x_end, e_new)
+    g15 = float(prob.terminal_region(prob.decision_vector(a.z, a.u), a.params))
+    m = b.measured  # the env's measurement at t_{k+1} against the plan's node 1
     deviation = max(np.abs(a.z[ERROR_STATE]).max(), np.abs(m0 * (a.z[S, :, None] - P0["s_nb"] + p0)).max() / 2)
     return {
         "rise": b.cost - a.cost,
@@ -230,13 +245,10 @@ def robot_terms(policy: Any, r: Any, a: UpdateRecord, b: UpdateRecord) -> dict[s
         "mismatch": j_meas - j_plan,
         "residual": (j_plan - a.cost) - (-a.stage + coupling + terminal),
         "feasible": feasible,
-        "pose_error": float(
-            np.abs([b.z0[X_E] - a.z[X_E, 1], b.z0[Y_E] - a.z[Y_E, 1], b.z0[THETA_E] - a.z[THETA_E, 1]]).max()
-        ),
-        "phi_error": float(abs(wrap_angle(b.z0[PHI_E] - a.z[PHI_E, 1]))),
-        "eta_error": float(abs(b.z0[ETA] - a.z[ETA, 1])),
+        "pose_error": float(np.abs([m[X_E] - a.z[X_E, 1], m[Y_E] - a.z[Y_E, 1], m[THETA_E] - a.z[THETA_E, 1]]).max()),
+        "phi_error": float(abs(wrap_angle(m[PHI_E] - a.z[PHI_E, 1]))),
+        "eta_error": float(abs(m[ETA] - a.z[ETA, 1])),
         "g15": g15,
-        "penalty": penalty,
         "diff_max": float(np.abs(diff).max()) if diff.size else 0.0,
         "spread_max": float(np.abs(spread).max()) if spread.size else 0.0,
         "deviation": float(deviation),
@@ -257,7 +269,7 @@ def check_lemma1(policy: Any) -> Lemma1Check:
             continue
         rows.append([robot_terms(policy, r, a, b) for r, (a, b) in zip(robots, pairs)])
         kept.append((e, k))
-    names = ("rise", "stage", "coupling", "terminal", "suboptimality", "mismatch", "residual", "penalty")
+    names = ("rise", "stage", "coupling", "terminal", "suboptimality", "mismatch", "residual")
     per_robot = {n: np.array([[t[n] for t in row] for row in rows]).reshape(len(rows), len(robots)) for n in names}
     per_robot["g15"] = np.array([[t["g15"] for t in row] for row in rows]).reshape(len(rows), len(robots))
     worst = lambda n: np.array([max(t[n] for t in row) for row in rows])  # noqa: E731
@@ -266,7 +278,9 @@ def check_lemma1(policy: Any) -> Lemma1Check:
     dt, kappa, W = policy.dt, policy.weights.kappa, policy.weights.W
     tp = policy.horizon * dt
     rho = every("spread_max") / 4.0
-    xi_measured = W * kappa * 4.0 * rho * 2.0 * len(graph.edges) * tp  # eq. (17) with rho measured
+    # eq. (17) with rho measured, and the terminal penalty's formation part (weight c/2 at node H) next to W Tp
+    c_f = policy.terminal.formation_weight
+    xi_measured = kappa * 4.0 * rho * 2.0 * len(graph.edges) * (W * tp + 0.5 * c_f)
     sums = {n: per_robot[n].sum(axis=1) for n in names}
     return Lemma1Check(
         steps=np.array([k for _, k in kept], dtype=int),
@@ -283,7 +297,6 @@ def check_lemma1(policy: Any) -> Lemma1Check:
         phi_error=worst("phi_error") if rows else np.zeros(0),
         eta_error=worst("eta_error") if rows else np.zeros(0),
         g15=per_robot["g15"],
-        penalty=sums["penalty"],
         dt=dt,
         kappa=kappa,
         xi=policy.xi,

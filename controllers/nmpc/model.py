@@ -12,14 +12,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import casadi as ca
-import numpy as np
 
 from formation_env.core.model.kinematics import error_dynamics
 
 NX = 6  # x_e, y_e, phi_e, theta_e, eta, s
 X_E, Y_E, PHI_E, THETA_E, ETA, S = range(NX)  # the layout of the NMPC's state z
 ERROR_STATE = slice(X_E, ETA + 1)  # (x_e, y_e, phi_e, theta_e, eta) of eq. (9)
-TERMINAL = (X_E, PHI_E, THETA_E, ETA)  # the states the terminal controller u^L = -K x acts on
 NU = 4  # u_1..u_4 of eq. (8)
 
 
@@ -76,8 +74,3 @@ class Discretisation:
             k4 = rates(x + h * k3, u, kl, q, u_o)
             x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         return ca.Function("F", [z, u, kl, q, u_o], [x], ["z", "u", "kappa_lin", "q", "u_o"], ["z_next"])
-
-
-def terminal_control(z: np.ndarray, gains: np.ndarray) -> np.ndarray:
-    """The decoupled terminal controller of Sec. III-A: ``u^L = -K (x_e, phi_e, theta_e, eta)``."""
-    return -np.asarray(gains) * np.array([z[i] for i in TERMINAL])

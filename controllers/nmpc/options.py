@@ -24,7 +24,8 @@ class Weights:
     the NMPC's own (the paper's Sec. IV values).
 
     Checked at construction (:func:`controllers.nmpc.checks.check_weights`): finite, ``Q``, ``P``,
-    ``W``, ``terminal_region_weight`` >= 0, ``R``, ``K``, ``kappa`` > 0, each at most 1e6 (``K`` 1e3).
+    ``W``, ``terminal_region_weight`` >= 0, ``R``, ``K``, ``kappa`` > 0, each at most 1e6 (``K``
+    1e3); ``terminal`` one of ``"lqr"``, ``"paper"``.
     """
 
     Q: tuple[float, ...] | None = None  # diag Q of eq. (10); None: the env's state_weights
@@ -33,7 +34,10 @@ class Weights:
     K: tuple[float, ...] = (0.5, 0.5, 0.5, 0.5)  # terminal controller u^L = -K (x_e, phi_e, theta_e, eta)
     W: float | None = None  # W of eq. (10); None: the env's formation_weight
     kappa: float = 10.0  # compatibility constant: |s - s_hat| <= dt^2 kappa
-    terminal_region_weight: float = 100.0  # rho_T of the soft terminal region (15)
+    # the terminal controller and penalty (controllers/nmpc/terminal.py): "lqr", designed so that (13)
+    # holds with the formation's coupling term, or "paper", u^L = -K x_e with the diagonal P above
+    terminal: str = "lqr"
+    terminal_region_weight: float = 100.0  # rho_T of the soft terminal region (15), with terminal="paper"
 
     def __post_init__(self) -> None:
         check_weights(self)  # ranges in controllers/nmpc/checks.py; sequences become tuples of floats

@@ -21,17 +21,22 @@ from controllers.nmpc.checks import check_policy_options
 from controllers.nmpc.comm_faults import UpdateSchedule
 from controllers.nmpc.kernels import compile_kernels, kappa_lin, measure, pack_parameters, shift_plan
 from controllers.nmpc.lemma import UpdateRecord
-from controllers.nmpc.model import NU, NX, PHI_E, THETA_E, S, terminal_control
+from controllers.nmpc.model import ETA, NU, NX, PHI_E, THETA_E, X_E, Y_E, S
 from controllers.nmpc.network import Message, Network, align
 from controllers.nmpc.options import SqpOptions, Weights
 from controllers.nmpc.problem import LocalProblem, Solution
 from controllers.nmpc.stability import check_stability_conditions
 from controllers.nmpc.statistics import PolicyStatistics
+from controllers.nmpc.terminal import terminal_ingredient
 from controllers.nmpc.workers import SolverPool
 from formation_env.core.model import validators
 from formation_env.core.model.injected_faults import REST_ACTION
 from formation_env.core.model.kinematics import WheelGeometry, wrap_angle
 from formation_env.core.model.layout import ERROR_STATE, PROGRESS
+
+# [m, rad] a robot measured this close to its last plan's node 1 (pose and s) went where the plan sent it
+# (the actions are float32: the env lands a robot on the plan's pose to ~1e-7)
+ARRIVED = 1e-5
 
 
 @dataclass
@@ -160,6 +165,7 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
         compile_kernels(self._tables)  # (or load them from numba's cache) before any loop is timed
         self.agents = [f"robot_{i}" for i in range(cfg.n_robots)]
         w_T = float(np.linalg.eigvalsh(graph.laplacian(self.weights.W))[-1]) if graph.edges else 0.0
+        self.terminal = terminal_ingredient(self.weights, graph, cfg.dt, cfg.speed)
         p = {(i, j): pij for i, j, pij in graph.edges} | {(j, i): -pij for i, j, pij in graph.edges}
         self.robots = []
         specs = {}
@@ -174,6 +180,7 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
                 wheel_limit=cfg.wheel_speed_limit,
                 s_dot_max=cfg.virtual_speed_limit,
                 w_T=w_T,
+                terminal=self.terminal,
                 solver=solver,
                 max_iter=max_iter,
                 rk4_steps=rk4_steps,
@@ -308,7 +315,34 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
                 step = r.plan.z[:, 1] - r.plan.z[:, 0]
                 step[PHI_E : THETA_E + 1] = wrap_angle(step[PHI_E : THETA_E + 1])
                 z = z + age * step
-        return z
+        return self._commanded(r, z, k)
+
+    def _commanded(self, r: RobotState, z: np.ndarray, k: int) -> np.ndarray:
+        """``z`` with the direction of motion and speed error the last plan commanded, where the robot
+        arrived where that plan sent it.
+
+        ``phi_e`` and ``eta`` of (9) are the robot's commanded motion, which ``u_2`` and ``u_4`` steer
+        continuously; the env carries the robot onto the plan's next pose with wheel speeds held over
+        the period, whose direction and speed differ from the plan's there (by up to ~1e-3 rad and
+        m/s at the paper's weights, more while starting). Where the pose and ``s`` measured agree with
+        the plan's node 1 (within :data:`ARRIVED`), the update continues from the commanded motion, so
+        that the plan's next node is the state the next update starts from (Lemma 1's candidate);
+        otherwise (a first update, a shove, a saturated or delayed action, a fault) from the
+        measurement.
+        """
+        plan = r.plan
+        if plan is None or k - r.plan_step != 1:
+            return z
+        node = plan.z[:, 1]
+        gap = np.abs(z[[X_E, Y_E]] - node[[X_E, Y_E]]).max()
+        gap = max(gap, abs(wrap_angle(z[THETA_E] - node[THETA_E])))
+        ds = z[S] - node[S]
+        gap = max(gap, abs(self.path.wrap_difference(np.asarray(ds)) if self.path.closed else ds))
+        if not gap <= ARRIVED:
+            return z
+        out = z.copy()
+        out[PHI_E], out[ETA] = node[PHI_E], node[ETA]
+        return out
 
     # ------------------------------------------------------------------ one robot's update
     def _measure(self, obs: Any) -> tuple[np.ndarray, bool]:
@@ -363,7 +397,18 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
         ok = plan.success and np.isfinite(plan.cost)
         r.history.append(
             UpdateRecord(
-                self._episode, k, args[0], args[1], plan.z, plan.u, tail, plan.cost, plan.stage_cost, ok, args[4]
+                self._episode,
+                k,
+                args[0],
+                args[1],
+                plan.z,
+                plan.u,
+                tail,
+                plan.cost,
+                plan.stage_cost,
+                ok,
+                args[4],
+                r.last_z if r.last_z is not None else args[0],
             )
         )
 
@@ -443,7 +488,10 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
         return self._terminal_rollout(z0, r.q)
 
     def _terminal_rollout(self, z0: np.ndarray, q: float, steps: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """States and inputs of the terminal controller u^L = -K x_e from ``z0`` over ``steps`` intervals."""
+        """States and inputs of the terminal controller from ``z0`` over ``steps`` intervals.
+
+        Outside a solve the neighbours' plans are not at hand: the virtual vehicle runs at ``u_o``
+        (no formation term), as at the first update, when none has been received."""
         steps = self.horizon if steps is None else steps
         z, u = np.zeros((NX, steps + 1)), np.zeros((NU, steps))
         z[:, 0] = z0
@@ -451,8 +499,9 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
         z_k, u_k, kappa_k, q_k, u_o = F.inputs
         q_k[0], u_o[0] = q, self.config.speed
         for k in range(steps):
-            u[:, k] = terminal_control(z[:, k], self.weights.K)
-            z_k[:], u_k[:], kappa_k[:] = z[:, k], u[:, k], self._kappa_lin(z[S : S + 1, k])[:, 0]
+            kappa_k[:] = self._kappa_lin(z[S : S + 1, k])[:, 0]
+            u[:, k] = self.terminal.control(z[:, k], 0.0, kappa_k, q, self.config.speed, self.dt)
+            z_k[:], u_k[:] = z[:, k], u[:, k]
             z[:, k + 1] = F()[0]
         return z, u
 

@@ -6,8 +6,9 @@ the robot's offset and speed, the linearised curvature at each node, its own ass
 ``s_hat_i`` and, per neighbour slot, a mask, ``p_ij`` and the assumed trajectory ``s_hat_j``.
 
 - cost: eq. (10) integrated by the rectangle rule (inputs on intervals 0..H-1, states and the
-  coupling term at nodes 1..H), the terminal penalty (12), and the terminal region (15) as a soft
-  constraint ``rho_T max(0, g_15)^2`` (the paper enforces its terminal constraints softly);
+  coupling term at nodes 1..H) and the terminal penalty of :mod:`controllers.nmpc.terminal` (with
+  the paper's ingredient, ``Weights(terminal="paper")``, (12) and the terminal region (15) as a soft
+  constraint ``rho_T max(0, g_15)^2``, as the paper enforces its terminal constraints softly);
 - constraints: the RK4 dynamics, wheel limits through eq. (6) at every interval, the virtual
   vehicle's advance per interval within ``[0, s_dot_max dt]``, and the compatibility constraint
   ``|s_k - s_hat_i,k| <= dt^2 kappa`` (its bounds are opened on the first update).
@@ -31,15 +32,14 @@ from controllers.nmpc.model import (
     NU,
     NX,
     PHI_E,
-    TERMINAL,
     Y_E,
     Discretisation,
     S,
     body_motion,
     curvature,
-    terminal_control,
 )
 from controllers.nmpc.options import QP_SOLVERS, QRQP_MAX_HORIZON, SqpOptions, Weights
+from controllers.nmpc.terminal import TerminalIngredient
 
 SOLVERS = ("ipopt", "gauss-newton")
 __all__ = ["LocalProblem", "ParameterLayout", "Solution", "SqpOptions", "Weights", "QP_SOLVERS", "QRQP_MAX_HORIZON"]
@@ -132,7 +132,8 @@ class LocalProblem:
         wheel_matrix: the 3x3 matrix of eq. (6).
         wheel_limit: [m/s].
         s_dot_max: top virtual-vehicle speed [m/s].
-        w_T: lambda_max of the weighted Laplacian, for (15).
+        w_T: lambda_max of the weighted Laplacian, for (15) (reported, not imposed).
+        terminal: the terminal controller and penalty (:mod:`controllers.nmpc.terminal`).
         solver: ``"ipopt"`` (warm-started interior point) or ``"gauss-newton"`` (CasADi's
             sqpmethod with the Gauss-Newton Hessian of the cost and a convex QP solver, see
             :class:`SqpOptions`, with IPOPT as fallback when it does not converge).
@@ -153,6 +154,7 @@ class LocalProblem:
         wheel_limit: float,
         s_dot_max: float,
         w_T: float,
+        terminal: TerminalIngredient,
         solver: str = "gauss-newton",
         max_iter: int = 50,
         rk4_steps: int = 1,
@@ -166,6 +168,7 @@ class LocalProblem:
         if sqp.qp_solver(horizon) not in QP_SOLVERS:
             raise ValueError(f"qpsol: expected one of {QP_SOLVERS} or 'auto', got {sqp.qpsol!r}")
         self.horizon, self.n_slots, self.dt, self.weights, self.sqp = horizon, n_slots, dt, weights, sqp
+        self.terminal = terminal
         H, D = horizon, n_slots
         stagewise = solver == "gauss-newton" and sqp.qp_solver(H) == "hpipm"
         F = Discretisation(dt, rk4_steps).function()
@@ -220,13 +223,20 @@ class LocalProblem:
         g.append(zN[S] - s_own[H])
         lbg.append([-np.inf])
         ubg.append([np.inf])
-        # one step of the terminal controller u^L = -K x_e beyond node H, for the assumed trajectory
-        # of Algorithm 1 (1b)
-        u_term = -ca.DM(weights.K) * ca.vertcat(*(zN[i] for i in TERMINAL))
+        # the terminal ingredient (controllers/nmpc/terminal.py): the penalty V at node H, and one step
+        # of the terminal controller beyond it, for the assumed trajectory of Algorithm 1 (1b)
+        e_N = mask * (zN[S] - S_nb[H, :].T + p_ij)  # e_ij at node H over the neighbours' assumed s_hat_j
+        u_term = ca.vertcat(*terminal.control(zN, ca.sum1(e_N), KL[:, H], q, u_o, dt, ca.cos))
         z_beyond = F(zN, u_term, KL[:, H], q, u_o)
-        cost += 0.5 * ca.bilin(Pm, zN[ERROR_STATE], zN[ERROR_STATE])  # eq. (12)
-        res.append(np.sqrt(0.5 * np.asarray(weights.P)) * zN[ERROR_STATE])
+        lam, vec = np.linalg.eigh(0.5 * terminal.P)
+        root = np.sqrt(np.maximum(lam, 0.0))[:, None] * vec.T  # V's x_e part = |root x_e|^2
+        c_f = terminal.formation_weight
+        cost += ca.sumsqr(ca.DM(root) @ zN[ERROR_STATE]) + 0.5 * c_f * ca.sumsqr(e_N)
+        res += [ca.DM(root) @ zN[ERROR_STATE], np.sqrt(0.5 * c_f) * e_N]
         true_cost = cost  # J_i of (11), what Lemma 1 and Theorem 1 speak about
+        # the paper's terminal region (15): reported (controllers/nmpc/lemma.py), and imposed softly only
+        # with the paper's ingredient (its left-hand side is 0 at the equilibrium, which it therefore
+        # does not contain: terminal.py)
         kapN = curvature(zN[S], KL[:, H])
         n_nb = ca.fmax(ca.sum1(mask), 1.0)
         s_c = ca.sum1(mask * (S_nb[H, :].T - p_ij)) / n_nb  # where the neighbours' plans put robot i
@@ -235,9 +245,9 @@ class LocalProblem:
             + weights.P[Y_E] * zN[Y_E] * (zN[ETA] + u_o * (1 - q * kapN)) * ca.sin(zN[PHI_E])
             + weights.Q[Y_E] * zN[Y_E] ** 2
         )
-        penalty = weights.terminal_region_weight * ca.fmax(g15, 0.0) ** 2  # (15), soft
-        cost += penalty
-        res.append(np.sqrt(weights.terminal_region_weight) * ca.fmax(g15, 0.0))
+        if weights.terminal == "paper":  # the paper's region, soft (as it enforces its terminal constraints)
+            cost += weights.terminal_region_weight * ca.fmax(g15, 0.0) ** 2
+            res.append(np.sqrt(weights.terminal_region_weight) * ca.fmax(g15, 0.0))
         cost = cost * self.COST_SCALE
 
         w = ca.vertcat(*[ca.vertcat(Z[:, k], U[:, k]) for k in range(H)], Z[:, H])
@@ -249,8 +259,8 @@ class LocalProblem:
         # the true cost and its first interval, evaluated once per update on the solution
         self.cost_function = ca.Function("true_cost", [w, p], [true_cost, first_stage], ["x", "p"], ["J", "L_0"])
         # for the measured Lemma 1 check (controllers/nmpc/lemma.py), never called inside a solve: the
-        # left-hand side of (15) and its soft penalty at node H, and the constraints with their bounds
-        self.terminal_region = ca.Function("terminal_region", [w, p], [g15, penalty], ["x", "p"], ["g_15", "penalty"])
+        # left-hand side of (15) at node H, and the constraints with their bounds
+        self.terminal_region = ca.Function("terminal_region", [w, p], [g15], ["x", "p"], ["g_15"])
         self.constraints = ca.Function("constraints", [w, p], [g], ["x", "p"], ["g"])
         ipopt = ca.nlpsol("local_ocp", "ipopt", nlp, self._options(max_iter))
         # every solver reads and writes one set of numpy arrays (no DM conversions per call):
@@ -308,12 +318,13 @@ class LocalProblem:
         # after each solve, on the solver's own output and parameter arrays: the terminal
         # controller's step beyond node H, J_i and its first interval (outside the NLP, whose
         # Jacobian and QPs they would otherwise enlarge at every SQP iteration)
-        post = ca.Function("post", [w, p], [z_beyond, true_cost, first_stage], ["x", "p"], ["z_beyond", "J", "L_0"])
+        post = ca.Function(
+            "post", [w, p], [z_beyond, u_term, true_cost, first_stage], ["x", "p"], ["z_beyond", "u_beyond", "J", "L_0"]
+        )
         self.post = Buffered(post, [self._out[0], self._in[1]])
         if sqp.codegen:
             # on the check's warm start and parameters (the post-solve evaluation's x and p)
             self.post = compile_function(post, self.post.inputs, self.post.outputs, check=check[:2]) or self.post
-        self._gains, self._terminal = np.asarray(weights.K, dtype=np.float64), np.array(TERMINAL)
 
     def check_inputs(self) -> list[np.ndarray]:
         """The solvers' inputs (new arrays) of a representative first update, on which a compiled solver
@@ -337,7 +348,7 @@ class LocalProblem:
         for k in range(H + 1):
             kappa[:, k] = k_bar, dk, z[S, k]  # linearised about the warm start's arc lengths (pack_parameters)
             if k < H:
-                u[:, k] = terminal_control(z[:, k], self.weights.K)
+                u[:, k] = self.terminal.control(z[:, k], 0.0, kappa[:, k], q, u_o, self.dt)
                 z[:, k + 1] = np.asarray(self.rollout(z[:, k], u[:, k], kappa[:, k], q, u_o)).ravel()
         p_ij = 0.4 * (-1.0) ** np.arange(1, D + 1)
         s_nb = z[S][:, None] + p_ij + 0.2  # s_i - s_j = -p_ij is the formation's
@@ -462,7 +473,7 @@ class LocalProblem:
         iterations, stats, rescued = self._run_chain()
         status = str(stats.get("return_status", ""))
         seconds = time.perf_counter() - start
-        z_next, cost, stage_cost = self.post()
+        z_next, u_next, cost, stage_cost = self.post()
         x, _, _, lam_x, lam_g, _ = self._out  # overwritten by the next solve: copied
         H1 = self.horizon + 1
         w, z, u, lx, lg = (
@@ -473,7 +484,7 @@ class LocalProblem:
             np.empty(self.n_g),
         )
         tail = np.empty((NX, 2)), np.empty((NU, 1))
-        finite = read_solution(x, lam_x, lam_g, z_next, self._gains, self._terminal, w, z, u, lx, lg, *tail)
+        finite = read_solution(x, lam_x, lam_g, z_next, u_next, w, z, u, lx, lg, *tail)
         ok = bool(stats.get("success", False)) and finite
         return Solution(
             z, u, ok, iterations, seconds, status, (lx, lg), tail, rescued, w, float(cost[0]), float(stage_cost[0])
