@@ -4,6 +4,7 @@
                                     [--seeds 0] [--codegen on|off|both] [--repeats 1] [--out FILE]
     python benchmarks/bench_nmpc.py --scale [--robots 3 10 30 100] [--steps 250]
     python benchmarks/bench_nmpc.py --floor [--horizons 3] [--steps 250] [--repeats 5]
+    python benchmarks/bench_nmpc.py --tolerances 1e-6/1e-6 1e-6/1e-4 1e-5/1e-3 [--horizons 3 10 20]
 
 Each configuration runs the paper's experiment (3 robots) in closed loop for ``--steps`` control
 periods from each seed; every update is counted (no warm-up is dropped: the start-up transient
@@ -20,6 +21,9 @@ weighs on both alike).
 ``--scale`` runs teams of 3 to 100 robots (the zig-zag chain of ``default_formation``) on a circle
 large enough for the chain (circumference 2.5x its length, radius at least 10 x the offsets) and
 prints the per-robot closed-loop cost: loop wall time / (robots x steps).
+
+``--tolerances`` runs the Gauss-Newton SQP with each pair of ``tol_pr``/``tol_du`` and prints its
+iterations per update, the updates handed to IPOPT and the formation RMS after 10 s.
 
 ``--floor`` measures what the "outside" share cannot go below while the solves stay what they
 are: the closed loop is run once, recording every robot's solve arguments and the team's actions,
@@ -53,10 +57,13 @@ TARGETS = (
 )
 
 
-def measure(env: FormationParallelEnv, horizon: int, solver: str, seed: int, codegen: bool = True) -> dict:
-    """One closed loop of ``env``: timing, convergence, hand-offs, failures and errors after 10 s."""
+def measure(
+    env: FormationParallelEnv, horizon: int, solver: str, seed: int, codegen: bool = True, **sqp: float
+) -> dict:
+    """One closed loop of ``env``: timing, convergence, hand-offs, failures and errors after 10 s
+    (``sqp``: further :class:`SqpOptions`, e.g. ``tol_pr``, ``tol_du``)."""
     compile_kernels()  # before any clock starts
-    policy = DistributedNMPC(env, horizon=horizon, solver=solver, sqp=SqpOptions(codegen=codegen))
+    policy = DistributedNMPC(env, horizon=horizon, solver=solver, sqp=SqpOptions(codegen=codegen, **sqp))
     start = time.perf_counter()
     ep = run_episode(env, policy, seed=seed)
     wall = time.perf_counter() - start
@@ -74,6 +81,8 @@ def measure(env: FormationParallelEnv, horizon: int, solver: str, seed: int, cod
         "solve_ms_median": float(np.median(times)),
         "solve_ms_p99": float(np.percentile(times, 99)),
         "solve_ms_max": float(times.max()),
+        "iterations_mean": float(np.mean([s["iterations"]["mean"] for s in stats.values()])),
+        **sqp,
         "converged": float(np.mean([s["converged"] for s in stats.values()])),
         "failures": int(sum(s["failures"] for s in stats.values())),
         "rescues": int(sum(s["rescues"] for s in stats.values())),
@@ -177,10 +186,37 @@ def main() -> None:
         "--repeats", type=int, default=None, help="loop pairs of --floor (5), else runs of each row (1)"
     )
     parser.add_argument("--codegen", choices=("on", "off", "both"), default="on", help="the SQP compiled to C or not")
+    parser.add_argument(
+        "--tolerances",
+        nargs="+",
+        default=None,
+        metavar="TOL_PR/TOL_DU",
+        help="the Gauss-Newton SQP's tolerances instead of the solvers: iterations, hand-offs and errors per pair",
+    )
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     rows = []
-    if args.floor:
+    if args.tolerances:
+        print(f"{'tol_pr/tol_du':>14s} {'H':>3s} {'SQP it':>7s} {'to IPOPT':>8s} {'formation RMS [m]':>18s}")
+        for pair in args.tolerances:
+            tol_pr, tol_du = (float(v) for v in pair.split("/"))
+            for horizon in args.horizons:
+                r = measure(
+                    parallel_env(max_steps=args.steps),
+                    horizon,
+                    "gauss-newton",
+                    args.seeds[0],
+                    True,
+                    tol_pr=tol_pr,
+                    tol_du=tol_du,
+                )
+                rows.append(r)
+                print(
+                    f"{pair:>14s} {horizon:3d} {r['iterations_mean']:7.2f} {r['rescues']:8d} "
+                    f"{r['formation_error_rms_after_10s']:18.3g}",
+                    flush=True,
+                )
+    elif args.floor:
         rows = floor(args.horizons[0], args.solvers[0], args.seeds[0], args.steps, args.repeats or 5)
         for r in rows:
             c, f = r["controller"], r["floor"]

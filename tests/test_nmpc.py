@@ -348,14 +348,15 @@ def test_the_nominal_loop_keeps_the_proofs_inequality_with_the_lqr_terminal_ingr
     term (it does not pay for the tail's formation error), and updates from the measured direction of
     motion and speed leave it through the mismatch (the env's held wheel speeds cannot follow the plan's
     continuous phi_e and eta)."""
-    env = FormationParallelEnv(max_steps=84)
+    env = FormationParallelEnv(max_steps=250)  # formation-env experiment: seed 0, 30 s
     policy = policy_class(env, horizon=3, weights=Weights(terminal=terminal))
     run_episode(env, policy, seed=0)
     lemma = policy.lemma1()
     s = lemma.summary()
-    assert s["updates_checked"] == 82 and s["candidate_infeasible"] == 0
-    if outside == "none":
-        assert s["outside"] == 0 and s["terminal_positive"] == 0 and s["suboptimality_positive"] == 0
+    assert s["updates_checked"] == 248 and s["candidate_infeasible"] == 0
+    if outside == "none":  # the target: at most 1% outside; every update is inside
+        assert s["outside_share"] <= 0.01 and s["outside"] == 0
+        assert s["terminal_positive"] == 0 and s["suboptimality_positive"] == 0
         assert s["mismatch_max"] < 1e-7
     elif outside == "terminal":
         assert s["outside_share"] > 0.9 and s["terminal_positive"] == s["updates_checked"]

@@ -7,9 +7,9 @@ every robot, the rise of its optimal cost telescopes exactly into the proof's te
 
 - ``suboptimality = J_i*(t_{k+1}) - J_i(candidate from the measured state)``: the proof's feasible
   candidate, the shifted plan ``u_i*(.; t_k)`` on ``[t_{k+1}, t_k + Tp]`` followed by one step of
-  the terminal controller (:mod:`controllers.nmpc.terminal`), rolled out from the state measured at ``t_{k+1}`` through the
-  prediction model of the update at ``t_{k+1}``. ``<= 0`` if the solver is optimal and the candidate
-  feasible (its feasibility is checked against every constraint of (11) and recorded);
+  the terminal controller (:mod:`controllers.nmpc.terminal`), rolled out from the state the update
+  at ``t_{k+1}`` started from through its prediction model. ``<= 0`` if the solver is optimal and the
+  candidate feasible (its feasibility is checked against every constraint of (11) and recorded);
 - ``mismatch = J_i(candidate from the measured state) - J_i(candidate from the planned state
   x_i*(t_{k+1}; t_k))``: zero if the applied action carries the robot exactly along its plan;
 - ``stage``: ``dt L_i`` of the plan's first interval (rectangle rule, as in (11)), the lemma's

@@ -339,7 +339,7 @@ class LocalProblem:
         in turn). As on a first update: the terminal controller's rollout as the warm start, no
         multipliers, the compatibility constraint open. With the default weights the SQP runs to its
         iteration cap at horizons 2 to 5, its line searches backtracking (as most first updates of
-        the default episode do), and converges after a dozen iterations at horizon 1.
+        the default episode do), and converges after 7 iterations at horizon 1.
         """
         H, D = self.horizon, self.n_slots
         q, u_o, k_bar, dk = 0.4, 0.5 * self.s_dot_max, 1.0, 0.5
