@@ -38,7 +38,7 @@ def rows():
                 "fault": "loss 0.3 delay 2",
                 "seed": seed,
                 "skipped": False,
-                "formation_rms": base * 1.2,
+                "formation_rms": base * 0.5,
             }
         )
     return out
@@ -51,10 +51,12 @@ def test_ratios_are_per_seed_against_the_fault_free_run_and_targets_are_judged()
     assert by["loss 0.5 delay 5"]["ratio"] == pytest.approx(2.5)  # mean of 1.5 and 3.5, not a ratio of means
     assert (by["loss 0.5 delay 5"]["ratio_min"], by["loss 0.5 delay 5"]["ratio_max"]) == pytest.approx((1.5, 3.5))
     goals = {g["case"]: g for g in targets(summary)}
+    # the targets judge the RMS itself: 42.5 mm against 15.6, and 7.5 mm against 9.8
     assert not goals["loss 0.5 delay 5"]["met"] and goals["loss 0.3 delay 2"]["met"]
+    assert goals["loss 0.3 delay 2"]["ratio"] == pytest.approx(0.5)
     assert not goals["latency jitter 0.5"]["met"]  # not run is not met
     table = markdown(summary, targets(summary), FaultArgs(policies=["nmpc"]).resolved())
-    assert "| 50% loss, 5-update delay | 2x | 2.50x | NO |" in table and "not run" in table
+    assert "| 50% loss, 5-update delay | 15.6 | 42.5 | 2.50x | NO |" in table and "not run" in table
 
 
 def test_learned_policies_get_only_the_env_faults():
