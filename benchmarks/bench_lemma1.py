@@ -22,13 +22,6 @@ from formation_env import FormationParallelEnv
 from formation_env.rollout import run_episode
 
 
-class MeasuredVelocity(DistributedNMPC):
-    """Every update from the env's measured ``phi_e`` and ``eta`` (the wheel speeds' held direction and speed)."""
-
-    def _commanded(self, r, z, k):
-        return z
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", nargs="+", default=["paper-triangle", "ellipse-chain-6"])
@@ -42,9 +35,9 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|")
     for scenario in args.scenarios:
         for terminal in ("paper", "lqr"):
-            for cls, source in ((MeasuredVelocity, "measured"), (DistributedNMPC, "commanded")):
+            for source in ("measured", "commanded"):
                 env = FormationParallelEnv(scenario=scenario, max_steps=args.steps)
-                policy = cls(env, weights=Weights(terminal=terminal))
+                policy = DistributedNMPC(env, weights=Weights(terminal=terminal), motion=source)
                 ep = run_episode(env, policy, seed=args.seed)
                 lemma, s = policy.lemma1(), ep.summary()
                 n = len(lemma.rise)

@@ -179,6 +179,8 @@ def test_bad_options_are_refused():
         DistributedNMPC(env, solver="snopt")
     with pytest.raises(ValueError, match="horizon"):
         DistributedNMPC(env, horizon=0)
+    with pytest.raises(ValueError, match="motion: expected one of 'commanded', 'measured', got 'planned'"):
+        DistributedNMPC(env, motion="planned")
     with pytest.raises(ValueError, match="loss"):
         Network([[1], [0]], loss=1.5)
 
@@ -331,39 +333,38 @@ def test_a_robot_shoved_mid_run_is_reported_by_the_lemma_1_check():
     assert lemma.rise[k] < lemma.bound
 
 
-class MeasuredVelocity(DistributedNMPC):
-    """Each update from the env's measured phi_e and eta, not the commanded ones."""
-
-    def _commanded(self, r, z, k):
-        return z
-
-
 @pytest.mark.parametrize(
-    "terminal, policy_class, outside",
-    [("lqr", DistributedNMPC, "none"), ("paper", DistributedNMPC, "terminal"), ("lqr", MeasuredVelocity, "mismatch")],
+    "terminal, motion, outside",
+    [("lqr", "commanded", "none"), ("paper", "commanded", "terminal"), ("lqr", "measured", "mismatch")],
 )
-def test_the_nominal_loop_keeps_the_proofs_inequality_with_the_lqr_terminal_ingredient(terminal, policy_class, outside):
+def test_the_nominal_loop_keeps_the_proofs_inequality_with_the_lqr_terminal_ingredient(terminal, motion, outside):
     """docs/nmpc.md, "Lemma 1 and Theorem 1, measured": the default controller keeps the proof's
     inequality in every nominal update; the paper's terminal ingredient leaves it through the terminal
     term (it does not pay for the tail's formation error), and updates from the measured direction of
     motion and speed leave it through the mismatch (the env's held wheel speeds cannot follow the plan's
     continuous phi_e and eta)."""
     env = FormationParallelEnv(max_steps=250)  # formation-env experiment: seed 0, 30 s
-    policy = policy_class(env, horizon=3, weights=Weights(terminal=terminal))
+    policy = DistributedNMPC(env, horizon=3, weights=Weights(terminal=terminal), motion=motion)
     run_episode(env, policy, seed=0)
     lemma = policy.lemma1()
     s = lemma.summary()
     assert s["updates_checked"] == 248 and s["candidate_infeasible"] == 0
-    if outside == "none":  # the target: at most 1% outside; every update is inside
-        assert s["outside_share"] <= 0.01 and s["outside"] == 0
+    if outside == "none":  # every update is inside, the resolved ones included
+        # the check tells a violation from rounding while J_Sigma* is above it: the first 8 s or so
+        assert 60 <= s["resolved"] <= 100 and lemma.resolved[:60].all()
+        assert s["outside"] == 0 and s["outside_resolved"] == 0
         assert s["terminal_positive"] == 0 and s["suboptimality_positive"] == 0
         assert s["mismatch_max"] < 1e-7
+        # by a margin: every resolved update keeps more than 1% of J_Sigma* as slack (a median 10%)
+        rel = lemma.slack[lemma.resolved] / lemma.j_sigma[lemma.resolved]
+        assert rel.min() > 0.01 and np.median(rel) > 0.05
     elif outside == "terminal":
         assert s["outside_share"] > 0.9 and s["terminal_positive"] == s["updates_checked"]
+        assert s["resolved"] == s["updates_checked"]  # J_Sigma* never settles to rounding
         # without the terminal term every update would be inside
         assert np.all(lemma.rise - lemma.terminal <= -lemma.stage + lemma.coupling + TOLERANCE)
     else:
-        assert s["outside_share"] > 0.5 and s["terminal_positive"] == 0
+        assert s["outside_share"] > 0.5 and s["terminal_positive"] == 0 and s["outside_resolved"] > 0.5 * s["resolved"]
         assert np.all((lemma.suboptimality + lemma.mismatch)[lemma.outside] > TOLERANCE)
 
 

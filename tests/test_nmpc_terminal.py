@@ -1,11 +1,13 @@
 """The terminal ingredient (controllers/nmpc/terminal.py): (13) for the designed one, its failure for the paper's."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from controllers import Weights
 from controllers.nmpc.model import Discretisation
-from controllers.nmpc.terminal import design, linearised, paper, team_decrease, terminal_ingredient
+from controllers.nmpc.terminal import design, linearised, paper, team_decrease, team_matrix, terminal_ingredient
 from formation_env.core.model.config import FormationConfig
 from formation_env.core.model.formation import FormationGraph
 
@@ -90,3 +92,64 @@ def test_the_ingredient_follows_the_weights_and_refuses_an_unknown_name():
     assert no_w.formation_weight == 0.0
     with pytest.raises(ValueError, match="terminal: expected one of"):
         Weights(terminal="lyapunov")
+
+
+def team_step_cost(t, graph, Z, kl, q):
+    """``sum_i V_i(next) - V_i + dt L_i`` for the whole team on the nonlinear prediction model, each robot
+    acting on its neighbours' current ``s`` (the stage cost with its coupling term at the interval's end)."""
+    F = Discretisation(DT).function()
+    Qw, Rw, W = np.asarray(WEIGHTS.Q), np.asarray(WEIGHTS.R), WEIGHTS.W
+    nbrs = [[] for _ in range(graph.n)]
+    for i, j, p in graph.edges:
+        nbrs[i].append((j, p))
+        nbrs[j].append((i, -p))
+
+    def errors(Z, i):
+        return np.array([Z[i, 5] - Z[j, 5] + p for j, p in nbrs[i]])
+
+    Zn, total = np.empty_like(Z), 0.0
+    for i in range(graph.n):
+        u = t.control(Z[i], errors(Z, i).sum(), kl, q[i], U_O, DT)
+        Zn[i] = np.asarray(F(Z[i], u, kl, q[i], U_O)).ravel()
+        total += DT * (Rw @ np.asarray(u) ** 2) - t.penalty(Z[i, :5], errors(Z, i))
+    for i in range(graph.n):
+        e = errors(Zn, i)
+        total += t.penalty(Zn[i, :5], e) + DT * (Qw @ Zn[i, :5] ** 2 + W * e @ e)
+    return total, sum(t.penalty(Z[i, :5], errors(Z, i)) for i in range(graph.n))
+
+
+@pytest.mark.parametrize("name", ["chain-3", "star-5"])
+@pytest.mark.parametrize("kappa", [0.0, 0.5])
+def test_the_team_decreases_v_by_its_stage_cost_on_the_nonlinear_model(name, kappa):
+    """(13) with the coupling term for the whole team, without team_decrease: random states near the
+    formation (pose errors of a few cm, spacing errors of a few cm), on a straight path and on a curve
+    of radius 2 m with lateral offsets; with a quarter of the designed formation weight one fails."""
+    graph = GRAPHS[name]
+    t = design(WEIGHTS, graph, DT, U_O)
+    rng = np.random.default_rng(1)
+    kl = np.array([kappa, 0.0, 0.0])
+    offsets = np.zeros(graph.n)
+    for i, j, p in graph.edges:  # place the virtual vehicles along a spanning tree: s_i - s_j = -p_ij
+        offsets[j] = offsets[i] + p
+    worst = -np.inf
+    for _ in range(300):
+        q = rng.uniform(-0.4, 0.4, graph.n) if kappa else np.zeros(graph.n)
+        Z = np.column_stack(
+            [rng.normal(scale=s, size=graph.n) for s in (0.01, 0.01, 0.02, 0.02, 0.01)]
+            + [5.0 + offsets + rng.normal(scale=0.02, size=graph.n)]
+        )
+        change, v = team_step_cost(t, graph, Z, kl, q)
+        worst = max(worst, change / v)
+    assert worst < 0
+    # the check can fail: with a quarter of the weight the linearised team's worst direction (its
+    # (x_e, eta, s) per robot, 1 cm at most) does not decrease on the nonlinear model either
+    weak = replace(t, formation_weight=t.formation_weight / 4)
+    A, B = linearised(DT, U_O)
+    vals, vecs = np.linalg.eigh(
+        team_matrix(A, B, t.gains, t.P, WEIGHTS, graph, DT, t.formation_gain, weak.formation_weight)
+    )
+    assert vals[-1] > 0
+    Z = np.zeros((graph.n, 6))
+    Z[:, [0, 4, 5]] = 0.01 * vecs[:, -1].reshape(graph.n, 3) / np.abs(vecs[:, -1]).max()
+    Z[:, 5] += 5.0 + offsets
+    assert team_step_cost(weak, graph, Z, kl, np.zeros(graph.n))[0] > 0

@@ -20,8 +20,9 @@ every robot, the rise of its optimal cost telescopes exactly into the proof's te
   terminal penalty's formation part ``c/2 sum_j e_ij^2`` at ``t_k + Tp``
   (:mod:`controllers.nmpc.terminal`): the term the proof bounds by ``delta^2 xi``;
 - ``terminal = V(x_i(t_{k+1} + Tp)) - V(x_i*(t_k + Tp)) + dt L_i`` on the tail interval (both ``V``
-  over the neighbours' trajectories sent at ``t_{k+1}``), the three terms that (12) and (13) make
-  non-positive inside the terminal region.
+  over the neighbours' trajectories sent at ``t_{k+1}``), the terms (13) makes non-positive: the
+  default ingredient is designed so that their sum over the team is, for the team linearised at the
+  formation; the paper's only inside its region (15).
 
 The proof's inequality is ``rise <= -stage + coupling`` for ``J_Sigma*`` of eq. (16) (the sums over
 the robots), i.e. ``suboptimality + mismatch + terminal <= 0``. ``residual`` is the difference
@@ -51,9 +52,12 @@ import numpy as np
 from controllers.nmpc.model import ERROR_STATE, ETA, PHI_E, THETA_E, X_E, Y_E, S
 from formation_env.core.model.kinematics import wrap_angle
 
-# [same units as J] slack for floating-point rounding in "rise <= -stage + coupling"; the costs
-# checked are 1e-8 to 1e-2, their evaluation exact to ~1e-18
+# [same units as J] slack for floating-point rounding in "rise <= -stage + coupling" (the costs are
+# evaluated exact to ~1e-18). Once the formation has settled J_Sigma* sits at the solvers' rounding,
+# 1e-16 to 1e-14, where no term can exceed it: only updates with J_Sigma* above RESOLVED can be
+# found outside (``LemmaCheck.resolved``)
 TOLERANCE = 1e-12
+RESOLVED = 10 * TOLERANCE
 # [constraint units: m, m/s] a candidate violating a constraint of (11) by at most this is feasible
 # (the solvers' own primal tolerance is 1e-5)
 FEASIBILITY_TOLERANCE = 1e-6
@@ -125,6 +129,12 @@ class Lemma1Check:
         """``delta^2 xi`` with the illustrative ``rho_max = 1`` (the former check's bound)."""
         return self.dt**2 * self.xi
 
+    @property
+    def resolved(self) -> np.ndarray:
+        """Updates whose ``J_Sigma*(t_k)`` is above :data:`RESOLVED`: where the check can tell a violation
+        from rounding."""
+        return self.j_sigma > RESOLVED
+
     def summary(self) -> dict[str, Any]:
         """Counts and extremes (JSON-friendly)."""
         n = len(self.rise)
@@ -137,6 +147,8 @@ class Lemma1Check:
             "updates_checked": n,
             "outside": int(out.sum()),
             "outside_share": share,
+            "resolved": int(self.resolved.sum()),
+            "outside_resolved": int((out & self.resolved).sum()),
             "outside_median_of_j_sigma": float(np.median(rel)) if rel.size else 0.0,
             "rises": int(np.sum(self.rise > 0)),
             "max_rise": float(self.rise.max()) if n else 0.0,
@@ -169,7 +181,8 @@ class Lemma1Check:
         s = self.summary()
         return (
             f"Lemma 1 (measured): rise <= -stage + coupling fails in {s['outside']} of {s['updates_checked']} updates "
-            f"({100 * s['outside_share']:.1f}%); suboptimality > 0 in {s['suboptimality_positive']}, candidate "
+            f"({100 * s['outside_share']:.1f}%; {s['outside_resolved']} of the {s['resolved']} with J_Sigma* above "
+            f"{RESOLVED:g}); suboptimality > 0 in {s['suboptimality_positive']}, candidate "
             f"infeasible in {s['candidate_infeasible']}, terminal term > 0 in {s['terminal_positive']} (max "
             f"{s['terminal_max']:.3g}), |mismatch| <= {s['mismatch_max']:.3g}; coupling <= {s['coupling_max']:.3g} "
             f"against delta^2 xi = {s['bound_measured']:.3g} measured (rho = {s['rho_measured']:.3g}) and "

@@ -30,8 +30,10 @@ class Weights:
 
     Q: tuple[float, ...] | None = None  # diag Q of eq. (10); None: the env's state_weights
     R: tuple[float, ...] | None = None  # diag R of eq. (10); None: the env's input_weights
-    P: tuple[float, ...] = (0.12, 0.12, 0.02, 0.02, 0.12)  # diag P of the terminal penalty (12)
-    K: tuple[float, ...] = (0.5, 0.5, 0.5, 0.5)  # terminal controller u^L = -K (x_e, phi_e, theta_e, eta)
+    # the paper's terminal penalty (12), diag P, and controller u^L = -K (x_e, phi_e, theta_e, eta): the
+    # ingredient of terminal="paper"; with "lqr" they only feed the paper's conditions (14) and (15)'s report
+    P: tuple[float, ...] = (0.12, 0.12, 0.02, 0.02, 0.12)
+    K: tuple[float, ...] = (0.5, 0.5, 0.5, 0.5)
     W: float | None = None  # W of eq. (10); None: the env's formation_weight
     kappa: float = 10.0  # compatibility constant: |s - s_hat| <= dt^2 kappa
     # the terminal controller and penalty (controllers/nmpc/terminal.py): "lqr", designed so that (13)

@@ -37,6 +37,8 @@ from formation_env.core.model.layout import ERROR_STATE, PROGRESS
 # [m, rad] a robot measured this close to its last plan's node 1 (pose and s) went where the plan sent it
 # (the actions are float32: the env lands a robot on the plan's pose to ~1e-7)
 ARRIVED = 1e-5
+MOTIONS = ("commanded", "measured")  # DistributedNMPC(motion=...)
+FLOAT32_EPS = float(np.finfo(np.float32).eps)
 
 
 @dataclass
@@ -95,6 +97,10 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
             :class:`~controllers.nmpc.comm_faults.UpdateSchedule` (default: every robot every period).
         deadline: [s] the longest an update waits for the worker processes; a worker that misses
             it is killed and replaced, and its robots fall back for that update.
+        motion: where an update takes the direction of motion ``phi_e`` and speed error ``eta`` from:
+            ``"commanded"`` (the default: the last plan's, where the robot arrived where that plan sent
+            it, see :meth:`_commanded`) or ``"measured"`` (the observation's, always; with
+            ``Weights(terminal="paper")`` the controller of earlier versions).
 
     It never raises and never returns a non-finite action once running: a robot whose
     observation is not finite, whose solve raises or fails, or whose worker died or stalled
@@ -120,6 +126,7 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
         sqp: SqpOptions | None = None,
         schedule: UpdateSchedule | None = None,
         deadline: float = 1.0,
+        motion: str = "commanded",
     ):
         cfg = env_config(env)
         # what a copy is rebuilt from (__reduce__): the solvers hold CasADi objects, which do not pickle
@@ -135,6 +142,7 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
             sqp=sqp,
             schedule=schedule,
             deadline=deadline,
+            motion=motion,
         )
         horizon, max_iter, rk4_steps, workers = check_policy_options(
             cfg, horizon, solver, weights, network, max_iter, rk4_steps, workers
@@ -143,6 +151,9 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
             raise ValueError(f"sqp: expected a controllers.nmpc.options.SqpOptions or None, got {type(sqp).__name__}")
         solver = "gauss-newton" if solver == "auto" else solver
         self.deadline = validators.real("deadline", deadline, 0.0, 3600.0, open="lo", unit="s")
+        if motion not in MOTIONS:
+            raise ValueError(f"motion: expected one of {', '.join(map(repr, MOTIONS))}, got {motion!r}")
+        self.motion = motion
         if schedule is not None and not isinstance(schedule, UpdateSchedule):
             raise ValueError(
                 f"schedule: expected a controllers.nmpc.comm_faults.UpdateSchedule or None, got {type(schedule).__name__}"
@@ -315,7 +326,7 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
                 step = r.plan.z[:, 1] - r.plan.z[:, 0]
                 step[PHI_E : THETA_E + 1] = wrap_angle(step[PHI_E : THETA_E + 1])
                 z = z + age * step
-        return self._commanded(r, z, k)
+        return self._commanded(r, z, k) if self.motion == "commanded" else z
 
     def _commanded(self, r: RobotState, z: np.ndarray, k: int) -> np.ndarray:
         """``z`` with the direction of motion and speed error the last plan commanded, where the robot
@@ -337,8 +348,10 @@ class DistributedNMPC(PolicyStatistics, PlanActions):
         gap = np.abs(z[[X_E, Y_E]] - node[[X_E, Y_E]]).max()
         gap = max(gap, abs(wrap_angle(z[THETA_E] - node[THETA_E])))
         ds = z[S] - node[S]
-        gap = max(gap, abs(self.path.wrap_difference(np.asarray(ds)) if self.path.closed else ds))
-        if not gap <= ARRIVED:
+        ds = abs(self.path.wrap_difference(np.asarray(ds)) if self.path.closed else ds)
+        # s is read from the observation's float32 progress times the path's length: on a long path its
+        # resolution is coarser than ARRIVED
+        if not (gap <= ARRIVED and ds <= max(ARRIVED, 4 * FLOAT32_EPS * self.path.length)):
             return z
         out = z.copy()
         out[PHI_E], out[ETA] = node[PHI_E], node[ETA]

@@ -132,7 +132,7 @@ class LocalProblem:
         wheel_matrix: the 3x3 matrix of eq. (6).
         wheel_limit: [m/s].
         s_dot_max: top virtual-vehicle speed [m/s].
-        w_T: lambda_max of the weighted Laplacian, for (15) (reported, not imposed).
+        w_T: lambda_max of the weighted Laplacian, for (15) (reported; imposed softly with ``terminal="paper"``).
         terminal: the terminal controller and penalty (:mod:`controllers.nmpc.terminal`).
         solver: ``"ipopt"`` (warm-started interior point) or ``"gauss-newton"`` (CasADi's
             sqpmethod with the Gauss-Newton Hessian of the cost and a convex QP solver, see
@@ -177,7 +177,7 @@ class LocalProblem:
         p, par = self.layout.symbols()
         q, u_o, KL, s_own = par["q"], par["u_o"], par["kappa_lin"], par["s_own"]
         mask, p_ij, S_nb = par["mask"], par["p_ij"], par["s_nb"]
-        Qm, Rm, Pm = (ca.diag(ca.DM(w)) for w in (weights.Q, weights.R, weights.P))
+        Qm, Rm = (ca.diag(ca.DM(w)) for w in (weights.Q, weights.R))
         M = ca.DM(wheel_matrix)
 
         # stage-wise ordering (z_0, u_0, z_1, ..., z_H; each stage's constraints together), the

@@ -19,8 +19,9 @@ path, where it splits into three parts:
 
 ``V = x_e' P x_e / 2 + c/2 sum_j e_ij^2``. ``P`` holds the two parts' Riccati solutions for twice
 the stage cost (the margin that absorbs the coupling between the parts), each scaled so that
-``x_e`` and ``y_e`` weigh the same (a curved path rotates one into the other, which such a ``V``
-does not see). ``c`` is twice the smallest weight for which ``V(next) - V + dt L <= 0`` holds for
+``x_e`` and ``y_e`` weigh the same (a curved path rotates one into the other; with equal diagonal
+weights the rotation leaves ``V``'s diagonal part unchanged, only the cross terms ``x_e eta`` and
+``y_e phi_e`` see it). ``c`` is twice the smallest weight for which ``V(next) - V + dt L <= 0`` holds for
 the whole linearised team on its graph (:func:`team_decrease`, checked by eigenvalues). Each robot
 evaluates its ``V_i`` and its controller from its own state and its neighbours' assumed ``s_hat_j``
 at node H, the data Algorithm 1 exchanges.
@@ -87,11 +88,17 @@ def linearised(dt: float, u_o: float) -> tuple[np.ndarray, np.ndarray]:
     return A, B
 
 
-def _lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Gain and Riccati matrix for ``sum (x_{k+1}' Q x_{k+1} + u_k' R u_k)``: the stage cost charges the
-    state at the interval's end, as (11) does (its cross term with the input handled by ``s``)."""
-    P = solve_discrete_are(A, B, A.T @ Q @ A, R + B.T @ Q @ B, s=A.T @ Q @ B)
-    G = np.linalg.solve(R + B.T @ (Q + P) @ B, B.T @ (Q + P) @ A)
+def _lqr(
+    A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, C: np.ndarray | None = None, D: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Gain and Riccati matrix for ``sum (x_{k+1}' Q x_{k+1} + u_k' R u_k + |C x_k + D u_k|^2)``: the stage
+    cost charges the state at the interval's end, as (11) does, and ``C x_k + D u_k`` is an input that the
+    part's state and input make (``u_1`` along the path); the cross terms go to the Riccati equation's ``s``."""
+    C = np.zeros((0, A.shape[0])) if C is None else C
+    D = np.zeros((0, B.shape[1])) if D is None else D
+    Qx, Ru, S = A.T @ Q @ A + C.T @ C, R + B.T @ Q @ B + D.T @ D, A.T @ Q @ B + C.T @ D
+    P = solve_discrete_are(A, B, Qx, Ru, s=S)
+    G = np.linalg.solve(Ru + B.T @ P @ B, B.T @ P @ A + S.T)
     return G, P
 
 
@@ -105,17 +112,28 @@ def design(weights, graph, dt: float, u_o: float) -> TerminalIngredient:
     a, b, u1 = np.ix_(ALONG, ALONG), np.ix_(ALONG, (3,)), B[np.ix_(ALONG, (0,))]
     A_along = A[a] + u1 @ np.array([[0.0, 1.0]])
     B_along = B[b] + 0.5 * dt * u1
-    G, Pa = _lqr(A_along, B_along, 2 * dt * np.diag(Q[list(ALONG)]), 2 * dt * np.diag(R[[3]]))
+    root = np.sqrt(2 * dt * R[0])  # u_1's cost, R_1 (eta + dt u_4 / 2)^2
+    G, Pa = _lqr(
+        A_along,
+        B_along,
+        2 * dt * np.diag(Q[list(ALONG)]),
+        2 * dt * np.diag(R[[3]]),
+        C=root * np.array([[0.0, 1.0]]),
+        D=root * np.array([[0.5 * dt]]),
+    )
     gains[np.ix_((3,), ALONG)] = G  # V = zeta' P zeta / 2 is (a multiple of) the Riccati cost zeta' Pa zeta
     # across it: (y_e, phi_e, theta_e) with (u_2, u_3)
     c_, d_ = np.ix_(ACROSS, ACROSS), np.ix_(ACROSS, (1, 2))
     G, Pc = _lqr(A[c_], B[d_], 2 * dt * np.diag(Q[list(ACROSS)]), 2 * dt * np.diag(R[[1, 2]]))
     # on a curved path x_e and y_e rotate into each other at k_p s_dot (eq. (9)): the same weight on both
-    # makes V blind to that rotation (each part's V scaled up stays a Lyapunov function of its part)
+    # leaves V's diagonal part blind to that rotation (each part's V scaled up stays a Lyapunov function
+    # of its part)
     big = max(Pa[0, 0], Pc[0, 0])
     P[a], P[c_] = 2 * Pa * big / Pa[0, 0], 2 * Pc * big / Pc[0, 0]
     gains[np.ix_((1, 2), ACROSS)] = G
-    if not graph.edges or weights.W == 0.0:  # the virtual vehicle at u_o
+    if not graph.edges or weights.W == 0.0:  # the virtual vehicle at u_o: nothing to pay for the formation
+        if team_decrease(A, B, gains, P, weights, graph, dt, 0.0, 0.0) > _tolerance(P):
+            raise ValueError("terminal: the terminal controller does not decrease V (check Q, R)")
         return TerminalIngredient(gains, P, 0.0, 0.0, True)
     lam = np.linalg.eigvalsh(graph.laplacian())
     g = 0.5 / (dt * lam[-1])
@@ -123,10 +141,21 @@ def design(weights, graph, dt: float, u_o: float) -> TerminalIngredient:
     return TerminalIngredient(gains, P, float(g), float(c), True)
 
 
+def _tolerance(P: np.ndarray) -> float:
+    """The rounding allowed to :func:`team_decrease` at the equilibrium's null directions."""
+    return 1e-12 * max(1.0, float(np.abs(P).max()))
+
+
 def team_decrease(A, B, gains, P, weights, graph, dt: float, g: float, c: float) -> float:
     """Largest eigenvalue of ``V(next) - V + dt L`` for the linearised team along the path (the
     ``(x_e, eta, s)`` parts of every robot, one shift of all ``s`` together removed): ``<= 0`` where
     (13) holds with the coupling term."""
+    return float(np.linalg.eigvalsh(team_matrix(A, B, gains, P, weights, graph, dt, g, c)).max())
+
+
+def team_matrix(A, B, gains, P, weights, graph, dt: float, g: float, c: float) -> np.ndarray:
+    """The quadratic form of :func:`team_decrease` on the team state ``(x_e, eta, s)`` of robot 0, 1, ...
+    (symmetric, the common shift of every ``s`` projected out)."""
     n, Q, R, W = graph.n, weights.Q, weights.R, weights.W
     lap = graph.laplacian()
     rows, inputs = (X_E, ETA, S), (0, 3)  # per robot: its (x_e, eta, s) and (u_1, u_4)
@@ -159,12 +188,13 @@ def team_decrease(A, B, gains, P, weights, graph, dt: float, g: float, c: float)
     shift = np.zeros(m)  # the common shift of every s changes no e_ij
     shift[D] = 1.0 / np.sqrt(n)
     proj = np.eye(m) - np.outer(shift, shift)
-    return float(np.linalg.eigvalsh(proj @ M @ proj).max())
+    M = proj @ M @ proj
+    return 0.5 * (M + M.T)
 
 
 def _formation_weight(A, B, gains, P, weights, graph, dt: float, g: float) -> float:
     """The smallest ``c`` (bisection, relative 1e-3) with :func:`team_decrease` ``<= 0``."""
-    tol = 1e-12 * max(1.0, float(np.abs(P).max()))
+    tol = _tolerance(P)
     lo, hi = 0.0, max(weights.W, 1e-6)
     while team_decrease(A, B, gains, P, weights, graph, dt, g, hi) > tol:
         lo, hi = hi, 2.0 * hi
