@@ -153,3 +153,27 @@ def test_the_team_decreases_v_by_its_stage_cost_on_the_nonlinear_model(name, kap
     Z[:, [0, 4, 5]] = 0.01 * vecs[:, -1].reshape(graph.n, 3) / np.abs(vecs[:, -1]).max()
     Z[:, 5] += 5.0 + offsets
     assert team_step_cost(weak, graph, Z, kl, np.zeros(graph.n))[0] > 0
+
+
+def test_a_terminal_controller_that_does_not_decrease_v_is_refused(monkeypatch):
+    """The design's own check: with the gains zeroed (the robot keeps its errors) no formation weight
+    pays for the stage cost, with or without neighbours."""
+    from controllers.nmpc import terminal
+
+    lqr = terminal._lqr
+    monkeypatch.setattr(terminal, "_lqr", lambda *a, **k: (0.0 * lqr(*a, **k)[0], lqr(*a, **k)[1]))
+    with pytest.raises(ValueError, match="no formation weight makes the terminal controller decrease V"):
+        design(WEIGHTS, GRAPHS["chain-3"], DT, U_O)
+    with pytest.raises(ValueError, match="the terminal controller does not decrease V"):
+        design(WEIGHTS, FormationGraph(1, ()), DT, U_O)
+
+
+@pytest.mark.parametrize("W", [0.05, 0.0])
+def test_the_design_pays_for_the_virtual_vehicles_input_cost(W):
+    """A large R_1 (the virtual vehicle's input, u_1 = eta + dt u_4 / 2 along the path) is part of the
+    along-path design: (13) still holds for the team, with or without the formation weight."""
+    weights = Weights(R=(1.0, 1e-5, 1e-5, 5e-6), W=W).resolve(CONFIG)
+    graph = GRAPHS["triangle"]
+    t = design(weights, graph, DT, U_O)
+    A, B = linearised(DT, U_O)
+    assert team_decrease(A, B, t.gains, t.P, weights, graph, DT, t.formation_gain, t.formation_weight) <= 1e-12
