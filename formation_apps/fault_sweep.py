@@ -3,7 +3,8 @@
 Every fault is a *case* run over the same seeds as the fault-free run of the same policy; its
 score is the formation RMS after ``settle`` seconds, averaged over seeds, beside its ratio to the
 fault-free run of the same seed (the mean of the per-seed ratios, their range kept too). The
-targets judge the RMS itself (:data:`TARGETS`). The sweep:
+targets judge the RMS itself (:data:`TARGETS`), in the configuration their limits are set for (the
+default paper-triangle run; another scenario, duration or settling time is not judged). The sweep:
 
 - NMPC communication (:class:`~controllers.nmpc.network.Network`): message loss 0 to 0.5 x delay 0
   to 5 updates (the heat map), bursts of loss, a switching topology.
@@ -80,6 +81,7 @@ TARGETS = (
 )
 
 
+MET = {True: "yes", False: "NO", None: "not judged"}
 QUICK = {"seeds": 1, "duration": 6.0, "settle": 3.0}  # the defaults of --quick
 DEFAULTS = {"seeds": 3, "duration": 30.0, "settle": SETTLE_TIME}
 
@@ -245,7 +247,13 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-def targets(summary: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def judged(args: FaultArgs) -> bool:
+    """Whether ``args`` is the configuration the targets' limits were set for (the default one)."""
+    return (args.scenario, args.duration, args.settle) == ("paper-triangle", DEFAULTS["duration"], DEFAULTS["settle"])
+
+
+def targets(summary: list[dict[str, Any]], judge: bool = True) -> list[dict[str, Any]]:
+    """The NMPC's fault targets; ``met`` is None where not ``judge`` (another scenario, duration or settle)."""
     by_fault = {e["fault"]: e for e in summary if e["policy"] == "nmpc"}
     out = []
     for label, fault, limit in TARGETS:
@@ -258,7 +266,7 @@ def targets(summary: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "limit": limit,
                 "formation_rms": rms,
                 "ratio": e["ratio"] if e else float("nan"),
-                "met": bool(e is not None and rms <= limit),
+                "met": bool(e is not None and rms <= limit) if judge else None,
             }
         )
     return out
@@ -294,12 +302,18 @@ def markdown(summary: list[dict[str, Any]], goals: list[dict[str, Any]], args: F
     lines += [
         f"| {g['target']} | {1e3 * g['limit']:.3g} | "
         + (
-            f"{1e3 * g['formation_rms']:.3g} | {g['ratio']:.2f}x | {'yes' if g['met'] else 'NO'} |"
+            f"{1e3 * g['formation_rms']:.3g} | {g['ratio']:.2f}x | {MET[g['met']]} |"
             if np.isfinite(g["formation_rms"])
             else "not run | - | - |"
         )
         for g in goals
     ]
+    if any(g["met"] is None for g in goals):
+        lines += [
+            "",
+            f"(Not judged: the limits are set for paper-triangle, {DEFAULTS['duration']:g} s episodes and the "
+            f"errors after {DEFAULTS['settle']:g} s.)",
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -379,7 +393,7 @@ def run_faults(args: FaultArgs, progress: bool = True) -> dict[str, Any]:
     args.check()
     outcome = run_all(args, progress)
     summary = summarise(outcome.rows)
-    goals = targets(summary)
+    goals = targets(summary, judged(args))
     table = outcome.note() + markdown(summary, goals, args)
     record = {**outcome.status(), "args": {**asdict(args), "out": str(args.out)}, "summary": summary, "targets": goals}
     files = {

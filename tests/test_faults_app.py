@@ -5,7 +5,7 @@ import json
 import pytest
 
 from formation_apps.cli import main
-from formation_apps.fault_sweep import FaultArgs, cases, markdown, summarise, targets
+from formation_apps.fault_sweep import FaultArgs, cases, judged, markdown, summarise, targets
 
 
 def rows():
@@ -57,6 +57,11 @@ def test_ratios_are_per_seed_against_the_fault_free_run_and_targets_are_judged()
     assert not goals["latency jitter 0.5"]["met"]  # not run is not met
     table = markdown(summary, targets(summary), FaultArgs(policies=["nmpc"]).resolved())
     assert "| 50% loss, 5-update delay | 15.6 | 42.5 | 2.50x | NO |" in table and "not run" in table
+    # judged only in the configuration the limits are set for
+    assert judged(FaultArgs().resolved()) and not judged(FaultArgs(quick=True).resolved())
+    assert not judged(FaultArgs(scenario="circle-square").resolved())
+    assert all(g["met"] is None for g in targets(summary, judge=False))
+    assert "not judged" in markdown(summary, targets(summary, judge=False), FaultArgs(policies=["nmpc"]).resolved())
 
 
 def test_learned_policies_get_only_the_env_faults():
@@ -77,6 +82,8 @@ def test_the_quick_command_writes_the_table_and_figures(tmp_path, capsys):
         assert (out / name).stat().st_size > 0
     data = json.loads((out / "summary.json").read_text())
     assert {g["case"] for g in data["targets"]} == {"loss 0.5 delay 5", "loss 0.3 delay 2", "latency jitter 0.5"}
+    assert all(g["met"] is None for g in data["targets"])  # 6 s episodes: not what the limits are set for
+    assert "| not judged |" in (out / "summary.md").read_text()
     policies = {e["policy"] for e in data["summary"]}
     assert policies == {"nmpc", "ppo-paper-triangle"}
     assert "only the env faults apply" in capsys.readouterr().out
