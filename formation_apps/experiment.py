@@ -237,10 +237,12 @@ def _print_summary(record: dict[str, Any], settle: float) -> None:
         f"failures (fell back to the shifted plan): {s['solver_failures']}"
     )
     lem = record["lemma1"]
+    by = f", by a median {100 * lem['outside_median_of_j_sigma']:.0f}% of J_Sigma*" if lem["outside"] else ""
     print(
         f"Lemma 1, the proof's inequality rise <= -stage + coupling with measured terms: outside in "
-        f"{lem['outside']} of {lem['updates_checked']} updates ({100 * lem['outside_share']:.1f}%, by a median "
-        f"{100 * lem['outside_median_of_j_sigma']:.0f}% of J_Sigma*); terms > 0: terminal in {lem['terminal_positive']} "
+        f"{lem['outside']} of {lem['updates_checked']} updates ({100 * lem['outside_share']:.1f}%{by}; "
+        f"{lem['outside_resolved']} of the {lem['resolved']} where J_Sigma* is above rounding); terms > 0: "
+        f"terminal in {lem['terminal_positive']} "
         f"(max {lem['terminal_max']:.3g}), suboptimality in {lem['suboptimality_positive']}; |mismatch| <= "
         f"{lem['mismatch_max']:.3g}; the terminal state outside (15) in {lem['terminal_region_outside']} of "
         f"{lem['robot_updates']} robot-updates"

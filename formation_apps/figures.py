@@ -56,7 +56,7 @@ def overview_figure(config: FormationConfig, ep: Episode, times: Sequence[float]
         ax_err.plot(t, ep.metrics["formation_error"][:, i], "-", color=color, label=f"R{i + 1} formation")
         ax_err.plot(t, ep.metrics["cross_track_error"][:, i], "--", color=color, label=f"R{i + 1} cross-track")
         ax_speed.plot(t, ep.metrics["speed"][:, i], "-", color=color, label=f"R{i + 1} u_f")
-    ax_err.set_yscale("symlog", linthresh=1e-2)
+    ax_err.set_yscale("symlog", linthresh=1e-7)  # the NMPC settles to micrometres
     ax_err.axhline(0.05, color="0.5", lw=0.8, ls=":")
     ax_err.set(xlabel="t [s]", ylabel="error [m]", title="formation and cross-track errors")
     ax_err.legend(fontsize=6, ncol=2)

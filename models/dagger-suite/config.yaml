@@ -1,7 +1,7 @@
 algo: dagger
 scenario: paper-triangle
 suite: train
-seed: 2
+seed: 1
 env: shared
 prior: feedback
 pool_size: 48
