@@ -14,6 +14,7 @@ import numpy as np
 
 from controllers.nmpc import DistributedNMPC, check_stability_conditions
 from controllers.nmpc.checks import SOLVER_NAMES
+from controllers.nmpc.lemma import RESOLVED
 from formation_apps.arguments import (
     NONNEG,
     NONNEG_INT,
@@ -241,7 +242,7 @@ def _print_summary(record: dict[str, Any], settle: float) -> None:
     print(
         f"Lemma 1, the proof's inequality rise <= -stage + coupling with measured terms: outside in "
         f"{lem['outside']} of {lem['updates_checked']} updates ({100 * lem['outside_share']:.1f}%{by}; "
-        f"{lem['outside_resolved']} of the {lem['resolved']} where J_Sigma* is above rounding); terms > 0: "
+        f"{lem['outside_resolved']} of the {lem['resolved']} where J_Sigma* is above {RESOLVED:g}); terms > 0: "
         f"terminal in {lem['terminal_positive']} "
         f"(max {lem['terminal_max']:.3g}), suboptimality in {lem['suboptimality_positive']}; |mismatch| <= "
         f"{lem['mismatch_max']:.3g}; the terminal state outside (15) in {lem['terminal_region_outside']} of "
