@@ -79,12 +79,13 @@ def collect(
         expert.reset(seed=seed + ep)
         while env.agents:
             labels = expert.act(obs)
-            offset = {a: 0.0 for a in env.agents} if base is None else base(obs)
-            obs_rows += [obs[a] for a in env.agents]
-            act_rows += [labels[a] - offset[a] for a in env.agents]
+            rows = np.stack([obs[a] for a in env.agents])
+            offset = 0.0 if base is None else base(rows, env.agents)
+            obs_rows.append(rows)
+            act_rows.append(np.stack([labels[a] for a in env.agents]) - offset)
             drive = labels if student is None or rng.random() < beta else student(obs)
             obs, *_ = env.step(drive)
-    return np.asarray(obs_rows, dtype=np.float32), np.asarray(act_rows, dtype=np.float32)
+    return np.concatenate(obs_rows, dtype=np.float32), np.concatenate(act_rows, dtype=np.float32)
 
 
 def fit(
@@ -93,13 +94,21 @@ def fit(
     actions: np.ndarray,
     epochs: int,
     batch_size: int,
-    learning_rate: float,
+    learning_rate: float | str,
     seed: int,
 ) -> list[float]:
-    """Regress the policy's mean action onto the expert's (MSE), with Adam; returns the epoch losses."""
+    """Regress the policy's mean action onto the expert's (MSE), with Adam; returns the epoch losses.
+
+    ``learning_rate`` ``"lin_<start>"`` decays the rate linearly from ``start`` at the first
+    minibatch to 0 after the last (the notation of the PPO configs).
+    """
     gen = th.Generator().manual_seed(seed)
     x, y = th.as_tensor(obs, device=policy.device), th.as_tensor(actions, device=policy.device)
-    opt = th.optim.Adam(policy.parameters(), lr=learning_rate)
+    decay = isinstance(learning_rate, str)
+    start = float(learning_rate.removeprefix("lin_")) if decay else float(learning_rate)
+    opt = th.optim.Adam(policy.parameters(), lr=start)
+    steps = epochs * -(-len(x) // batch_size)
+    schedule = th.optim.lr_scheduler.LambdaLR(opt, lambda k: 1.0 - k / steps) if decay else None
     losses = []
     policy.set_training_mode(True)
     for _ in range(epochs):
@@ -112,6 +121,8 @@ def fit(
             opt.zero_grad()
             loss.backward()
             opt.step()
+            if schedule is not None:
+                schedule.step()
             total += loss.item() * len(idx)
         losses.append(total / len(x))
     policy.set_training_mode(False)

@@ -260,11 +260,11 @@ class LearnedPolicy:
 
     @staticmethod
     def prior_controller(prior: str, env: Any) -> Any:
-        """The ``act`` of the prior controller ``prior`` (one of :data:`PRIORS`) for ``env``."""
+        """The prior controller ``prior`` (one of :data:`PRIORS`) for ``env``: ``(obs (K, dim), agents) -> (K, 4)``."""
         check_prior(prior, "shared")
         from controllers.feedback import FeedbackPolicy  # controllers sit below baselines
 
-        return FeedbackPolicy(env).act
+        return FeedbackPolicy(env).actions
 
     def fits(self, env: Any) -> bool:
         """Whether :meth:`for_env` takes ``env``."""
@@ -301,12 +301,12 @@ class LearnedPolicy:
             joint = np.concatenate([observations[a] for a in self.agents])
             return dict(zip(self.agents, self._predict(joint).reshape(len(self.agents), -1)))
         live = [a for a in self.agents if a in observations]
-        actions = self._predict(np.stack([observations[a] for a in live]))
+        obs = np.array([observations[a] for a in live])  # np.stack costs 3x as much here
+        actions = self._predict(obs)
         if self.prior is not None:
             if self._prior is None:
                 raise RuntimeError(
                     f"{self.source or 'model'}: a model with a prior acts once made for an env (for_env)"
                 )
-            base = self._prior({a: observations[a] for a in live})
-            actions = np.clip(np.stack([base[a] for a in live]) + actions, -1.0, 1.0).astype(np.float32)
+            actions = np.clip(self._prior(obs, live) + actions, -1.0, 1.0)
         return dict(zip(live, actions))

@@ -12,7 +12,8 @@ The body twist goes through eq. (6) and is scaled down uniformly if a wheel woul
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import astuple, dataclass
 from typing import Any
 
 import numpy as np
@@ -20,6 +21,7 @@ import numpy as np
 from controllers.base import env_config
 from formation_env.core.model.kinematics import WheelGeometry
 from formation_env.core.model.layout import KAPPA, THETA_E, X_E, Y_E, ObservationLayout
+from formation_env.core.runtime.jit import kernel
 
 
 @dataclass(frozen=True)
@@ -47,26 +49,49 @@ class FeedbackPolicy:
         self.agents = [f"robot_{i}" for i in range(cfg.n_robots)]
         self.q = np.asarray(cfg.offsets)
         layout = ObservationLayout.of(cfg.preview, cfg.observation_degree)  # padded slots have mask 0
-        self._slot_mask, self._slot_error = layout.slot_field("mask"), layout.slot_field("formation_error")
-        self._s_dot_max = cfg.virtual_speed_limit
+        self._own = np.array([X_E, Y_E, THETA_E, KAPPA], dtype=np.int64)
+        self._slots = np.stack([layout.slot_field("mask"), layout.slot_field("formation_error")]).astype(np.int64)
+        self._gains = np.array(astuple(self.gains), dtype=np.float64)
+        self._limits = np.array([cfg.speed, cfg.virtual_speed_limit, cfg.wheel_speed_limit], dtype=np.float64)
+        self._matrix = self.geometry.matrix
+        self._index = {a: i for i, a in enumerate(self.agents)}
 
     def reset(self, seed: int | None = None) -> None:
         """Stateless: nothing to reset (kept for the policy interface)."""
 
     def act(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         agents = [a for a in self.agents if a in observations]
-        idx = [self.agents.index(a) for a in agents]
-        o = np.asarray([observations[a] for a in agents], dtype=np.float64)
-        g, cfg, q = self.gains, self.config, self.q[idx]
-        x_e, y_e, theta_e, kappa = o[:, X_E], o[:, Y_E], o[:, THETA_E], o[:, KAPPA]
-        e_sum = np.sum(o[:, self._slot_mask] * o[:, self._slot_error], axis=1)
-        s_dot = np.clip(cfg.speed - g.k_formation * e_sum + g.k_virtual * x_e, 0.0, self._s_dot_max)
-        speed = np.maximum(s_dot * (1.0 - kappa * q) - g.k_along * x_e, 0.0)
-        beta = -np.arctan(g.k_lateral * y_e) - theta_e  # direction of motion in the body frame
-        omega = kappa * s_dot - g.k_heading * theta_e
-        twist = np.stack([speed * np.cos(beta), speed * np.sin(beta), omega], axis=-1)
-        wheels = self.geometry.saturate(self.geometry.wheels_from_twist(twist))
-        action = np.concatenate(
-            [wheels / cfg.wheel_speed_limit, (2.0 * s_dot / self._s_dot_max - 1.0)[:, None]], axis=1
-        ).astype(np.float32)
-        return dict(zip(agents, action))
+        return dict(zip(agents, self.actions(np.array([observations[a] for a in agents]), agents)))
+
+    def actions(self, obs: np.ndarray, agents: list[str] | None = None) -> np.ndarray:
+        """``(K, dim)`` observations of ``agents`` (default: every robot, in order) -> ``(K, 4)`` actions."""
+        obs = np.ascontiguousarray(obs, dtype=np.float64)
+        every = agents is None or list(agents) == self.agents
+        q = self.q if every else self.q[[self._index[a] for a in agents]]
+        out = np.empty((obs.shape[0], 4), dtype=np.float32)
+        _feedback(obs, q, self._own, self._slots, self._gains, self._limits, self._matrix, out)
+        return out
+
+
+# One compiled loop over the robots: the law is a few dozen scalar operations per robot, where numpy's
+# per-call overhead on arrays of 3-8 entries made it cost about 70 us per team action (about 2 us here).
+@kernel
+def _feedback(obs, q, own, slots, gains, limits, matrix, out):
+    k_formation, k_virtual, k_along, k_lateral, k_heading = gains[0], gains[1], gains[2], gains[3], gains[4]
+    speed, s_dot_max, wheel_limit = limits[0], limits[1], limits[2]
+    for r in range(obs.shape[0]):
+        x_e, y_e, theta_e, kappa = obs[r, own[0]], obs[r, own[1]], obs[r, own[2]], obs[r, own[3]]
+        e_sum = 0.0
+        for j in range(slots.shape[1]):
+            e_sum += obs[r, slots[0, j]] * obs[r, slots[1, j]]
+        s_dot = min(max(speed - k_formation * e_sum + k_virtual * x_e, 0.0), s_dot_max)
+        along = max(s_dot * (1.0 - kappa * q[r]) - k_along * x_e, 0.0)
+        beta = -math.atan(k_lateral * y_e) - theta_e  # direction of motion in the body frame
+        u, v, omega = along * math.cos(beta), along * math.sin(beta), kappa * s_dot - k_heading * theta_e
+        # eq. (6), then WheelGeometry.saturate: the wheel speeds scaled down uniformly past the limit
+        w0 = matrix[0, 0] * u + matrix[0, 1] * v + matrix[0, 2] * omega
+        w1 = matrix[1, 0] * u + matrix[1, 1] * v + matrix[1, 2] * omega
+        w2 = matrix[2, 0] * u + matrix[2, 1] * v + matrix[2, 2] * omega
+        scale = min(1.0, wheel_limit / max(abs(w0), abs(w1), abs(w2), 1e-12)) / wheel_limit
+        out[r, 0], out[r, 1], out[r, 2] = w0 * scale, w1 * scale, w2 * scale
+        out[r, 3] = 2.0 * s_dot / s_dot_max - 1.0

@@ -163,6 +163,8 @@ def load_config(args: TrainArgs) -> dict[str, Any]:
     for key, kind in required.items():
         if key not in cfg:
             raise FieldError("config", f"{path} has no {key!r} (needed by {args.algo})")
+        if key in SCHEDULED and _scheduled(cfg[key]):  # the imitation students' learning rate; checked below
+            continue
         cfg[key] = _typed(cfg[key], kind, in_file(key))
     if not isinstance(cfg.get("hyperparams", {}), dict):
         raise in_file("hyperparams")("expected a mapping")
@@ -173,12 +175,12 @@ def load_config(args: TrainArgs) -> dict[str, Any]:
             target = target.setdefault(part, {})
             if not isinstance(target, dict):
                 raise in_set(key)(f"{'.'.join(parents[: i + 1])} is not a mapping in the config")
-        scheduled = leaf in SCHEDULED and isinstance(value, str) and value.startswith("lin_")  # checked below
+        scheduled = leaf in SCHEDULED and _scheduled(value)  # checked below
         if not parents and leaf == PRIOR_KEY:  # a name, or null for none; checked below
             target[leaf] = value
             continue
-        if leaf in target and target[leaf] is not None and not scheduled:
-            value = _typed(value, type(target[leaf]), in_set(key))
+        if leaf in target and target[leaf] is not None:
+            value = value if scheduled else _typed(value, type(target[leaf]), in_set(key))
         elif not parents and leaf not in CURVE_KEYS:
             raise in_set(key)(f"not an entry of the config (entries: {', '.join(cfg)})")
         elif parents == ["hyperparams"]:
@@ -192,15 +194,15 @@ def load_config(args: TrainArgs) -> dict[str, Any]:
             raise of(key)(f"expected a positive integer, got {cfg[key]!r}")
     if cfg.get("n_envs", 1) > MAX_ENVS:
         raise of("n_envs")(f"expected at most {MAX_ENVS} copies, got {cfg['n_envs']!r}")
+    if _scheduled(cfg.get("learning_rate")):  # bc and dagger: the rate of every fit, decayed to 0 over its epochs
+        _check_schedule(cfg["learning_rate"], of("learning_rate"))
     for leaf, value in (cfg.get("hyperparams") or {}).items():
         check = _HYPER_RANGES.get(leaf)
         key = f"hyperparams.{leaf}"
         if leaf == "ent_coef" and isinstance(value, str) and value.startswith("auto"):  # SAC's learned coefficient
             continue
-        if leaf in SCHEDULED and isinstance(value, str) and value.startswith("lin_"):  # rl-baselines3-zoo's notation
-            start = _number(value.removeprefix("lin_"))
-            if start is None or not (math.isfinite(start) and start > 0):
-                raise of(key)(f"expected lin_<a positive number> (linear decay to 0), got {value!r}")
+        if leaf in SCHEDULED and _scheduled(value):  # rl-baselines3-zoo's notation
+            _check_schedule(value, of(key))
             continue
         if check is not None and not (
             isinstance(value, (int, float)) and not isinstance(value, bool) and check[0](value)
@@ -271,6 +273,16 @@ def _typed(value: Any, kind: type, error: Callable[[str], FieldError]) -> Any:
 SCHEDULED = ("learning_rate", "clip_range")  # may be "lin_<start>": from start at the first update to 0 at the last
 
 
+def _scheduled(value: Any) -> bool:
+    return isinstance(value, str) and value.startswith("lin_")
+
+
+def _check_schedule(value: str, error: Callable[[str], FieldError]) -> None:
+    start = _number(value.removeprefix("lin_"))
+    if start is None or not (math.isfinite(start) and start > 0):
+        raise error(f"expected lin_<a positive number> (linear decay to 0), got {value!r}")
+
+
 def _number(text: str) -> float | None:
     try:
         return float(text)
@@ -286,7 +298,7 @@ def schedules(hyper: dict[str, Any]) -> dict[str, Any]:
     out = dict(hyper)
     for key in SCHEDULED:
         value = out.get(key)
-        if isinstance(value, str) and value.startswith("lin_"):
+        if _scheduled(value):
             out[key] = LinearSchedule(float(value.removeprefix("lin_")), 0.0, 1.0)
     policy = out.get("policy_kwargs")
     if isinstance(policy, dict) and isinstance(policy.get("activation_fn"), str):

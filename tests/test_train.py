@@ -100,6 +100,36 @@ def test_a_linear_schedule_decays_from_its_start_to_zero():
             load_config(TrainArgs(algo="ppo", overrides={"hyperparams.learning_rate": bad}))
 
 
+def test_an_imitation_fit_decays_its_learning_rate_to_zero_when_the_config_says_lin(monkeypatch):
+    import gymnasium as gym
+    import torch
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    from baselines.imitation import fit
+
+    cfg = load_config(TrainArgs(algo="dagger", overrides={"learning_rate": "lin_2e-3"}))
+    assert cfg["learning_rate"] == "lin_2e-3"
+    for bad in ("lin_x", "lin_0", "lin_nan"):
+        with pytest.raises(ValueError, match="learning_rate: expected lin_<a positive number>"):
+            load_config(TrainArgs(algo="bc", overrides={"learning_rate": bad}))
+    rates = []
+
+    class Recording(torch.optim.Adam):
+        def step(self, closure=None):
+            rates.append(self.param_groups[0]["lr"])
+            return super().step(closure)
+
+    box = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
+    policy = ActorCriticPolicy(box, box, lambda _: 1e-3, net_arch=[8])
+    obs = np.random.default_rng(0).uniform(-1, 1, (10, 4)).astype(np.float32)
+    monkeypatch.setattr(torch.optim, "Adam", Recording)
+    fit(policy, obs, obs, epochs=2, batch_size=4, learning_rate="lin_2e-3", seed=0)  # 3 minibatches per epoch
+    constant = len(rates)
+    fit(policy, obs, obs, epochs=1, batch_size=4, learning_rate=1e-3, seed=0)
+    np.testing.assert_allclose(rates[:constant], 2e-3 * (1 - np.arange(6) / 6))
+    assert rates[constant:] == [1e-3] * 3
+
+
 def test_the_activation_is_named_in_the_config_and_reaches_sb3_as_its_torch_module():
     import torch
 
