@@ -321,7 +321,7 @@ class BenchmarlPolicy:
     def act(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         actor = self.actor()
         live = [a for a in self.agents if a in observations]
-        obs = np.stack([observations[a] for a in live]).astype(np.float32, copy=False)
+        obs = np.array([observations[a] for a in live], dtype=np.float32)
         if self._widen is not None:
             obs = self._widen(obs)
         actions = np.clip(actor(obs), actor.low, actor.high).astype(np.float32, copy=False)

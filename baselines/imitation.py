@@ -104,10 +104,10 @@ def fit(
     """
     gen = th.Generator().manual_seed(seed)
     x, y = th.as_tensor(obs, device=policy.device), th.as_tensor(actions, device=policy.device)
-    decay = isinstance(learning_rate, str)
-    start = float(learning_rate.removeprefix("lin_")) if decay else float(learning_rate)
-    opt = th.optim.Adam(policy.parameters(), lr=start)
-    steps = epochs * -(-len(x) // batch_size)
+    decay = isinstance(learning_rate, str) and learning_rate.startswith("lin_")
+    rate = float(learning_rate.removeprefix("lin_")) if decay else float(learning_rate)
+    opt = th.optim.Adam(policy.parameters(), lr=rate)
+    steps = max(1, epochs * -(-len(x) // batch_size))
     schedule = th.optim.lr_scheduler.LambdaLR(opt, lambda k: 1.0 - k / steps) if decay else None
     losses = []
     policy.set_training_mode(True)

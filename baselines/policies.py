@@ -197,7 +197,7 @@ class LearnedPolicy:
         check_prior(prior, "central" if central else "shared")
         self.model, self.agents, self.central = model, list(agents), central
         self.normalizer, self.prior = normalizer, prior
-        self._prior: Any = None  # the prior controller's act, set by for_env
+        self._prior: Any = None  # the prior controller's actions (array in, array out), set by for_env
         self._actor = numpy_actor(model)  # None: act through model.predict
         self._widen: Any = None  # (K, env's size) -> (K, the model's size), set by for_env
         self.source: Path | None = None  # the model.zip it was loaded from, named in errors

@@ -55,19 +55,31 @@ class FeedbackPolicy:
         self._limits = np.array([cfg.speed, cfg.virtual_speed_limit, cfg.wheel_speed_limit], dtype=np.float64)
         self._matrix = self.geometry.matrix
         self._index = {a: i for i, a in enumerate(self.agents)}
+        self._dim = layout.dim
+        self.actions(np.zeros((cfg.n_robots, layout.dim)))  # compiled (or loaded) here, not in the first act
 
     def reset(self, seed: int | None = None) -> None:
         """Stateless: nothing to reset (kept for the policy interface)."""
 
     def act(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         agents = [a for a in self.agents if a in observations]
+        if not agents:
+            return {}
         return dict(zip(agents, self.actions(np.array([observations[a] for a in agents]), agents)))
 
     def actions(self, obs: np.ndarray, agents: list[str] | None = None) -> np.ndarray:
-        """``(K, dim)`` observations of ``agents`` (default: every robot, in order) -> ``(K, 4)`` actions."""
+        """``(K, dim)`` observations of ``agents`` (default: every robot, in order) -> ``(K, 4)`` actions.
+
+        Raises:
+            ValueError: ``obs`` is not one observation of the env's layout per agent.
+        """
         obs = np.ascontiguousarray(obs, dtype=np.float64)
         every = agents is None or list(agents) == self.agents
         q = self.q if every else self.q[[self._index[a] for a in agents]]
+        if obs.ndim != 2 or obs.shape != (len(q), self._dim):
+            raise ValueError(
+                f"obs: expected shape ({len(q)}, {self._dim}) (one observation per agent), got {obs.shape}"
+            )
         out = np.empty((obs.shape[0], 4), dtype=np.float32)
         _feedback(obs, q, self._own, self._slots, self._gains, self._limits, self._matrix, out)
         return out

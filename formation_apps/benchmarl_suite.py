@@ -68,7 +68,7 @@ EXPERIMENT_CHANGES: dict[str, Any] = {
     # steps each per batch (an episode is 250 steps), and most of a 64-scenario pool in every batch
     "on_policy_n_envs_per_worker": 60,
     # the yaml's 45 passes over each batch in minibatches of 400 frames (675 gradient steps per batch) would take
-    # nearly all of a CPU run; 5 passes, as the project's SB3 PPO suite (n_epochs: 5), in minibatches of 1000 team
+    # nearly all of a CPU run; 5 passes, as the SB3 PPO suite had when this was set (n_epochs: 5), in minibatches of 1000 team
     # steps, 3000 to 8000 robot samples (the SB3 suite's minibatch is 4224): 30 gradient steps, 2.2 s per batch
     "on_policy_n_minibatch_iters": 5,
     "on_policy_minibatch_size": 1000,

@@ -194,8 +194,13 @@ def load_config(args: TrainArgs) -> dict[str, Any]:
             raise of(key)(f"expected a positive integer, got {cfg[key]!r}")
     if cfg.get("n_envs", 1) > MAX_ENVS:
         raise of("n_envs")(f"expected at most {MAX_ENVS} copies, got {cfg['n_envs']!r}")
-    if _scheduled(cfg.get("learning_rate")):  # bc and dagger: the rate of every fit, decayed to 0 over its epochs
-        _check_schedule(cfg["learning_rate"], of("learning_rate"))
+    if "learning_rate" in cfg:  # bc and dagger: the Adam rate of every fit, or lin_<start>: decayed to 0 over each
+        if _scheduled(cfg["learning_rate"]):
+            _check_schedule(cfg["learning_rate"], of("learning_rate"))
+        elif not cfg["learning_rate"] > 0:
+            raise of("learning_rate")(
+                f"expected a positive number or lin_<a positive number>, got {cfg['learning_rate']!r}"
+            )
     for leaf, value in (cfg.get("hyperparams") or {}).items():
         check = _HYPER_RANGES.get(leaf)
         key = f"hyperparams.{leaf}"

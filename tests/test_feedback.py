@@ -46,11 +46,12 @@ def test_feedback_on_a_bigger_formation_and_a_self_crossing_path():
 
 def _law(policy, obs, q):
     """The module docstring's law written with numpy: the reference the compiled loop must reproduce."""
-    from formation_env.core.model.layout import KAPPA, THETA_E, X_E, Y_E
+    from formation_env.core.model.layout import KAPPA, THETA_E, X_E, Y_E, ObservationLayout
 
     g, cfg, geometry = policy.gains, policy.config, policy.geometry
     x_e, y_e, theta_e, kappa = obs[:, X_E], obs[:, Y_E], obs[:, THETA_E], obs[:, KAPPA]
-    mask, error = policy._slots
+    layout = ObservationLayout.of(cfg.preview, cfg.observation_degree)
+    mask, error = layout.slot_field("mask"), layout.slot_field("formation_error")
     e_sum = np.sum(obs[:, mask] * obs[:, error], axis=1)
     s_dot = np.clip(cfg.speed - g.k_formation * e_sum + g.k_virtual * x_e, 0.0, cfg.virtual_speed_limit)
     speed = np.maximum(s_dot * (1.0 - kappa * q) - g.k_along * x_e, 0.0)
@@ -76,3 +77,15 @@ def test_the_compiled_law_is_the_documented_one_on_any_observation_and_any_live_
         np.testing.assert_allclose(np.stack([acted[a] for a in live]), want, rtol=0, atol=1e-6)
         saturated += int(np.isclose(np.abs(want[:, :3]).max(axis=1), 1.0).sum())
     assert saturated > 0  # the wheel limit was reached, so the uniform scaling was compared too
+
+
+def test_the_law_refuses_observations_of_another_layout_and_acts_for_nobody_when_nobody_is_there():
+    env = parallel_env()
+    policy = FeedbackPolicy(env)
+    obs, _ = env.reset(seed=0)
+    assert policy.act({}) == {}
+    rows = np.stack([obs[a] for a in env.possible_agents])
+    with pytest.raises(ValueError, match=r"obs: expected shape \(3, 22\)"):
+        policy.actions(rows[:, :-1])
+    with pytest.raises(ValueError, match=r"obs: expected shape \(2, 22\)"):
+        policy.actions(rows, ["robot_0", "robot_2"])

@@ -109,8 +109,8 @@ def test_an_imitation_fit_decays_its_learning_rate_to_zero_when_the_config_says_
 
     cfg = load_config(TrainArgs(algo="dagger", overrides={"learning_rate": "lin_2e-3"}))
     assert cfg["learning_rate"] == "lin_2e-3"
-    for bad in ("lin_x", "lin_0", "lin_nan"):
-        with pytest.raises(ValueError, match="learning_rate: expected lin_<a positive number>"):
+    for bad in ("lin_x", "lin_0", "lin_nan", 0.0, -1e-3):
+        with pytest.raises(ValueError, match="learning_rate: expected .*lin_<a positive number>"):
             load_config(TrainArgs(algo="bc", overrides={"learning_rate": bad}))
     rates = []
 

@@ -127,8 +127,9 @@ caching.CacheImpl._locator_classes[:0] = [
 # The first compilation of a group of kernels in a process says so on stderr, once: on a fresh
 # machine the first reset() (or NMPC controller) waits for it, and silence reads as a hang. numba
 # fires "numba:compile" only when it compiles (not when it loads a function from its disk cache).
-_GROUPS = {  # module prefix: what is compiled, and roughly how long it takes on a 2-core machine [s]
+_GROUPS = {  # module prefix (the first that matches): what is compiled, and roughly how long on a 2-core machine [s]
     "formation_env.": ("the simulator", 15),
+    "controllers.feedback": ("the feedback controller", 1),
     "controllers.": ("the NMPC controller's kernels", 10),
 }
 _announced: set[str] = set()
@@ -226,12 +227,11 @@ class _FirstCompile(event.Listener):
         if _depth[0] > 1:
             return
         module = getattr(ev.data["dispatcher"].py_func, "__module__", "") or ""
-        for prefix, (what, seconds) in _GROUPS.items():
-            if module.startswith(prefix) and prefix not in _announced:
-                _announced.add(prefix)
-                print(
-                    f"formation_env: compiling {what} (first run only, about {seconds} s)", file=sys.stderr, flush=True
-                )
+        prefix = next((p for p in _GROUPS if module.startswith(p)), None)
+        if prefix is not None and prefix not in _announced:
+            _announced.add(prefix)
+            what, seconds = _GROUPS[prefix]
+            print(f"formation_env: compiling {what} (first run only, about {seconds} s)", file=sys.stderr, flush=True)
 
     def on_end(self, ev: event.Event) -> None:
         _depth[0] -= 1
