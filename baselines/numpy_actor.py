@@ -28,14 +28,17 @@ class NumpyActor:
         self.layers, self.low, self.high, self.squash = layers, low, high, squash
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
+        # in place where it can be, and the clip as two ufuncs: on a handful of robots each numpy call
+        # costs more than its arithmetic (np.clip alone took as long as a 64 x 64 layer)
         x = np.asarray(obs, dtype=np.float32)
         for weight, bias, activation in self.layers:
-            x = x @ weight + bias
+            x = x @ weight
+            x += bias
             if activation is not None:
                 x = activation(x)
         if self.squash:  # SAC: tanh, then from [-1, 1] onto the action box (SB3's unscale_action)
             return self.low + 0.5 * (np.tanh(x) + 1.0) * (self.high - self.low)
-        return np.clip(x, self.low, self.high)
+        return np.minimum(np.maximum(x, self.low, out=x), self.high, out=x)
 
 
 def _mlp(modules: Any) -> list[tuple[np.ndarray, np.ndarray, Any]] | None:

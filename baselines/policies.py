@@ -39,9 +39,13 @@ class ObsNormalization:
     clip_obs: float  # > 0
     epsilon: float  # > 0
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_std", np.sqrt(self.var + self.epsilon))  # VecNormalize's divisor, computed once
+
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        z = (obs - self.mean) / np.sqrt(self.var + self.epsilon)
-        return np.clip(z, -self.clip_obs, self.clip_obs).astype(np.float32)
+        z = obs - self.mean
+        z /= self._std
+        return np.minimum(np.maximum(z, -self.clip_obs, out=z), self.clip_obs, out=z).astype(np.float32)
 
 
 def save_normalization(path: str | Path, mean: Any, var: Any, clip_obs: float, epsilon: float) -> Path:
@@ -308,5 +312,7 @@ class LearnedPolicy:
                 raise RuntimeError(
                     f"{self.source or 'model'}: a model with a prior acts once made for an env (for_env)"
                 )
-            actions = np.clip(self._prior(obs, live) + actions, -1.0, 1.0)
+            total = self._prior(obs, live)
+            total += actions
+            actions = np.minimum(np.maximum(total, -1.0, out=total), 1.0, out=total)
         return dict(zip(live, actions))

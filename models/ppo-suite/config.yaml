@@ -1,21 +1,21 @@
 algo: ppo
 scenario: paper-triangle
 suite: train
-seed: 0
+seed: 1
 env: shared
-n_envs: 32
+n_envs: 64
 pool_size: 64
 validation_per_size: 10
 normalize: true
-total_timesteps: 48000000
-eval_freq: 8000000
+total_timesteps: 96000000
+eval_freq: 16000000
 n_eval_episodes: 33
-checkpoint_freq: 8000000
-curve_freq: 6000000
+checkpoint_freq: 16000000
+curve_freq: 12000000
 hyperparams:
-  n_steps: 64
+  n_steps: 32
   batch_size: 4224
-  n_epochs: 5
+  n_epochs: 2
   learning_rate: lin_1.0e-3
   gamma: 0.99
   gae_lambda: 0.95
