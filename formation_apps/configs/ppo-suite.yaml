@@ -2,9 +2,9 @@
 # per team size 3..8, n_envs copies, each drawing a new training scenario from a pool at every reset.
 # 2,112 robot slots (64 copies per size) with a small ReLU network and two passes over each batch: 11.7x the
 # slot steps per second of the small-batch configuration (132 slots, 256 x 256), measured side by side by
-# benchmarks/bench_train.py; ReLU instead of SB3's tanh made the seeds agree; two passes instead of five ran 1.8x
-# the previous configuration's slot steps per second and learned at least as much per CPU minute; a run of 96M
-# steps took 15-17 CPU min (docs/training.md).
+# benchmarks/bench_train.py; ReLU instead of SB3's tanh made the seeds agree; two passes instead of five over twice
+# the copies of half the steps ran 1.8x the previous configuration's slot steps per second and learned at least as
+# much per CPU minute; a run of 96M steps took 15-17 CPU min (docs/training.md).
 algo: ppo
 env: shared
 n_envs: 64             # copies per team size (64 x (3+4+...+8) = 2112 robot slots)
