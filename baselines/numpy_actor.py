@@ -19,6 +19,11 @@ _ACTIVATIONS = {
 }
 
 
+def clip_in_place(x: np.ndarray, low: Any, high: Any) -> np.ndarray:
+    """``np.clip(x, low, high)`` written into ``x``: two ufuncs, a third of np.clip's call overhead on a few rows."""
+    return np.minimum(np.maximum(x, low, out=x), high, out=x)
+
+
 class NumpyActor:
     """``obs (K, d) -> actions (K, a)``: linear layers with activations, then clip or tanh-and-rescale."""
 
@@ -28,8 +33,7 @@ class NumpyActor:
         self.layers, self.low, self.high, self.squash = layers, low, high, squash
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        # in place where it can be, and the clip as two ufuncs: on a handful of robots each numpy call
-        # costs more than its arithmetic (np.clip alone took as long as a 64 x 64 layer)
+        # in place where it can be: on a handful of robots each numpy call costs more than its arithmetic
         x = np.asarray(obs, dtype=np.float32)
         for weight, bias, activation in self.layers:
             x = x @ weight
@@ -38,7 +42,7 @@ class NumpyActor:
                 x = activation(x)
         if self.squash:  # SAC: tanh, then from [-1, 1] onto the action box (SB3's unscale_action)
             return self.low + 0.5 * (np.tanh(x) + 1.0) * (self.high - self.low)
-        return np.minimum(np.maximum(x, self.low, out=x), self.high, out=x)
+        return clip_in_place(x, self.low, self.high)
 
 
 def _mlp(modules: Any) -> list[tuple[np.ndarray, np.ndarray, Any]] | None:

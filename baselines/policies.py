@@ -20,7 +20,7 @@ import numpy as np
 
 from baselines.benchmarl_policy import ALGOS as BENCHMARL_ALGOS
 from baselines.benchmarl_policy import BenchmarlPolicy, check_benchmarl_folder
-from baselines.numpy_actor import numpy_actor
+from baselines.numpy_actor import clip_in_place, numpy_actor
 from formation_env.parallel import ACTION_DIM
 
 NORMALIZATION = "normalization.npz"
@@ -45,7 +45,7 @@ class ObsNormalization:
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         z = obs - self.mean
         z /= self._std
-        return np.minimum(np.maximum(z, -self.clip_obs, out=z), self.clip_obs, out=z).astype(np.float32)
+        return clip_in_place(z, -self.clip_obs, self.clip_obs).astype(np.float32)
 
 
 def save_normalization(path: str | Path, mean: Any, var: Any, clip_obs: float, epsilon: float) -> Path:
@@ -314,5 +314,5 @@ class LearnedPolicy:
                 )
             total = self._prior(obs, live)
             total += actions
-            actions = np.minimum(np.maximum(total, -1.0, out=total), 1.0, out=total)
+            actions = clip_in_place(total, -1.0, 1.0)
         return dict(zip(live, actions))
